@@ -1,0 +1,191 @@
+"""Checking a command line before Hydra runs anything.
+
+Hydra reports its own errors (a malformed override, an unknown key or group option) in several
+lines with exit code 1, and creates the run folder before the task can look at the values. To
+give a user's mistake one line, exit code 2 and no run data, the entry point first composes the
+config from the same ``conf/`` tree with the same overrides (every job of a sweep) and
+validates it with :func:`admitsim.config.validate`; only then does it hand over to Hydra.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+import sys
+from typing import Sequence
+
+from admitsim import CONF_DIR
+from admitsim.config import ConfigError, TrialConf, register_configs, validate
+
+__all__ = ["UsageError", "check_command_line", "compose"]
+
+#: Flags after which Hydra does not run a trial (help and information only).
+_NO_RUN_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--version", "--cfg", "-c",
+                 "--shell-completion", "-sc"}
+#: Flags of Hydra's own that take a value.
+_VALUE_FLAGS = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd",
+                "--experimental-rerun", "--package", "-p", "--info", "-i", "--cfg", "-c"}
+MAX_CHECKED_JOBS = 1024
+
+
+class UsageError(ValueError):
+    """A malformed command line. ``str(err)`` is the one line shown."""
+
+
+def _split(argv: Sequence[str]) -> tuple[list[str], bool, bool]:
+    """Return (overrides, multirun, runs_a_trial)."""
+    overrides: list[str] = []
+    multirun = False
+    runs = True
+    it = iter(argv)
+    for a in it:
+        if a in ("-m", "--multirun"):
+            multirun = True
+        elif a in _NO_RUN_FLAGS:
+            runs = False
+            if a in _VALUE_FLAGS:
+                next(it, None)
+        elif a in _VALUE_FLAGS:
+            next(it, None)
+        elif a.startswith("-"):
+            runs = runs and not a.startswith("--cfg")
+        else:
+            overrides.append(a)
+    return overrides, multirun, runs
+
+
+_MISSING_GROUP = re.compile(r"Could not find '([^']+)/([^'/]+)'")
+_AVAILABLE = re.compile(r"Available options in '[^']+':\n((?:\t.+\n?)+)")
+_KEY_NOT_IN = re.compile(r"Key '([^']+)' is not in struct")
+_COULD_NOT_OVERRIDE = re.compile(r"Could not override '([^']+)'")
+
+
+def _translate_hydra_error(err: Exception, override: str | None = None) -> ConfigError | UsageError:
+    msg = str(err)
+    m = _MISSING_GROUP.search(msg)
+    if m:
+        group, option = m.groups()
+        from admitsim.config import BACKEND_SCHEMAS
+
+        avail = _AVAILABLE.search(msg)
+        if group == "backend":
+            allowed = ", ".join(BACKEND_SCHEMAS)
+        elif avail:
+            allowed = ", ".join(x.strip() for x in avail.group(1).splitlines() if x.strip())
+        else:
+            allowed = f"an option of {group}"
+        return ConfigError(group, option, f"expected one of {allowed}")
+    m = _KEY_NOT_IN.search(msg) or _COULD_NOT_OVERRIDE.search(msg)
+    if m:
+        key = m.group(1)
+        full = re.search(r"full_key: ([^\s]+)", msg)
+        key = full.group(1) if full else key
+        return UsageError(f"invalid config: unknown key '{key}' (see admitsim/config.py; "
+                          f"add new keys with +{key}=...)")
+    first = next((ln.strip() for ln in msg.splitlines() if ln.strip()), type(err).__name__)
+    if "Error parsing override" in msg or "mismatched input" in msg or "no viable" in msg:
+        return UsageError(f"invalid override {override!r}: expected key=value" if override
+                          else f"invalid override: {first}")
+    cause = err.__cause__ if err.__cause__ is not None else err
+    cmsg = str(cause)
+    full = re.search(r"full_key: ([^\s]+)", cmsg)
+    if full:
+        val = re.search(r"Value (?:'(.*?)'|(\S+)) ", cmsg)
+        value = (val.group(1) if val.group(1) is not None else val.group(2)) if val else "?"
+        return ConfigError(full.group(1), value, _expected(cmsg))
+    return UsageError(f"invalid config: {first[:160]}")
+
+
+def _expected(msg: str) -> str:
+    """What a type error of OmegaConf's allows, in words."""
+    if "to Float" in msg or "type hint 'float'" in msg:
+        return "expected a number"
+    if "to Integer" in msg or "type hint 'int'" in msg:
+        return "expected an integer"
+    if "valid bool" in msg:
+        return "expected true or false"
+    if "to String" in msg:
+        return "expected a string"
+    first = msg.splitlines()[0] if msg else "invalid value"
+    return first[:100]
+
+
+def compose(overrides: Sequence[str] = (), with_hydra: bool = False) -> "DictConfig":  # noqa: F821
+    """Compose ``conf/config.yaml`` with overrides, as the entry point does (no run folder).
+
+    With ``with_hydra`` the ``hydra`` node is composed too (so ``hydra/...`` overrides are
+    checked) and then removed, leaving the trial's config.
+    """
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = hydra_compose(config_name="config", overrides=list(overrides),
+                            return_hydra_config=with_hydra)
+    if with_hydra:
+        from omegaconf import OmegaConf
+
+        OmegaConf.set_struct(cfg, False)
+        cfg.pop("hydra", None)
+        OmegaConf.set_struct(cfg, True)
+    return cfg
+
+
+def _jobs(overrides: list[str], multirun: bool) -> list[list[str]]:
+    """Expand a sweep into the override lists of its jobs, as Hydra's basic sweeper does."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    parsed = []
+    for o in overrides:
+        try:
+            parsed.append(parser.parse_override(o))
+        except Exception as err:  # noqa: BLE001 - Hydra raises several types here
+            raise _translate_hydra_error(err, o) from None
+    if not multirun:
+        for p in parsed:
+            if p.is_sweep_override():
+                raise UsageError(f"override {p.input_line!r} is a sweep: add -m (--multirun)")
+        return [list(overrides)]
+    axes = []
+    for p in parsed:
+        if p.is_sweep_override():
+            axes.append([f"{p.get_key_element()}={v}" for v in p.sweep_string_iterator()])
+        else:
+            axes.append([p.input_line])
+    return [list(c) for c in itertools.islice(itertools.product(*axes), MAX_CHECKED_JOBS)]
+
+
+def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
+    """Compose and validate every job a command line would run.
+
+    Raises
+    ------
+    ConfigError, UsageError
+        With the one line to show the user.
+    """
+    overrides, multirun, runs = _split(argv)
+    if not runs:
+        return []
+    checked = []
+    for job in _jobs(overrides, multirun):
+        try:
+            cfg = compose(job, with_hydra=True)
+        except ConfigError:
+            raise
+        except Exception as err:  # noqa: BLE001 - Hydra's and OmegaConf's many error types
+            raise _translate_hydra_error(err) from None
+        checked.append(validate(cfg))
+    return checked
+
+
+def exit_on_user_error(argv: Sequence[str]) -> None:
+    """Run :func:`check_command_line`; on a mistake print one line and exit with code 2."""
+    try:
+        check_command_line(argv)
+    except (ConfigError, UsageError) as err:
+        print(f"admitsim: {err}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -1,0 +1,367 @@
+"""The configuration schema, declared once as typed dataclasses, and its validation.
+
+Hydra composes ``conf/`` on top of these dataclasses (registered in the ``ConfigStore`` by
+:func:`register_configs`). OmegaConf checks types as it composes; everything it cannot check
+(ranges, shapes, NaN, cross-field rules) is checked by :func:`validate`, which turns the
+composed config into real dataclasses and raises :class:`ConfigError` with one line that names
+the key, the value given and what is allowed. Nothing runs before :func:`validate` passes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any, Optional
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+__all__ = [
+    "BackendConf",
+    "ConfigError",
+    "EstimatorConf",
+    "PayloadConf",
+    "PyBulletConf",
+    "RtdeConf",
+    "SceneConf",
+    "SensorConf",
+    "TaskConf",
+    "TrialConf",
+    "register_configs",
+    "validate",
+]
+
+
+class ConfigError(ValueError):
+    """A user's configuration mistake. ``str(err)`` is the one line shown to the user."""
+
+    def __init__(self, key: str, value: Any, allowed: str) -> None:
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(f"invalid config: {key}={_show(value)} ({allowed})")
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, (DictConfig,)) or OmegaConf.is_config(value):
+        value = OmegaConf.to_container(value, resolve=False)
+    text = repr(value) if isinstance(value, str) else str(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+# --------------------------------------------------------------------------------------------
+# Schema
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ExperimentPreset:
+    """One of the paper's experiments (Table 1): stiffness and compensation."""
+
+    k: float = 300.0
+    compensation: bool = False
+
+
+@dataclass
+class PayloadConf:
+    """The unknown payload: its true mass (the estimator never sees it) and its box size."""
+
+    mass: float = 1.5  # kg
+    size: list[float] = field(default_factory=lambda: [0.05, 0.05, 0.05])  # m, x y z
+    friction: float = 1.0
+
+
+@dataclass
+class TaskConf:
+    """The six waypoints of the bin-to-shelf task (paper Fig. 3), base frame, m."""
+
+    waypoints: list[Any] = field(
+        default_factory=lambda: [
+            [0.40, -0.15, 0.25],  # 1 start above the bin
+            [0.40, -0.15, 0.12],  # 2 pre-grasp above the payload
+            [0.40, -0.15, 0.025],  # 3 grasp: close the gripper
+            [0.40, -0.15, 0.22],  # 4 lift
+            [0.58, -0.15, 0.22],  # 5 in front of the shelf opening
+            [0.72, -0.15, 0.22],  # 6 place on the shelf board: open the gripper
+        ]
+    )
+    epsilon: float = 0.0035  # m, waypoint reached when |p_tcp - p0| < epsilon
+    timeout_s: float = 8.0  # s allowed per waypoint
+    grasp_waypoint: int = 3  # 1-based: close the gripper when reached
+    release_waypoint: int = 6  # 1-based: open the gripper when reached
+    gripper_wait_s: float = 0.6  # s to hold still at a gripper event before moving on
+
+
+@dataclass
+class EstimatorConf:
+    """Mass estimator (paper Eq. 10-13) and its moving-average filters."""
+
+    mode: str = "continuous"  # "continuous" (paper) or "latched"
+    force_window: int = 100  # samples of the moving average on force (Eq. 12 input)
+    accel_window: int = 100  # samples of the moving average on acceleration
+    min_specific_force: float = 2.0  # m/s²; below this |(p''-g).z| the estimate is held
+    latch_delay_s: float = 0.3  # latched: s after the lift starts before sampling
+    latch_window_s: float = 0.2  # latched: s of samples whose median is latched
+    spread_window: int = 100  # samples over which the estimate's spread is reported
+    max_mass_kg: float = 10.0  # |estimate| beyond this is rejected as implausible
+
+
+@dataclass
+class SensorConf:
+    """Sensor model of a simulated backend. Defaults from the UR5e datasheet (see README)."""
+
+    force_noise_std: float = 1.0  # N per axis, white
+    torque_noise_std: float = 0.05  # N·m per axis, white
+    force_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # N, tool frame
+    force_drift_per_s: float = 0.0  # N/s random-walk intensity
+    accel_noise_std: float = 0.05  # m/s² per axis, white
+    accel_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s²
+
+
+@dataclass
+class SceneConf:
+    """Geometry of the PyBullet scene (table, bin, shelf with crossbar), base frame, m."""
+
+    bin_center: list[float] = field(default_factory=lambda: [0.40, -0.15])  # x, y on the table
+    bin_size: list[float] = field(default_factory=lambda: [0.20, 0.20, 0.04])  # inner x, y, wall h
+    shelf_front_x: float = 0.64  # x of the board's front edge
+    shelf_depth: float = 0.20  # m
+    board_top_z: float = 0.185  # z of the board's top surface
+    slot_clearance: float = 0.010  # m of free space above and below the payload in the slot
+    crossbar_thickness: float = 0.02  # m (vertical)
+
+
+@dataclass
+class BackendConf:
+    """Fields every backend shares. ``name`` selects the implementation."""
+
+    name: str = "pybullet"
+    control_period_s: float = 0.002  # 500 Hz, as RTDE
+    gripper_mass: float = 1.0  # kg, as the controller assumes it (Robotiq 2F-140)
+    speed_cap: float = 0.5  # m/s, TCP speed cap applied to every command
+    acceleration: float = 5.0  # m/s², like speedL's acceleration argument
+
+
+@dataclass
+class PyBulletConf(BackendConf):
+    name: str = "pybullet"
+    gui: bool = False
+    physics_substeps: int = 1  # physics steps per control period
+    scene: SceneConf = field(default_factory=SceneConf)
+    sensor: SensorConf = field(default_factory=SensorConf)
+
+
+@dataclass
+class RtdeConf(BackendConf):
+    name: str = "rtde"
+    host: Optional[str] = None  # required, no default
+    dry_run: bool = False
+    use_raw_wrench: bool = False  # getFtRawWrench instead of getActualTCPForce
+    gripper_is_payload: bool = True  # gripper set as the controller's payload
+    force_cap: float = 60.0  # N
+    workspace_min: list[float] = field(default_factory=lambda: [-0.9, -0.9, -0.05])
+    workspace_max: list[float] = field(default_factory=lambda: [0.9, 0.9, 0.9])
+
+
+@dataclass
+class TrialConf:
+    """Top-level config of one trial. ``k`` and ``compensation`` default to the chosen exp."""
+
+    exp: Any = 3  # selects a preset of ``experiments`` (conf/config.yaml has the paper's 1..4)
+    experiments: dict[str, ExperimentPreset] = field(default_factory=dict)
+    k: Optional[float] = "${oc.select:'experiments.${exp}.k'}"  # N/m, virtual stiffness
+    compensation: Optional[bool] = "${oc.select:'experiments.${exp}.compensation'}"
+    m: float = 4.0  # kg, virtual mass
+    damping_ratio: float = 1.0  # b = 2 zeta sqrt(m k) (Eq. 16)
+    b: Optional[float] = None  # N·s/m; overrides damping_ratio when given
+    force_filter_window: int = 10  # samples of the moving average on F_ext fed to Eq. (9)
+    tracking_gain: float = 10.0  # 1/s, pulls the TCP onto p_a (drift of speedL tracking)
+    orientation_gain: float = 2.0  # 1/s, holds the tool's start orientation
+    seed: int = 0
+    max_duration_s: float = 60.0  # s of simulated time before a trial is stopped
+    settle_s: float = 1.0  # s after the lift over which sag is measured
+    rmse_steps: int = 500  # control steps after the grasp for the RMSE (Eq. 15)
+    payload: PayloadConf = field(default_factory=PayloadConf)
+    task: TaskConf = field(default_factory=TaskConf)
+    estimator: EstimatorConf = field(default_factory=EstimatorConf)
+    backend: BackendConf = field(default_factory=BackendConf)
+
+
+BACKEND_SCHEMAS: dict[str, type[BackendConf]] = {"pybullet": PyBulletConf, "rtde": RtdeConf}
+
+
+def register_configs() -> None:
+    """Register the schemas in Hydra's ConfigStore (``conf/`` YAML files extend them)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    cs.store(name="trial_schema", node=TrialConf)
+    for name, schema in BACKEND_SCHEMAS.items():
+        cs.store(group="backend", name=f"{name}_schema", node=schema)
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+
+
+def _finite(key: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, value, "expected a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(key, value, "expected a finite number")
+    if positive and v <= 0:
+        raise ConfigError(key, value, "expected a number > 0")
+    if nonneg and v < 0:
+        raise ConfigError(key, value, "expected a number >= 0")
+    return v
+
+
+def _vector(key: str, value: Any, n: int, *, positive: bool = False) -> list[float]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise ConfigError(key, value, f"expected a list of {n} numbers")
+    return [_finite(f"{key}[{i}]", v, positive=positive) for i, v in enumerate(value)]
+
+
+def _check_numbers(obj: Any, prefix: str) -> None:
+    """Reject NaN/inf in every float field of a dataclass tree."""
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        key = f"{prefix}{f.name}"
+        if is_dataclass(v):
+            _check_numbers(v, key + ".")
+        elif isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(key, v, "expected a finite number")
+
+
+def _range(key: str, value: float, lo: float, hi: float) -> None:
+    if not lo <= value <= hi:
+        raise ConfigError(key, value, f"expected {lo:g} <= {key.split('.')[-1]} <= {hi:g}")
+
+
+def validate(cfg: DictConfig | TrialConf) -> TrialConf:
+    """Check a composed config and return it as a :class:`TrialConf` of real dataclasses.
+
+    Raises
+    ------
+    ConfigError
+        On the first bad value, with a one-line message naming key, value and what is allowed.
+    """
+    if isinstance(cfg, TrialConf):
+        tc = cfg
+    else:
+        cfg = cfg.copy()
+        exp = cfg.get("exp")
+        known = list(cfg.get("experiments", {}).keys())
+        if exp is not None and str(exp) not in known:
+            raise ConfigError("exp", exp, f"expected one of {', '.join(known)}")
+        backend = cfg.get("backend")
+        bname = backend.get("name") if isinstance(backend, DictConfig) else None
+        if bname not in BACKEND_SCHEMAS:
+            raise ConfigError("backend", bname, f"expected one of {', '.join(BACKEND_SCHEMAS)}")
+        try:
+            merged = OmegaConf.merge(OmegaConf.structured(BACKEND_SCHEMAS[bname]), backend)
+            OmegaConf.set_struct(cfg, False)
+            cfg.backend = merged
+            tc = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrialConf), cfg))
+        except OmegaConfBaseException as err:
+            raise _omegaconf_error(err) from None
+    _check_trial(tc)
+    return tc
+
+
+def _omegaconf_error(err: OmegaConfBaseException) -> ConfigError:
+    key = getattr(err, "full_key", None) or "config"
+    value = getattr(err, "value", None)
+    msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+    if "of type" in msg or "Value '" in msg or "Invalid type" in msg:
+        allowed = msg.split(":", 1)[0] if "Value '" in msg else msg
+        return ConfigError(key, value, allowed[:120])
+    return ConfigError(key, value, msg[:120])
+
+
+def _check_trial(tc: TrialConf) -> None:
+    _check_numbers(tc, "")
+    if tc.k is None:
+        raise ConfigError("k", None, "no stiffness: give k=... or a known exp")
+    if tc.compensation is None:
+        raise ConfigError("compensation", None, "expected true or false")
+    if not isinstance(tc.compensation, bool):
+        raise ConfigError("compensation", tc.compensation, "expected true or false")
+    _finite("k", tc.k, positive=True)
+    _range("k", tc.k, 1e-6, 1e5)
+    _finite("m", tc.m, positive=True)
+    _finite("damping_ratio", tc.damping_ratio, positive=True)
+    if tc.b is not None:
+        _finite("b", tc.b, positive=True)
+    _finite("tracking_gain", tc.tracking_gain, nonneg=True)
+    _finite("orientation_gain", tc.orientation_gain, nonneg=True)
+    _finite("max_duration_s", tc.max_duration_s, positive=True)
+    _finite("settle_s", tc.settle_s, positive=True)
+    if not 1 <= tc.force_filter_window <= 10000:
+        raise ConfigError("force_filter_window", tc.force_filter_window, "expected 1..10000")
+    if tc.rmse_steps < 1:
+        raise ConfigError("rmse_steps", tc.rmse_steps, "expected an integer >= 1")
+
+    p = tc.payload
+    _finite("payload.mass", p.mass, positive=True)
+    _range("payload.mass", p.mass, 0.01, 5.0)  # UR5e rated payload 5 kg
+    _vector("payload.size", p.size, 3, positive=True)
+    _finite("payload.friction", p.friction, positive=True)
+
+    t = tc.task
+    if not isinstance(t.waypoints, list) or len(t.waypoints) < 1:
+        raise ConfigError("task.waypoints", t.waypoints, "expected a list of [x, y, z] points")
+    for i, wp in enumerate(t.waypoints):
+        _vector(f"task.waypoints[{i}]", wp, 3)
+    n = len(t.waypoints)
+    _finite("task.epsilon", t.epsilon, positive=True)
+    _finite("task.timeout_s", t.timeout_s, positive=True)
+    _finite("task.gripper_wait_s", t.gripper_wait_s, nonneg=True)
+    for key in ("grasp_waypoint", "release_waypoint"):
+        v = getattr(t, key)
+        if not 1 <= v <= n:
+            raise ConfigError(f"task.{key}", v, f"expected a waypoint number 1..{n}")
+    if t.release_waypoint <= t.grasp_waypoint:
+        raise ConfigError(
+            "task.release_waypoint", t.release_waypoint, "expected a waypoint after grasp_waypoint"
+        )
+
+    e = tc.estimator
+    if e.mode not in ("continuous", "latched"):
+        raise ConfigError("estimator.mode", e.mode, "expected 'continuous' or 'latched'")
+    for key in ("force_window", "accel_window", "spread_window"):
+        v = getattr(e, key)
+        if not 1 <= v <= 10000:
+            raise ConfigError(f"estimator.{key}", v, "expected an integer 1..10000")
+    _finite("estimator.min_specific_force", e.min_specific_force, positive=True)
+    _finite("estimator.latch_delay_s", e.latch_delay_s, nonneg=True)
+    _finite("estimator.latch_window_s", e.latch_window_s, positive=True)
+    _finite("estimator.max_mass_kg", e.max_mass_kg, positive=True)
+
+    b = tc.backend
+    _finite("backend.control_period_s", b.control_period_s, positive=True)
+    _range("backend.control_period_s", b.control_period_s, 1e-4, 0.1)
+    _finite("backend.gripper_mass", b.gripper_mass, nonneg=True)
+    _finite("backend.speed_cap", b.speed_cap, positive=True)
+    _range("backend.speed_cap", b.speed_cap, 1e-3, 1.0)  # UR5e TCP speed limit 1 m/s
+    _finite("backend.acceleration", b.acceleration, positive=True)
+    if isinstance(b, PyBulletConf):
+        if b.physics_substeps < 1:
+            raise ConfigError("backend.physics_substeps", b.physics_substeps, "expected >= 1")
+        s = b.sensor
+        for key in ("force_noise_std", "torque_noise_std", "force_drift_per_s", "accel_noise_std"):
+            _finite(f"backend.sensor.{key}", getattr(s, key), nonneg=True)
+        _vector("backend.sensor.force_bias", s.force_bias, 3)
+        _vector("backend.sensor.accel_bias", s.accel_bias, 3)
+        sc = b.scene
+        _vector("backend.scene.bin_center", sc.bin_center, 2)
+        _vector("backend.scene.bin_size", sc.bin_size, 3, positive=True)
+        _finite("backend.scene.slot_clearance", sc.slot_clearance, positive=True)
+        _finite("backend.scene.shelf_depth", sc.shelf_depth, positive=True)
+        _finite("backend.scene.crossbar_thickness", sc.crossbar_thickness, positive=True)
+    if isinstance(b, RtdeConf):
+        if not b.host or not isinstance(b.host, str):
+            raise ConfigError("backend.host", b.host, "required: the robot's IP address")
+        _finite("backend.force_cap", b.force_cap, positive=True)
+        _vector("backend.workspace_min", b.workspace_min, 3)
+        _vector("backend.workspace_max", b.workspace_max, 3)

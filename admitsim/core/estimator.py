@@ -1,0 +1,171 @@
+"""Online payload mass estimator and excitation force (paper Eq. 10-13).
+
+Sign convention (see :mod:`admitsim.backends.base`): the wrench is what the tool side exerts
+*on the robot*, so a still mass reads ``f_z = -m g``. The paper's ``f`` (Eq. 10) is the force
+the sensor exerts on the load, i.e. minus ours. With ``a_z = (p'' - g) . z`` the accelerometer's
+vertical specific force (``+g`` at rest), Eq. (12) reads here::
+
+    m_g + m_u = -f_z / a_z            ->   m_u = -f_z / a_z - m_g
+
+and the excitation force of Eq. (13) is ``F_exc = m_u a_z z_hat``: upward, and equal and
+opposite to the payload's weight plus inertia, so that it cancels them in Eq. (9).
+
+Two modes:
+
+* ``continuous`` (the paper): the estimate follows every sample. While the held payload still
+  rests on the table the table's reaction makes it small or negative, as in the paper's
+  Fig. 4.
+* ``latched``: the estimate is zero until the payload is carried; it then samples a window in
+  free space (``latch_delay_s`` after the lift begins, for ``latch_window_s``), latches the
+  median of that window (robust to FT spikes and dropouts) and holds it until the gripper
+  opens. A later push on the tool is then felt by the admittance as a force, not absorbed as
+  "mass".
+
+Guard: ``a_z`` only approaches zero in free fall. Below ``min_specific_force`` the division is
+not made and the last estimate is held. Estimates beyond ``max_mass_kg`` are rejected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from admitsim.core.filters import MovingAverage, RunningStats
+from admitsim.frames import Z_HAT
+
+__all__ = ["EstimatorOutput", "MassEstimator", "excitation_force"]
+
+
+def excitation_force(mass_kg: float, specific_force_z: float) -> np.ndarray:
+    """Eq. (13): ``F_exc = m_u ((p'' - g) . z) z_hat``, N, base frame."""
+    return (mass_kg * specific_force_z) * Z_HAT
+
+
+@dataclass
+class EstimatorOutput:
+    """What the estimator reports each tick (kept for logging)."""
+
+    mass_kg: float = 0.0  # estimate used for compensation (Eq. 12)
+    raw_kg: float = 0.0  # this tick's Eq. (12) value from the filtered signals
+    std_kg: float = 0.0  # spread of raw_kg over the spread window
+    valid: bool = False  # the guard let this tick's division through
+    latched: bool = False
+
+
+class MassEstimator:
+    """Estimates the unknown payload mass ``m_u`` from force and acceleration.
+
+    Parameters
+    ----------
+    gripper_mass_kg : float
+        Known gripper mass ``m_g`` (Eq. 10).
+    dt : float
+        Control period, s.
+    mode : {"continuous", "latched"}
+    force_window, accel_window : int
+        Moving-average windows, samples.
+    min_specific_force : float
+        Guard on ``|a_z|``, m/s².
+    latch_delay_s, latch_window_s : float
+        Latched mode: when and how long to sample after the lift begins, s.
+    spread_window : int
+        Samples over which ``std_kg`` is computed.
+    max_mass_kg : float
+        Estimates with ``|m_u|`` above this are rejected.
+    """
+
+    def __init__(
+        self,
+        gripper_mass_kg: float,
+        dt: float,
+        mode: str = "continuous",
+        force_window: int = 25,
+        accel_window: int = 25,
+        min_specific_force: float = 2.0,
+        latch_delay_s: float = 0.3,
+        latch_window_s: float = 0.2,
+        spread_window: int = 100,
+        max_mass_kg: float = 10.0,
+    ) -> None:
+        if mode not in ("continuous", "latched"):
+            raise ValueError(f"estimator mode must be 'continuous' or 'latched', got {mode!r}")
+        self.m_g = float(gripper_mass_kg)
+        self.dt = float(dt)
+        self.mode = mode
+        self.min_specific_force = float(min_specific_force)
+        self.max_mass_kg = float(max_mass_kg)
+        self._delay_ticks = int(round(latch_delay_s / dt))
+        self._window_ticks = max(1, int(round(latch_window_s / dt)))
+        self.force_filter = MovingAverage(force_window, 3)
+        self.accel_filter = MovingAverage(accel_window, 3)
+        self._stats = RunningStats(spread_window)
+        self.reset()
+
+    def reset(self) -> None:
+        self.force_filter.reset()
+        self.accel_filter.reset()
+        self._stats.reset()
+        self.out = EstimatorOutput()
+        self._raw = 0.0
+        self._carry_ticks = 0
+        self._samples: list[float] = []
+
+    def update(self, force_base: np.ndarray, accel_base: np.ndarray, carrying: bool) -> EstimatorOutput:
+        """Take one sample and return the estimate.
+
+        Parameters
+        ----------
+        force_base : (3,) array
+            Total force the tool side exerts on the robot, base frame, N, *including* the
+            gripper's weight and inertia.
+        accel_base : (3,) array
+            Accelerometer specific force ``p'' - g``, base frame, m/s².
+        carrying : bool
+            True while the gripper holds the payload after the grasp (the task knows this);
+            starts and stops the latched mode's window.
+        """
+        f = self.force_filter.update(force_base)
+        a = self.accel_filter.update(accel_base)
+        a_z = a[2]
+        out = self.out
+        out.valid = abs(a_z) >= self.min_specific_force
+        if out.valid:
+            m_u = -f[2] / a_z - self.m_g  # Eq. (12) in this project's sign convention
+            if abs(m_u) <= self.max_mass_kg:
+                self._raw = m_u
+            else:
+                out.valid = False
+        out.raw_kg = self._raw
+        self._stats.update(self._raw)
+        out.std_kg = self._stats.std
+
+        if self.mode == "continuous":
+            out.mass_kg = self._raw
+            return out
+
+        if not carrying:
+            # Gripper open, or the payload not yet carried: nothing to compensate.
+            self._carry_ticks = 0
+            self._samples.clear()
+            out.latched = False
+            out.mass_kg = 0.0
+            return out
+        if not out.latched:
+            self._carry_ticks += 1
+            if self._carry_ticks > self._delay_ticks and out.valid:
+                self._samples.append(self._raw)
+                if len(self._samples) >= self._window_ticks:
+                    out.mass_kg = float(np.median(self._samples))
+                    out.latched = True
+        return out
+
+    @property
+    def specific_force_z(self) -> float:
+        """Filtered ``(p'' - g) . z``, m/s² (the denominator of Eq. 12)."""
+        return float(self.accel_filter.value[2])
+
+    @property
+    def force_filtered(self) -> np.ndarray:
+        """Filtered total force on the robot, base frame, N."""
+        return self.force_filter.value

@@ -1,0 +1,76 @@
+"""Frames, rotations and the few physical constants, defined once.
+
+Rotation vectors follow UR's convention (axis times angle, rad). Rodrigues' formula is what
+the paper uses to bring tool-frame FT and accelerometer data into the base frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "G",
+    "GRAVITY_BASE",
+    "Z_HAT",
+    "gripper_weight_base",
+    "matrix_to_rotvec",
+    "quat_to_matrix",
+    "rotvec_to_matrix",
+]
+
+#: Standard gravity, m/s².
+G = 9.81
+#: Gravity in the base frame (z up), m/s².
+GRAVITY_BASE = np.array([0.0, 0.0, -G])
+#: Vertical unit vector of the base frame.
+Z_HAT = np.array([0.0, 0.0, 1.0])
+
+
+def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``(3, 3)`` of a rotation vector ``(3,)`` (Rodrigues' formula)."""
+    rotvec = np.asarray(rotvec, dtype=float)
+    theta = float(np.linalg.norm(rotvec))
+    if theta < 1e-12:
+        return np.eye(3)
+    kx, ky, kz = rotvec / theta
+    k = np.array([[0.0, -kz, ky], [kz, 0.0, -kx], [-ky, kx, 0.0]])
+    return np.eye(3) + np.sin(theta) * k + (1.0 - np.cos(theta)) * (k @ k)
+
+
+def matrix_to_rotvec(r: np.ndarray) -> np.ndarray:
+    """Rotation vector ``(3,)`` of a rotation matrix ``(3, 3)``; angle in ``[0, pi]``."""
+    r = np.asarray(r, dtype=float)
+    cos_t = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
+    theta = float(np.arccos(cos_t))
+    if theta < 1e-9:
+        return np.zeros(3)
+    if np.pi - theta < 1e-6:
+        # Near pi the antisymmetric part vanishes: take the axis from r + I.
+        m = (r + np.eye(3)) / 2.0
+        axis = m[:, int(np.argmax(np.diag(m)))]
+        axis = axis / np.linalg.norm(axis)
+        return axis * theta
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return axis / (2.0 * np.sin(theta)) * theta
+
+
+def quat_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion in PyBullet's order ``(x, y, z, w)``."""
+    x, y, z, w = np.asarray(quat_xyzw, dtype=float)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def gripper_weight_base(gripper_mass_kg: float) -> np.ndarray:
+    """Force ``(3,)`` N that a gripper of this mass, held still, exerts on the robot (base frame).
+
+    This is the one place where the gripper's weight enters: a backend whose
+    ``wrench_includes_gripper`` is True has it in its reading, and the controller removes it
+    with exactly this vector.
+    """
+    return gripper_mass_kg * GRAVITY_BASE
