@@ -95,7 +95,7 @@ class EstimatorConf:
     """Mass estimator (paper Eq. 10-13) and its moving-average filters."""
 
     mode: str = "continuous"  # "continuous" (paper) or "latched"
-    force_window: int = 100  # samples of the moving average on force (Eq. 12 input)
+    force_window: int = 100  # samples of the moving average on force (Eq. 9 and 12)
     accel_window: int = 100  # samples of the moving average on acceleration
     min_specific_force: float = 2.0  # m/s²; below this |(p''-g).z| the estimate is held
     latch_delay_s: float = 0.3  # latched: s after the lift starts before sampling
@@ -114,6 +114,9 @@ class SensorConf:
     force_drift_per_s: float = 0.0  # N/s random-walk intensity
     accel_noise_std: float = 0.05  # m/s² per axis, white
     accel_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s²
+    torque_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # N·m, tool frame
+    torque_drift_per_s: float = 0.0  # N·m/sqrt(s) random-walk intensity
+    accel_drift_per_s: float = 0.0  # (m/s²)/sqrt(s) random-walk intensity
 
 
 @dataclass
@@ -127,6 +130,9 @@ class SceneConf:
     board_top_z: float = 0.185  # z of the board's top surface
     slot_clearance: float = 0.010  # m of free space above and below the payload in the slot
     crossbar_thickness: float = 0.02  # m (vertical)
+    # z of the crossbar's underside; None: computed from the arm's geometry on the 5->6 path
+    # (slot_clearance above the highest part of arm + gripper that passes under it)
+    crossbar_underside_z: Optional[float] = None
 
 
 @dataclass
@@ -145,6 +151,8 @@ class PyBulletConf(BackendConf):
     name: str = "pybullet"
     gui: bool = False
     physics_substeps: int = 1  # physics steps per control period
+    grip_force: float = 60.0  # N per finger (Robotiq 2F-140: 10-125 N)
+    gripper_speed: float = 0.1  # m/s per finger (2F-140: up to 0.25 m/s)
     scene: SceneConf = field(default_factory=SceneConf)
     sensor: SensorConf = field(default_factory=SensorConf)
 
@@ -172,13 +180,12 @@ class TrialConf:
     m: float = 4.0  # kg, virtual mass
     damping_ratio: float = 1.0  # b = 2 zeta sqrt(m k) (Eq. 16)
     b: Optional[float] = None  # N·s/m; overrides damping_ratio when given
-    force_filter_window: int = 10  # samples of the moving average on F_ext fed to Eq. (9)
     tracking_gain: float = 10.0  # 1/s, pulls the TCP onto p_a (drift of speedL tracking)
     orientation_gain: float = 2.0  # 1/s, holds the tool's start orientation
     seed: int = 0
     max_duration_s: float = 60.0  # s of simulated time before a trial is stopped
-    settle_s: float = 1.0  # s after the lift over which sag is measured
-    rmse_steps: int = 500  # control steps after the grasp for the RMSE (Eq. 15)
+    settle_s: float = 3.0  # s after the lift at which the sag window ends
+    rmse_steps: int = 500  # control steps from the lift for the RMSE (Eq. 15)
     payload: PayloadConf = field(default_factory=PayloadConf)
     task: TaskConf = field(default_factory=TaskConf)
     estimator: EstimatorConf = field(default_factory=EstimatorConf)
@@ -297,8 +304,6 @@ def _check_trial(tc: TrialConf) -> None:
     _finite("orientation_gain", tc.orientation_gain, nonneg=True)
     _finite("max_duration_s", tc.max_duration_s, positive=True)
     _finite("settle_s", tc.settle_s, positive=True)
-    if not 1 <= tc.force_filter_window <= 10000:
-        raise ConfigError("force_filter_window", tc.force_filter_window, "expected 1..10000")
     if tc.rmse_steps < 1:
         raise ConfigError("rmse_steps", tc.rmse_steps, "expected an integer >= 1")
 

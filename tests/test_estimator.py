@@ -76,7 +76,9 @@ def test_latched_mode_holds_estimate_against_later_push(rng):
     est = MassEstimator(M_G, DT, mode="latched", latch_delay_s=0.2, latch_window_s=0.2)
     out = run(est, 100, rng, 1.5, carrying=False)
     assert out.mass_kg == 0.0 and not out.latched
-    out = run(est, 300, rng, 1.5)
+    out = run(est, 50, rng, 1.5)
+    assert not out.latched and out.mass_kg == out.raw_kg  # follows the samples until latched
+    out = run(est, 250, rng, 1.5)
     assert out.latched
     latched = out.mass_kg
     assert latched == pytest.approx(1.5, rel=0.02)

@@ -15,8 +15,9 @@ Two modes:
 * ``continuous`` (the paper): the estimate follows every sample. While the held payload still
   rests on the table the table's reaction makes it small or negative, as in the paper's
   Fig. 4.
-* ``latched``: the estimate is zero until the payload is carried; it then samples a window in
-  free space (``latch_delay_s`` after the lift begins, for ``latch_window_s``), latches the
+* ``latched``: the estimate is zero until the payload is carried. From the lift on it follows
+  the samples as in ``continuous`` mode while it samples a window in free space
+  (``latch_delay_s`` after the lift begins, for ``latch_window_s``); it then latches the
   median of that window (robust to FT spikes and dropouts) and holds it until the gripper
   opens. A later push on the tool is then felt by the admittance as a force, not absorbed as
   "mass".
@@ -152,6 +153,7 @@ class MassEstimator:
             out.mass_kg = 0.0
             return out
         if not out.latched:
+            out.mass_kg = self._raw
             self._carry_ticks += 1
             if self._carry_ticks > self._delay_ticks and out.valid:
                 self._samples.append(self._raw)

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-__all__ = ["mass_stats", "rmse", "sag", "segment"]
+__all__ = ["mass_stats", "rmse", "sag", "segment", "trial_metrics"]
 
 
 def segment(start: int | None, steps: int, n: int) -> slice | None:
@@ -52,3 +52,53 @@ def mass_stats(mass_kg: np.ndarray) -> tuple[float, float]:
     if mass_kg.size == 0:
         return math.nan, math.nan
     return float(np.mean(mass_kg)), float(np.std(mass_kg))
+
+
+#: Length of the window over which the sag is averaged, s.
+SAG_WINDOW_S = 0.5
+
+
+def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500) -> dict:
+    """The metrics of one trial from its time series (column name -> array).
+
+    * ``rmse_z_mm``, ``rmse_z_p0_mm``: Eq. (15) over the ``rmse_steps`` ticks from the lift
+      (see the module docstring for the two references).
+    * ``sag_mm``: mean of ``p0_z - tcp_z`` over the 0.5 s that end ``settle_s`` after the lift,
+      or end when the payload is released if that comes first (the waypoints after the lift
+      share its height, so the z offset is the sag all along).
+    * ``mass_estimate_kg``, ``mass_estimate_std_kg``: mean and std of the estimate from 0.5 s
+      after the lift until the payload is released (or the data ends).
+    * ``t_lift_s``: time the lift began (None if the trial never got there).
+
+    Everything is NaN when the trial ended before the segment it needs.
+    """
+    nan = math.nan
+    out = {"t_lift_s": nan, "sag_mm": nan, "rmse_z_mm": nan, "rmse_z_p0_mm": nan,
+           "mass_estimate_kg": nan, "mass_estimate_std_kg": nan}
+    if not data or len(data.get("t_s", ())) == 0:
+        return out
+    t = np.asarray(data["t_s"])
+    carrying = np.asarray(data["carrying"], dtype=bool)
+    lift = np.flatnonzero(carrying)
+    if lift.size == 0:
+        return out
+    i0 = int(lift[0])
+    t_lift = float(t[i0])
+    out["t_lift_s"] = t_lift
+    seg = segment(i0, rmse_steps, len(t))
+    pa_z = np.asarray(data["pa_z_m"])
+    out["rmse_z_mm"] = 1000.0 * rmse(pa_z[seg] - np.asarray(data["pref_z_m"])[seg])
+    out["rmse_z_p0_mm"] = 1000.0 * rmse(pa_z[seg] - np.asarray(data["p0_z_m"])[seg])
+    # The carried stretch: from the lift to the first tick the payload is no longer carried.
+    after = np.flatnonzero(~carrying[i0:])
+    i_end = i0 + int(after[0]) if after.size else len(t)
+    rel = t[i0:i_end] - t_lift
+    end = min(settle_s, float(rel[-1])) if rel.size else 0.0
+    if end >= SAG_WINDOW_S:
+        idx = np.flatnonzero((rel >= end - SAG_WINDOW_S) & (rel <= end)) + i0
+        out["sag_mm"] = 1000.0 * sag(np.asarray(data["p0_z_m"])[idx], np.asarray(data["tcp_z_m"])[idx])
+    est = np.flatnonzero(rel >= 0.5) + i0
+    if est.size:
+        out["mass_estimate_kg"], out["mass_estimate_std_kg"] = mass_stats(
+            np.asarray(data["mass_est_kg"])[est])
+    return out

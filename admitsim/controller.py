@@ -1,0 +1,163 @@
+"""The mass-adaptive admittance controller: one control tick from an observation to a command.
+
+It wires the pure parts together and nothing else: the waypoint sequencer gives ``p0``, the
+estimator gives ``m_u`` and ``F_exc`` (Eq. 12, 13), the admittance rule gives ``p_a, p_a'``
+(Eq. 6, 7, 9), and the command is the TCP twist for ``speedL``. It knows no simulator and no
+robot; the trial loop (:mod:`admitsim.trial`) feeds it observations from any backend.
+
+Forces, in this project's sign (what the tool side exerts on the robot, base frame):
+
+* ``force_total`` = the FT reading with the gripper's weight in it (added back if the backend
+  removed it): the estimator's input, because Eq. (10) counts the gripper mass ``m_g``.
+* ``f_ext`` = the same moving-average-filtered force minus the gripper's static weight: the
+  admittance's input, like UR's ``actual_TCP_force`` with the gripper set as payload. The
+  gripper's weight is handled in exactly this one place.
+
+One filter serves both, as in the paper ("smoothed force ... fed into the admittance controller
+and mass estimator"). A consequence worth knowing: in ``continuous`` mode, with a valid
+estimate, ``F_ext,z + F_exc,z = -m_g p''_z`` exactly, whatever the force: every vertical force,
+a table's reaction or a person's push, is absorbed as "mass", and the vertical axis keeps only
+the gripper's inertia. That is what removes the sag, and also what makes the ``latched`` mode
+worth having: it keeps the vertical axis compliant after the estimate is taken.
+
+Command: the paper sends the admittance velocity ``p_a'`` to ``speedL``. A real ``speedL``
+limits acceleration and speed, so the TCP lags ``p_a`` during fast moves and the integral of
+the lag would stay as a position drift. The command is therefore
+
+    v_cmd = p_a' + k_track (p_a - p_tcp),   |v_cmd| <= speed_cap
+
+with ``k_track = tracking_gain`` (1/s; 0 gives the paper's pure velocity command). The
+orientation is held at the start orientation with a proportional angular velocity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from admitsim.backends.base import GripperCommand, Observation
+from admitsim.core.admittance import AdmittanceParams, AdmittanceRule
+from admitsim.core.estimator import MassEstimator, excitation_force
+from admitsim.core.sequencer import Reference, WaypointSequencer
+from admitsim.frames import gripper_weight_base, matrix_to_rotvec, rotvec_to_matrix
+
+__all__ = ["ControllerParams", "MassAdaptiveController", "TickOutput"]
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Everything the controller needs, in SI units (built from a TrialConf by
+    :meth:`MassAdaptiveController.from_conf`)."""
+
+    admittance: AdmittanceParams
+    compensation: bool
+    gripper_mass_kg: float
+    tracking_gain: float = 10.0
+    orientation_gain: float = 2.0
+    speed_cap: float = 0.5
+    estimator: dict = field(default_factory=dict)  # MassEstimator keyword arguments
+    sequencer: dict = field(default_factory=dict)  # WaypointSequencer keyword arguments
+
+
+@dataclass
+class TickOutput:
+    """The command of one tick and the values behind it (for logging)."""
+
+    twist: np.ndarray  # (6,) commanded TCP twist, base frame, m/s and rad/s
+    gripper: GripperCommand
+    ref: Reference
+    f_ext: np.ndarray  # (3,) filtered external force into Eq. (9), N
+    f_exc: np.ndarray  # (3,) excitation force, N
+
+
+class MassAdaptiveController:
+    """Admittance control with online payload-mass compensation (paper Sec. 3).
+
+    Parameters
+    ----------
+    params : ControllerParams
+    dt : float
+        Control period, s.
+    """
+
+    def __init__(self, params: ControllerParams, dt: float) -> None:
+        self.params = params
+        self.dt = float(dt)
+        self.rule = AdmittanceRule(params.admittance)
+        # The same rule with no external force: the response the task asks for (p_ref). Used
+        # by the metrics to separate payload sag from the spring's step response.
+        self.ideal = AdmittanceRule(params.admittance)
+        self.estimator = MassEstimator(params.gripper_mass_kg, self.dt, **params.estimator)
+        self.sequencer = WaypointSequencer(**params.sequencer)
+        self._gripper_weight = gripper_weight_base(params.gripper_mass_kg)
+        self._zero3 = np.zeros(3)
+        self._f_exc = np.zeros(3)
+        self._f_ext = np.zeros(3)
+        self._twist = np.zeros(6)
+        self._r_ref = np.eye(3)
+        self.wrench_includes_gripper = True
+
+    @classmethod
+    def from_conf(cls, conf, dt: float, wrench_includes_gripper: bool = True):
+        """Build from a validated :class:`admitsim.config.TrialConf`."""
+        e, t, b = conf.estimator, conf.task, conf.backend
+        params = ControllerParams(
+            admittance=AdmittanceParams.uniform(conf.m, conf.k, conf.damping_ratio, conf.b),
+            compensation=conf.compensation,
+            gripper_mass_kg=b.gripper_mass,
+            tracking_gain=conf.tracking_gain,
+            orientation_gain=conf.orientation_gain,
+            speed_cap=b.speed_cap,
+            estimator=dict(
+                mode=e.mode, force_window=e.force_window, accel_window=e.accel_window,
+                min_specific_force=e.min_specific_force, latch_delay_s=e.latch_delay_s,
+                latch_window_s=e.latch_window_s, spread_window=e.spread_window,
+                max_mass_kg=e.max_mass_kg,
+            ),
+            sequencer=dict(
+                waypoints=t.waypoints, epsilon=t.epsilon, timeout_s=t.timeout_s,
+                grasp_waypoint=t.grasp_waypoint, release_waypoint=t.release_waypoint,
+                gripper_wait_s=t.gripper_wait_s,
+            ),
+        )
+        ctrl = cls(params, dt)
+        ctrl.wrench_includes_gripper = wrench_includes_gripper
+        return ctrl
+
+    def reset(self, obs: Observation) -> None:
+        """Start from the robot's current pose: p_a = p_ref = TCP position, at rest."""
+        p = obs.tcp_pose[:3]
+        self.rule.reset(p)
+        self.ideal.reset(p)
+        self.estimator.reset()
+        self.sequencer.reset(obs.t)
+        self._r_ref = rotvec_to_matrix(obs.tcp_pose[3:])
+        self._f_exc[:] = 0.0
+
+    def step(self, obs: Observation) -> TickOutput:
+        """One control tick: observation in, TCP twist and gripper command out."""
+        prm = self.params
+        dt = self.dt
+        tcp = obs.tcp_pose[:3]
+        ref = self.sequencer.update(obs.t, tcp)
+
+        f_raw = obs.wrench_base[:3]
+        force_total = f_raw if self.wrench_includes_gripper else f_raw + self._gripper_weight
+        est = self.estimator.update(force_total, obs.accel_base, ref.carrying)
+        f_ext = self._f_ext
+        np.subtract(self.estimator.force_filtered, self._gripper_weight, out=f_ext)
+
+        if prm.compensation:
+            self._f_exc = excitation_force(est.mass_kg, self.estimator.specific_force_z)
+        v_a = self.rule.step(dt, f_ext, ref.p0, self._f_exc)
+        self.ideal.step(dt, self._zero3, ref.p0)
+
+        twist = self._twist
+        twist[:3] = v_a + prm.tracking_gain * (self.rule.state.p_a - tcp)
+        speed = float(np.linalg.norm(twist[:3]))
+        if speed > prm.speed_cap:
+            twist[:3] *= prm.speed_cap / speed
+        r_err = self._r_ref @ rotvec_to_matrix(obs.tcp_pose[3:]).T
+        twist[3:] = prm.orientation_gain * matrix_to_rotvec(r_err)
+        return TickOutput(twist=twist, gripper=ref.gripper, ref=ref, f_ext=f_ext, f_exc=self._f_exc)

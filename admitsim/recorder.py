@@ -1,0 +1,159 @@
+"""Run data on disk: the per-tick time series, streamed in chunks, and atomic JSON files.
+
+A trial appends one row per control tick into a preallocated chunk. A full chunk is written as
+one Parquet file ``timeseries.chunks/part-NNNNN.parquet`` (to a temporary name, then renamed),
+so memory stays flat however long the trial runs and a process killed even with SIGKILL leaves
+every chunk it finished. When the trial ends the chunks are joined into ``timeseries.parquet``
+(again temporary file, then rename) and the chunk folder is removed. :func:`read_timeseries`
+reads either form, so a killed run's data can still be read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["CHUNKS_DIR", "TIMESERIES", "Recorder", "read_timeseries", "write_json_atomic"]
+
+TIMESERIES = "timeseries.parquet"
+CHUNKS_DIR = "timeseries.chunks"
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON to ``path`` through a temporary file and a rename (never half-written)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=2, sort_keys=False, default=_json_default)
+        fh.write("\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _json_default(o: Any):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+class Recorder:
+    """Collects rows of float64 columns and streams them to Parquet in chunks.
+
+    Parameters
+    ----------
+    out_dir : path
+        The run folder.
+    columns : sequence of str
+        Column names, in row order.
+    int_columns, bool_columns : sequence of str
+        Columns stored as int32 / bool in the file (kept as float64 while collecting).
+    chunk_rows : int
+        Rows per chunk (5000 rows = 10 s at 500 Hz, 2.6 MB of 64 columns).
+    """
+
+    def __init__(
+        self,
+        out_dir: Path | str,
+        columns: Sequence[str],
+        int_columns: Sequence[str] = (),
+        bool_columns: Sequence[str] = (),
+        chunk_rows: int = 5000,
+    ) -> None:
+        self.out_dir = Path(out_dir)
+        self.columns = list(columns)
+        self.index = {name: i for i, name in enumerate(self.columns)}
+        self._int = set(int_columns)
+        self._bool = set(bool_columns)
+        self.chunk_rows = int(chunk_rows)
+        self._buf = np.zeros((self.chunk_rows, len(self.columns)))
+        self._n = 0  # rows in the current chunk
+        self._parts = 0
+        self.rows = 0  # rows recorded in all
+        self._chunks = self.out_dir / CHUNKS_DIR
+        self._closed = False
+
+    def row(self) -> np.ndarray:
+        """The next row to fill in place (a view into the chunk). Call :meth:`commit` after."""
+        return self._buf[self._n]
+
+    def commit(self) -> None:
+        """Keep the row just filled; write the chunk when it is full."""
+        self._n += 1
+        self.rows += 1
+        if self._n == self.chunk_rows:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the rows collected so far as one chunk file."""
+        if self._n == 0:
+            return
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self._chunks.mkdir(parents=True, exist_ok=True)
+        table = pa.table({name: self._column(i, name) for i, name in enumerate(self.columns)})
+        path = self._chunks / f"part-{self._parts:05d}.parquet"
+        tmp = path.with_name(path.name + ".tmp")
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+        self._parts += 1
+        self._n = 0
+
+    def _column(self, i: int, name: str) -> np.ndarray:
+        col = self._buf[: self._n, i]
+        if name in self._bool:
+            return col != 0.0
+        if name in self._int:
+            return col.astype(np.int32)
+        return col.copy()
+
+    def close(self) -> Path | None:
+        """Write the last chunk and join all chunks into ``timeseries.parquet``."""
+        if self._closed:
+            return self.out_dir / TIMESERIES if self.rows else None
+        self._closed = True
+        self.flush()
+        if not self._chunks.exists():
+            return None
+        import pyarrow.parquet as pq
+
+        parts = sorted(self._chunks.glob("part-*.parquet"))
+        final = self.out_dir / TIMESERIES
+        tmp = final.with_name(final.name + ".tmp")
+        schema = pq.read_schema(parts[0])
+        with pq.ParquetWriter(tmp, schema) as writer:
+            for part in parts:
+                writer.write_table(pq.read_table(part))
+        os.replace(tmp, final)
+        shutil.rmtree(self._chunks, ignore_errors=True)
+        return final
+
+
+def read_timeseries(run_dir: Path | str):
+    """Read a run's time series as a DataFrame, joined or (for a killed run) from its chunks.
+
+    Returns
+    -------
+    (DataFrame or None, bool)
+        The data (None if there is none) and whether it is partial (read from chunks).
+    """
+    import pandas as pd
+
+    run_dir = Path(run_dir)
+    final = run_dir / TIMESERIES
+    if final.exists():
+        return pd.read_parquet(final), False
+    parts = sorted((run_dir / CHUNKS_DIR).glob("part-*.parquet"))
+    if not parts:
+        return None, True
+    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True), True

@@ -1,0 +1,324 @@
+"""One trial end to end: the control loop, the run folder and the summary.
+
+Each control tick: read the backend, let the controller (sequencer, estimator, admittance rule)
+compute the command, record the tick, send the command. The loop knows no simulator: any
+:class:`admitsim.backends.Backend` will do.
+
+The run folder holds ``timeseries.parquet`` (one row per tick, see :data:`COLUMNS`),
+``metrics.json`` and Hydra's ``.hydra/``. Whatever ends the trial (success, a task failure, a
+safety stop, a backend error, SIGINT or SIGTERM, an exception) the data recorded so far and a
+``metrics.json`` with the reason are written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import sys
+import time
+import traceback
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from admitsim.backends import make_backend
+from admitsim.backends.base import Backend, BackendError, SafetyStop
+from admitsim.config import TrialConf
+from admitsim.controller import MassAdaptiveController
+from admitsim.core.metrics import trial_metrics
+from admitsim.core.sequencer import Phase
+from admitsim.frames import G
+from admitsim.recorder import Recorder, read_timeseries, write_json_atomic
+
+__all__ = ["COLUMNS", "METRICS", "run_trial", "summary_line"]
+
+#: (name, width) of the time-series columns; names carry units where they are not obvious.
+_LAYOUT: list[tuple[str, list[str]]] = [
+    ("t", ["t_s"]),
+    ("waypoint", ["waypoint"]),  # 1-based number of the current reference
+    ("phase", ["phase"]),  # admitsim.core.sequencer.Phase
+    ("p0", ["p0_x_m", "p0_y_m", "p0_z_m"]),
+    ("pa", ["pa_x_m", "pa_y_m", "pa_z_m"]),
+    ("va", ["va_x_mps", "va_y_mps", "va_z_mps"]),
+    ("pref", ["pref_z_m"]),  # payload-free response of the same rule
+    ("tcp", ["tcp_x_m", "tcp_y_m", "tcp_z_m"]),
+    ("cmd", ["vcmd_x_mps", "vcmd_y_mps", "vcmd_z_mps", "wcmd_x_radps", "wcmd_y_radps",
+             "wcmd_z_radps"]),
+    ("wrench", ["f_x_N", "f_y_N", "f_z_N", "tau_x_Nm", "tau_y_Nm", "tau_z_Nm"]),
+    ("acc", ["acc_x_mps2", "acc_y_mps2", "acc_z_mps2"]),  # specific force p'' - g
+    ("fext", ["fext_x_N", "fext_y_N", "fext_z_N"]),  # filtered, gripper removed
+    ("ffilt", ["ftotal_filt_z_N"]),  # estimator's filtered total force
+    ("afilt", ["acc_filt_z_mps2"]),  # estimator's filtered specific force
+    ("mass", ["mass_est_kg", "mass_raw_kg", "mass_std_kg", "mass_valid"]),
+    ("fexc", ["f_exc_z_N"]),
+    ("gripper", ["gripper_opening_m", "gripper_closed", "object_detected", "carrying"]),
+    ("contact", ["contact_table", "contact_bin", "contact_shelf", "contact_crossbar"]),
+    ("tick", ["tick_wall_s"]),  # wall time between ticks, s
+]
+COLUMNS: list[str] = [c for _, cols in _LAYOUT for c in cols]
+_SLICES: dict[str, slice] = {}
+_offset = 0
+for _name, _cols in _LAYOUT:
+    _SLICES[_name] = slice(_offset, _offset + len(_cols))
+    _offset += len(_cols)
+INT_COLUMNS = ["waypoint", "phase"]
+BOOL_COLUMNS = ["mass_valid", "gripper_closed", "object_detected", "carrying", "contact_table",
+                "contact_bin", "contact_shelf", "contact_crossbar"]
+CONTACT_NAMES = ("table", "bin", "shelf", "crossbar")
+
+#: Keys every metrics.json has.
+METRICS = ["exp", "k", "compensation", "payload_mass_kg", "completed", "failure_reason",
+           "waypoints_reached", "sag_mm", "rmse_z_mm", "mass_estimate_kg",
+           "mass_estimate_std_kg", "sim_time_s", "wall_time_s", "seed"]
+
+
+class _Interrupt:
+    """SIGINT/SIGTERM set a flag that ends the trial at the next tick (only in the main
+    thread, where Python allows handlers)."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> "_Interrupt":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, signum, _frame) -> None:
+        if self.signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: stop now
+        self.signal = signum
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def _progress(total_s: float):
+    if not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=round(total_s, 1), unit="s", desc="sim time", leave=False,
+                bar_format="{desc}: {n:.1f}/{total:.0f} {unit} |{bar}| {elapsed}")
+
+
+def run_trial(
+    conf: TrialConf,
+    out_dir: Path | str,
+    backend_factory: Callable[[TrialConf], Backend] = make_backend,
+    quiet: bool = False,
+) -> dict:
+    """Run one trial and write its run folder.
+
+    Parameters
+    ----------
+    conf : TrialConf
+        A validated config (:func:`admitsim.config.validate`).
+    out_dir : path
+        The run folder (Hydra's output directory).
+    backend_factory : callable
+        Builds the backend from the config (tests pass a fake).
+    quiet : bool
+        Do not print the summary line.
+
+    Returns
+    -------
+    dict
+        The metrics, as written to ``metrics.json``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    wall0 = time.perf_counter()
+    failure: str | None = None
+    extra: dict = {}
+    recorder = Recorder(out, COLUMNS, INT_COLUMNS, BOOL_COLUMNS)
+    sim_t0 = sim_t = 0.0
+    waypoints_reached = 0
+    sl = _SLICES
+    bar = None
+    backend: Backend | None = None
+    try:
+        with _Interrupt() as interrupt:
+            backend = backend_factory(conf)
+            extra["backend"] = backend.info()
+            dt = backend.dt
+            obs = backend.reset(conf.seed)
+            ctrl = MassAdaptiveController.from_conf(conf, dt, backend.wrench_includes_gripper)
+            ctrl.reset(obs)
+            seq = ctrl.sequencer
+            sim_t0 = sim_t = obs.t
+            t_end = obs.t + conf.max_duration_s
+            bar = None if quiet else _progress(conf.max_duration_s)
+            monitor = _FailureMonitor()
+            tick_prev = time.perf_counter()
+            n = 0
+            while True:
+                failure = monitor.check_inputs(obs)
+                if failure is not None:
+                    seq.fail(failure)
+                    break
+                tick = ctrl.step(obs)
+                ref = tick.ref
+                rule_s = ctrl.rule.state
+                est = ctrl.estimator.out
+                grip = obs.gripper
+                now = time.perf_counter()
+
+                row = recorder.row()
+                row[0] = obs.t
+                row[1] = ref.index + 1
+                row[2] = ref.phase
+                row[sl["p0"]] = ref.p0
+                row[sl["pa"]] = rule_s.p_a
+                row[sl["va"]] = rule_s.v_a
+                row[12] = ctrl.ideal.state.p_a[2]
+                row[sl["tcp"]] = obs.tcp_pose[:3]
+                row[sl["cmd"]] = tick.twist
+                row[sl["wrench"]] = obs.wrench_base
+                row[sl["acc"]] = obs.accel_base
+                row[sl["fext"]] = tick.f_ext
+                row[sl["ffilt"]] = ctrl.estimator.force_filtered[2]
+                row[sl["afilt"]] = ctrl.estimator.specific_force_z
+                row[sl["mass"]] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid)
+                row[sl["fexc"]] = tick.f_exc[2]
+                row[sl["gripper"]] = (grip.opening_m, grip.closed, grip.object_detected,
+                                      ref.carrying)
+                if obs.contacts:
+                    row[sl["contact"]] = [c in obs.contacts for c in CONTACT_NAMES]
+                else:
+                    row[sl["contact"]] = 0.0
+                row[-1] = now - tick_prev
+                tick_prev = now
+                recorder.commit()
+                n += 1
+                sim_t = obs.t
+                waypoints_reached = seq.reached
+
+                failure = monitor.check(tick, obs)
+                if failure is not None:
+                    seq.fail(failure)
+                    break
+                if seq.finished:
+                    failure = seq.failure
+                    break
+                if interrupt.signal is not None:
+                    failure = "interrupted"
+                    break
+                if obs.t >= t_end:
+                    failure = "max_duration"
+                    break
+                backend.command(tick.twist, tick.gripper)
+                obs = backend.read()
+                if bar is not None and n % 250 == 0:
+                    bar.update(round(obs.t - sim_t0, 1) - bar.n)
+    except SafetyStop as err:
+        failure = err.reason
+        extra["error"] = str(err)
+    except BackendError as err:
+        failure = "backend_error"
+        extra["error"] = str(err)
+    except KeyboardInterrupt:
+        failure = "interrupted"
+    except Exception as err:  # noqa: BLE001 - a crash still leaves its data and reason
+        failure = f"error:{type(err).__name__}"
+        extra["error"] = str(err).splitlines()[0] if str(err) else type(err).__name__
+        (out / "error.txt").write_text(traceback.format_exc())
+    finally:
+        if bar is not None:
+            bar.close()
+        if backend is not None:
+            with contextlib.suppress(Exception):
+                backend.stop()
+            with contextlib.suppress(Exception):
+                if hasattr(backend, "run_stats"):
+                    extra.update(backend.run_stats())
+            backend.close()
+        recorder.close()
+
+    metrics = _metrics(conf, out, failure, waypoints_reached, sim_t - sim_t0,
+                       time.perf_counter() - wall0, extra)
+    write_json_atomic(out / "metrics.json", metrics)
+    if not quiet:
+        print(summary_line(metrics, out), flush=True)
+    return metrics
+
+
+class _FailureMonitor:
+    """Failures the task itself cannot see: divergence, collisions, a lost payload."""
+
+    def __init__(self) -> None:
+        self.held = False  # the payload has been held since the lift began
+
+    @staticmethod
+    def check_inputs(obs) -> str | None:
+        """Before the controller sees them: a non-finite sample would poison every filter."""
+        if not np.all(np.isfinite(obs.wrench_base)):
+            return "diverged:wrench"
+        if not np.all(np.isfinite(obs.accel_base)):
+            return "diverged:accel"
+        if not (np.all(np.isfinite(obs.tcp_pose)) and np.all(np.isfinite(obs.tcp_twist))):
+            return "diverged:pose"
+        return None
+
+    def check(self, tick, obs) -> str | None:
+        if not np.all(np.isfinite(tick.twist)):
+            return "diverged:command"
+        if not tick.ref.carrying:
+            return None
+        for name in ("crossbar", "shelf"):
+            if name in obs.contacts:
+                return f"collision:{name}"
+        if obs.gripper.object_detected:
+            self.held = True
+            return None
+        return "payload_dropped" if self.held else "grasp_failed"
+
+
+def _metrics(conf: TrialConf, out: Path, failure, reached, sim_time, wall_time, extra) -> dict:
+    df, partial = read_timeseries(out)
+    data = {c: df[c].to_numpy() for c in df.columns} if df is not None else {}
+    m = {
+        "exp": conf.exp,
+        "k": conf.k,
+        "compensation": conf.compensation,
+        "payload_mass_kg": conf.payload.mass,
+        "completed": failure is None,
+        "failure_reason": failure,
+        "waypoints_reached": int(reached),
+        "waypoints_total": len(conf.task.waypoints),
+    }
+    m.update(trial_metrics(data, settle_s=conf.settle_s, rmse_steps=conf.rmse_steps))
+    m.update({
+        "sag_theory_mm": 1000.0 * conf.payload.mass * G / conf.k,
+        "sim_time_s": float(sim_time),
+        "wall_time_s": float(wall_time),
+        "real_time_factor": float(sim_time / wall_time) if wall_time > 0 else math.nan,
+        "seed": conf.seed,
+        "ticks": int(len(df)) if df is not None else 0,
+        "partial": bool(partial),
+    })
+    m.update(extra)
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in m.items()}
+
+
+def summary_line(m: dict, out: Path | str) -> str:
+    """One line that says how the trial went."""
+
+    def mm(v):
+        return "n/a" if v is None else f"{v:.1f} mm"
+
+    status = "SUCCESS" if m["completed"] else f"FAIL ({m['failure_reason']})"
+    mass = ("n/a" if m.get("mass_estimate_kg") is None
+            else f"{m['mass_estimate_kg']:.3f}±{m['mass_estimate_std_kg']:.3f} kg")
+    return (f"exp {m['exp']} k={m['k']:g} N/m comp={'on' if m['compensation'] else 'off'} "
+            f"payload {m['payload_mass_kg']:g} kg: {status}, {m['waypoints_reached']}/{m['waypoints_total']} waypoints, "
+            f"sag {mm(m.get('sag_mm'))} (m g/K {m['sag_theory_mm']:.1f} mm), "
+            f"RMSE z {mm(m.get('rmse_z_mm'))}, mass {mass}, "
+            f"{m['sim_time_s']:.1f} s sim in {m['wall_time_s']:.1f} s -> {out}")

@@ -1,0 +1,84 @@
+"""The trial loop and its run folder, driven by a kinematic test double (no physics engine)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from fakes import FakeBackend
+
+from admitsim.cli import compose
+from admitsim.config import validate
+from admitsim.frames import G
+from admitsim.trial import COLUMNS, METRICS, run_trial
+
+
+def conf(*overrides):
+    return validate(compose(list(overrides)))
+
+
+def test_run_folder_has_metrics_and_one_row_per_tick(tmp_path):
+    """A completed trial writes metrics.json with every documented key and a time series with
+    one row per 2 ms tick; the compensated payload is recovered and hardly sags."""
+    m = run_trial(conf("exp=3"), tmp_path, backend_factory=FakeBackend, quiet=True)
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert on_disk == m
+    assert set(METRICS) <= set(m)
+    assert m["completed"] and m["failure_reason"] is None and m["waypoints_reached"] == 6
+    df = pd.read_parquet(tmp_path / "timeseries.parquet")
+    assert list(df.columns) == COLUMNS
+    assert len(df) == m["ticks"]
+    assert np.allclose(np.diff(df["t_s"]), 0.002)
+    assert m["mass_estimate_kg"] == pytest.approx(1.5, rel=0.01)
+    assert abs(m["sag_mm"]) < 3.5
+    assert not (tmp_path / "timeseries.chunks").exists()
+
+
+def test_uncompensated_sag_is_mg_over_k_and_fails_the_lift(tmp_path):
+    """Without compensation a 1.5 kg payload sags m g / K = 49 mm at K = 300 N/m: the lift
+    waypoint (epsilon 3.5 mm) is never reached and the trial says so."""
+    m = run_trial(conf("exp=4"), tmp_path, backend_factory=FakeBackend, quiet=True)
+    assert m["sag_mm"] == pytest.approx(1000 * 1.5 * G / 300, rel=0.05)
+    assert not m["completed"] and m["failure_reason"] == "waypoint_timeout:4"
+    assert m["waypoints_reached"] == 3
+
+
+def test_backend_crash_keeps_data_and_reason_and_stops_robot(tmp_path):
+    """A backend that raises mid-trial: the data so far and the reason are written, the robot's
+    last command is a stop, and the backend is closed."""
+    made = []
+
+    def factory(c):
+        made.append(FakeBackend(c, fail_at_tick=700))
+        return made[0]
+
+    m = run_trial(conf("exp=3"), tmp_path, backend_factory=factory, quiet=True)
+    assert m["failure_reason"] == "error:RuntimeError" and not m["completed"]
+    assert m["ticks"] == 701
+    assert (tmp_path / "error.txt").read_text().startswith("Traceback")
+    assert np.all(made[0].commands[-1] == 0.0) and made[0].closed
+
+
+def test_non_finite_sensor_value_is_divergence(tmp_path):
+    """A NaN in the wrench stops the trial with diverged:wrench instead of commanding it."""
+    m = run_trial(conf("exp=3"), tmp_path,
+                  backend_factory=lambda c: FakeBackend(c, nan_at_tick=300), quiet=True)
+    assert m["failure_reason"] == "diverged:wrench"
+
+
+def test_same_seed_same_metrics(tmp_path):
+    """Determinism: the same seed gives identical metrics (wall-clock figures aside)."""
+    runs = [run_trial(conf("exp=4", "max_duration_s=3"), tmp_path / str(i),
+                      backend_factory=FakeBackend, quiet=True) for i in range(2)]
+    clock = {"wall_time_s", "real_time_factor"}
+    assert {k: v for k, v in runs[0].items() if k not in clock} == \
+           {k: v for k, v in runs[1].items() if k not in clock}
+
+
+def test_summary_line_is_printed(tmp_path, capsys):
+    """One summary line at the end of a trial."""
+    run_trial(conf("exp=4", "max_duration_s=2"), tmp_path, backend_factory=FakeBackend)
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 and "exp 4" in lines[0] and "FAIL (max_duration)" in lines[0]
