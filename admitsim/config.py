@@ -20,6 +20,7 @@ __all__ = [
     "BackendConf",
     "ConfigError",
     "EstimatorConf",
+    "FaultsConf",
     "PayloadConf",
     "PyBulletConf",
     "RtdeConf",
@@ -102,6 +103,9 @@ class EstimatorConf:
     latch_window_s: float = 0.2  # latched: s of samples whose median is latched
     spread_window: int = 100  # samples over which the estimate's spread is reported
     max_mass_kg: float = 10.0  # |estimate| beyond this is rejected as implausible
+    force_gate_N: float = 30.0  # a force sample this far from the last good one is an outlier
+    accel_gate_mps2: float = 15.0  # likewise for the accelerometer
+    gate_max_hold: int = 5  # after this many outliers in a row the signal is believed again
 
 
 @dataclass
@@ -170,6 +174,34 @@ class RtdeConf(BackendConf):
 
 
 @dataclass
+class FaultsConf:
+    """Faults injected into a backend's signals and commands (all off by default).
+
+    Times are seconds of backend time from the start of the trial.
+    """
+
+    ft_dropout_start_s: float = 0.0
+    ft_dropout_ticks: int = 0  # the FT reading goes stale (repeats) for this many ticks
+    ft_spike_rate_hz: float = 0.0  # mean rate of single-tick FT spikes
+    ft_spike_N: float = 200.0  # spike size, random direction
+    ft_bias_step_start_s: float = 0.0
+    ft_bias_step_N: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # base frame
+    ft_drift_N_per_s: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # base frame
+    accel_burst_start_s: float = 0.0
+    accel_burst_duration_s: float = 0.0
+    accel_burst_std: float = 3.0  # m/s² of extra white noise during the burst
+    command_latency_ticks: int = 0  # commands reach the robot this many ticks late
+    command_drop_rate: float = 0.0  # probability that a command is lost (the last one holds)
+
+    def active(self) -> bool:
+        return bool(
+            self.ft_dropout_ticks or self.ft_spike_rate_hz or any(self.ft_bias_step_N)
+            or any(self.ft_drift_N_per_s) or self.accel_burst_duration_s
+            or self.command_latency_ticks or self.command_drop_rate
+        )
+
+
+@dataclass
 class TrialConf:
     """Top-level config of one trial. ``k`` and ``compensation`` default to the chosen exp."""
 
@@ -190,6 +222,7 @@ class TrialConf:
     task: TaskConf = field(default_factory=TaskConf)
     estimator: EstimatorConf = field(default_factory=EstimatorConf)
     backend: BackendConf = field(default_factory=BackendConf)
+    faults: FaultsConf = field(default_factory=FaultsConf)
 
 
 BACKEND_SCHEMAS: dict[str, type[BackendConf]] = {"pybullet": PyBulletConf, "rtde": RtdeConf}
@@ -342,6 +375,23 @@ def _check_trial(tc: TrialConf) -> None:
     _finite("estimator.latch_delay_s", e.latch_delay_s, nonneg=True)
     _finite("estimator.latch_window_s", e.latch_window_s, positive=True)
     _finite("estimator.max_mass_kg", e.max_mass_kg, positive=True)
+
+    _finite("estimator.force_gate_N", e.force_gate_N, positive=True)
+    _finite("estimator.accel_gate_mps2", e.accel_gate_mps2, positive=True)
+    if not 0 <= e.gate_max_hold <= 1000:
+        raise ConfigError("estimator.gate_max_hold", e.gate_max_hold, "expected 0..1000")
+
+    fc = tc.faults
+    for key in ("ft_dropout_start_s", "ft_spike_rate_hz", "ft_spike_N", "ft_bias_step_start_s",
+                "accel_burst_start_s", "accel_burst_duration_s", "accel_burst_std"):
+        _finite(f"faults.{key}", getattr(fc, key), nonneg=True)
+    _vector("faults.ft_bias_step_N", fc.ft_bias_step_N, 3)
+    _vector("faults.ft_drift_N_per_s", fc.ft_drift_N_per_s, 3)
+    for key in ("ft_dropout_ticks", "command_latency_ticks"):
+        if not 0 <= getattr(fc, key) <= 100000:
+            raise ConfigError(f"faults.{key}", getattr(fc, key), "expected an integer 0..100000")
+    _finite("faults.command_drop_rate", fc.command_drop_rate, nonneg=True)
+    _range("faults.command_drop_rate", fc.command_drop_rate, 0.0, 1.0)
 
     b = tc.backend
     _finite("backend.control_period_s", b.control_period_s, positive=True)

@@ -156,7 +156,7 @@ def run_trial(
             sim_t0 = sim_t = obs.t
             t_end = obs.t + conf.max_duration_s
             bar = None if quiet else _progress(conf.max_duration_s)
-            monitor = _FailureMonitor()
+            monitor = _FailureMonitor(conf.backend.speed_cap)
             tick_prev = time.perf_counter()
             n = 0
             while True:
@@ -253,11 +253,13 @@ def run_trial(
 class _FailureMonitor:
     """Failures the task itself cannot see: divergence, collisions, a lost payload."""
 
-    def __init__(self) -> None:
+    def __init__(self, speed_cap: float) -> None:
         self.held = False  # the payload has been held since the lift began
+        # The TCP moving much faster than it may ever be commanded means the robot (or the
+        # simulation) is out of control.
+        self.max_speed = 1.5 * speed_cap + 0.05
 
-    @staticmethod
-    def check_inputs(obs) -> str | None:
+    def check_inputs(self, obs) -> str | None:
         """Before the controller sees them: a non-finite sample would poison every filter."""
         if not np.all(np.isfinite(obs.wrench_base)):
             return "diverged:wrench"
@@ -265,6 +267,9 @@ class _FailureMonitor:
             return "diverged:accel"
         if not (np.all(np.isfinite(obs.tcp_pose)) and np.all(np.isfinite(obs.tcp_twist))):
             return "diverged:pose"
+        v = obs.tcp_twist[:3]
+        if v @ v > self.max_speed * self.max_speed:
+            return "diverged:tcp_speed"
         return None
 
     def check(self, tick, obs) -> str | None:

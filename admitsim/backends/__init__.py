@@ -25,6 +25,12 @@ BACKENDS: dict[str, str] = {
 
 
 def make_backend(conf: "TrialConf") -> Backend:
-    """Build the backend that ``conf.backend.name`` names (imported only when used)."""
+    """Build the backend that ``conf.backend.name`` names (imported only when used), wrapped
+    in a :class:`~admitsim.backends.faults.FaultyBackend` when the config injects faults."""
     module, factory = BACKENDS[conf.backend.name].split(":")
-    return getattr(import_module(module), factory)(conf)
+    backend = getattr(import_module(module), factory)(conf)
+    if conf.faults.active():
+        from admitsim.backends.faults import FaultyBackend
+
+        backend = FaultyBackend(backend, conf.faults)
+    return backend

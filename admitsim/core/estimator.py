@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from admitsim.core.filters import MovingAverage, RunningStats
+from admitsim.core.filters import MovingAverage, OutlierGate, RunningStats
 from admitsim.frames import Z_HAT
 
 __all__ = ["EstimatorOutput", "MassEstimator", "excitation_force"]
@@ -74,6 +74,9 @@ class MassEstimator:
         Samples over which ``std_kg`` is computed.
     max_mass_kg : float
         Estimates with ``|m_u|`` above this are rejected.
+    force_gate_N, accel_gate_mps2, gate_max_hold : float, float, int
+        Outlier gates in front of the moving averages (:class:`OutlierGate`): FT spikes and
+        accelerometer glitches are held out of both the estimate and the admittance's force.
     """
 
     def __init__(
@@ -88,6 +91,9 @@ class MassEstimator:
         latch_window_s: float = 0.2,
         spread_window: int = 100,
         max_mass_kg: float = 10.0,
+        force_gate_N: float = 30.0,
+        accel_gate_mps2: float = 15.0,
+        gate_max_hold: int = 5,
     ) -> None:
         if mode not in ("continuous", "latched"):
             raise ValueError(f"estimator mode must be 'continuous' or 'latched', got {mode!r}")
@@ -98,12 +104,16 @@ class MassEstimator:
         self.max_mass_kg = float(max_mass_kg)
         self._delay_ticks = int(round(latch_delay_s / dt))
         self._window_ticks = max(1, int(round(latch_window_s / dt)))
+        self.force_gate = OutlierGate(force_gate_N, gate_max_hold)
+        self.accel_gate = OutlierGate(accel_gate_mps2, gate_max_hold)
         self.force_filter = MovingAverage(force_window, 3)
         self.accel_filter = MovingAverage(accel_window, 3)
         self._stats = RunningStats(spread_window)
         self.reset()
 
     def reset(self) -> None:
+        self.force_gate.reset()
+        self.accel_gate.reset()
         self.force_filter.reset()
         self.accel_filter.reset()
         self._stats.reset()
@@ -126,8 +136,8 @@ class MassEstimator:
             True while the gripper holds the payload after the grasp (the task knows this);
             starts and stops the latched mode's window.
         """
-        f = self.force_filter.update(force_base)
-        a = self.accel_filter.update(accel_base)
+        f = self.force_filter.update(self.force_gate.update(force_base))
+        a = self.accel_filter.update(self.accel_gate.update(accel_base))
         a_z = a[2]
         out = self.out
         out.valid = abs(a_z) >= self.min_specific_force

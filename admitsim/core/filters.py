@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MovingAverage", "RunningStats"]
+__all__ = ["MovingAverage", "OutlierGate", "RunningStats"]
 
 
 class MovingAverage:
@@ -85,3 +85,39 @@ class RunningStats:
             return 0.0
         var = self._s2 / self._n - (self._s / self._n) ** 2
         return float(np.sqrt(max(var, 0.0)))
+
+
+class OutlierGate:
+    """Replaces isolated outliers of a ``(dim,)`` signal by the last good sample.
+
+    A sample farther than ``threshold`` (Euclidean) from the last accepted one is an outlier
+    and is replaced by it (sample and hold), unless ``max_hold`` outliers have come in a row:
+    then the signal has really changed (a contact, a grasp) and the sample is accepted. A
+    one-tick FT spike therefore never reaches the moving averages, while a real step is
+    followed ``max_hold`` ticks late. ``max_hold = 0`` disables the gate.
+    """
+
+    def __init__(self, threshold: float, max_hold: int = 5, dim: int = 3) -> None:
+        self.threshold = float(threshold)
+        self.max_hold = int(max_hold)
+        self.dim = dim
+        self.reset()
+
+    def reset(self) -> None:
+        self._last = np.zeros(self.dim)
+        self._primed = False
+        self._held = 0
+        self.rejected = 0  # outliers replaced so far
+
+    def update(self, x: np.ndarray) -> np.ndarray:
+        """Return the sample to use (``x`` itself, or the last good sample)."""
+        if self._primed and self._held < self.max_hold:
+            d = x - self._last
+            if d @ d > self.threshold * self.threshold:
+                self._held += 1
+                self.rejected += 1
+                return self._last
+        self._held = 0
+        self._primed = True
+        self._last[:] = x
+        return self._last
