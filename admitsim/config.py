@@ -401,19 +401,34 @@ def _check_trial(tc: TrialConf) -> None:
     _range("backend.speed_cap", b.speed_cap, 1e-3, 1.0)  # UR5e TCP speed limit 1 m/s
     _finite("backend.acceleration", b.acceleration, positive=True)
     if isinstance(b, PyBulletConf):
-        if b.physics_substeps < 1:
-            raise ConfigError("backend.physics_substeps", b.physics_substeps, "expected >= 1")
+        if not 1 <= b.physics_substeps <= 100:
+            raise ConfigError("backend.physics_substeps", b.physics_substeps, "expected 1..100")
+        _finite("backend.grip_force", b.grip_force, positive=True)
+        _range("backend.grip_force", b.grip_force, 10.0, 125.0)  # Robotiq 2F-140
+        _finite("backend.gripper_speed", b.gripper_speed, positive=True)
+        _range("backend.gripper_speed", b.gripper_speed, 0.01, 0.25)
         s = b.sensor
         for key in ("force_noise_std", "torque_noise_std", "force_drift_per_s", "accel_noise_std"):
             _finite(f"backend.sensor.{key}", getattr(s, key), nonneg=True)
         _vector("backend.sensor.force_bias", s.force_bias, 3)
         _vector("backend.sensor.accel_bias", s.accel_bias, 3)
+        _vector("backend.sensor.torque_bias", s.torque_bias, 3)
+        for key in ("torque_drift_per_s", "accel_drift_per_s"):
+            _finite(f"backend.sensor.{key}", getattr(s, key), nonneg=True)
         sc = b.scene
         _vector("backend.scene.bin_center", sc.bin_center, 2)
         _vector("backend.scene.bin_size", sc.bin_size, 3, positive=True)
         _finite("backend.scene.slot_clearance", sc.slot_clearance, positive=True)
         _finite("backend.scene.shelf_depth", sc.shelf_depth, positive=True)
         _finite("backend.scene.crossbar_thickness", sc.crossbar_thickness, positive=True)
+        _finite("backend.scene.board_top_z", sc.board_top_z, positive=True)
+        _finite("backend.scene.shelf_front_x", sc.shelf_front_x)
+        top = sc.board_top_z + tc.payload.size[2]
+        if sc.crossbar_underside_z is not None:
+            _finite("backend.scene.crossbar_underside_z", sc.crossbar_underside_z)
+            if sc.crossbar_underside_z <= top:
+                raise ConfigError("backend.scene.crossbar_underside_z", sc.crossbar_underside_z,
+                                  f"expected above the payload's top on the board ({top:g} m)")
     if isinstance(b, RtdeConf):
         if not b.host or not isinstance(b.host, str):
             raise ConfigError("backend.host", b.host, "required: the robot's IP address")

@@ -1,0 +1,74 @@
+"""Sensor models of a simulated backend: noise, bias and drift on the wrist FT sensor and the
+tool accelerometer. Pure numpy; one ``np.random.Generator`` per backend, created at reset.
+
+Each tick a reading is ``true + bias + drift + white noise``, in the sensor (tool flange)
+frame, where the real sensor's errors arise. The drift is a random walk whose standard
+deviation grows as ``drift_per_s * sqrt(t)`` (the ``*_drift_per_s`` fields are in N/sqrt(s),
+N·m/sqrt(s), (m/s²)/sqrt(s)).
+
+Defaults (:class:`admitsim.config.SensorConf`) against the UR5e datasheet: the FT sensor's
+*precision* (repeatability) is 3.5 N and 0.2 N·m, its *accuracy* 4 N and 0.3 N·m. Reading the
+precision as a ±3 sigma band gives sigma ≈ 1.2 N and 0.07 N·m; the defaults of 1.0 N and
+0.05 N·m are of that order (a UR5e at rest shows about that much sample-to-sample noise at
+500 Hz). The accuracy is mostly an offset that ``zeroFtSensor`` removes before a task (the
+paper subtracts the sensor offsets), so the default bias and drift are zero; set
+``force_bias`` up to ±4 N to study an un-zeroed sensor. The accelerometer has no datasheet
+figure; 0.05 m/s² is a typical MEMS noise at 500 Hz.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from admitsim.config import SensorConf
+
+__all__ = ["SensorModel"]
+
+
+class SensorModel:
+    """Noise, bias and random-walk drift of the wrench ``(6,)`` and accelerometer ``(3,)``.
+
+    Parameters
+    ----------
+    conf : SensorConf
+    dt : float
+        Sample period, s (the drift's step is ``drift_per_s * sqrt(dt)``).
+    """
+
+    def __init__(self, conf: SensorConf, dt: float) -> None:
+        self.conf = conf
+        self.dt = dt
+        c = conf
+        self._white = np.array(
+            [c.force_noise_std] * 3 + [c.torque_noise_std] * 3 + [c.accel_noise_std] * 3
+        )
+        self._bias = np.concatenate(
+            [c.force_bias, getattr(c, "torque_bias", [0.0, 0.0, 0.0]), c.accel_bias]
+        ).astype(float)
+        sq = math.sqrt(dt)
+        self._walk = sq * np.array(
+            [c.force_drift_per_s] * 3
+            + [getattr(c, "torque_drift_per_s", 0.0)] * 3
+            + [getattr(c, "accel_drift_per_s", 0.0)] * 3
+        )
+        self._has_walk = bool(np.any(self._walk > 0))
+        self._drift = np.zeros(9)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Start over with this generator (drift back to zero)."""
+        self._rng = rng
+        self._drift = np.zeros(9)
+
+    def apply(self, wrench_tool: np.ndarray, accel_tool: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Measured ``(wrench (6,), accel (3,))`` from the true ones, tool frame.
+
+        Draws the same number of random numbers every call, so a seed fixes the whole sequence.
+        """
+        n = self._rng.standard_normal(18 if self._has_walk else 9)
+        if self._has_walk:
+            self._drift += self._walk * n[9:]
+        err = self._bias + self._drift + self._white * n[:9]
+        return wrench_tool + err[:6], accel_tool + err[6:]
