@@ -22,6 +22,11 @@ Two modes:
   opens. A later push on the tool is then felt by the admittance as a force, not absorbed as
   "mass".
 
+Stale samples: a real FT sensor's noise never repeats a reading exactly, so a sample equal to
+the previous one is a dropout (a stale value re-sent). It is not fed to the filters; the
+estimate and the filtered force hold until fresh samples arrive. Spikes are held out by
+:class:`~admitsim.core.filters.OutlierGate`.
+
 Guard: ``a_z`` only approaches zero in free fall. Below ``min_specific_force`` the division is
 not made and the last estimate is held. Estimates beyond ``max_mass_kg`` are rejected.
 """
@@ -106,6 +111,7 @@ class MassEstimator:
         self._window_ticks = max(1, int(round(latch_window_s / dt)))
         self.force_gate = OutlierGate(force_gate_N, gate_max_hold)
         self.accel_gate = OutlierGate(accel_gate_mps2, gate_max_hold)
+        self._full = max(force_window, accel_window)
         self.force_filter = MovingAverage(force_window, 3)
         self.accel_filter = MovingAverage(accel_window, 3)
         self._stats = RunningStats(spread_window)
@@ -119,6 +125,9 @@ class MassEstimator:
         self._stats.reset()
         self.out = EstimatorOutput()
         self._raw = 0.0
+        self._last_force = np.full(3, np.nan)
+        self.stale = 0  # stale samples skipped so far
+        self._fresh = 0  # fresh samples since the last stale one
         self._carry_ticks = 0
         self._samples: list[float] = []
 
@@ -136,10 +145,18 @@ class MassEstimator:
             True while the gripper holds the payload after the grasp (the task knows this);
             starts and stops the latched mode's window.
         """
+        out = self.out
+        last = self._last_force
+        if force_base[0] == last[0] and force_base[1] == last[1] and force_base[2] == last[2]:
+            self.stale += 1
+            self._fresh = 0
+            out.valid = False
+            return out
+        last[:] = force_base
+        self._fresh += 1
         f = self.force_filter.update(self.force_gate.update(force_base))
         a = self.accel_filter.update(self.accel_gate.update(accel_base))
         a_z = a[2]
-        out = self.out
         out.valid = abs(a_z) >= self.min_specific_force
         if out.valid:
             m_u = -f[2] / a_z - self.m_g  # Eq. (12) in this project's sign convention
@@ -165,7 +182,8 @@ class MassEstimator:
         if not out.latched:
             out.mass_kg = self._raw
             self._carry_ticks += 1
-            if self._carry_ticks > self._delay_ticks and out.valid:
+            # Latch only on filters full of fresh samples (not half of them from before a dropout).
+            if self._carry_ticks > self._delay_ticks and out.valid and self._fresh >= self._full:
                 self._samples.append(self._raw)
                 if len(self._samples) >= self._window_ticks:
                     out.mass_kg = float(np.median(self._samples))
