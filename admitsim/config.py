@@ -168,9 +168,26 @@ class RtdeConf(BackendConf):
     dry_run: bool = False
     use_raw_wrench: bool = False  # getFtRawWrench instead of getActualTCPForce
     gripper_is_payload: bool = True  # gripper set as the controller's payload
-    force_cap: float = 60.0  # N
-    workspace_min: list[float] = field(default_factory=lambda: [-0.9, -0.9, -0.05])
-    workspace_max: list[float] = field(default_factory=lambda: [0.9, 0.9, 0.9])
+    zero_ft_sensor: bool = True  # zeroFtSensor at reset (arm still, gripper open, no payload)
+    gripper_cog: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1])  # m, flange frame
+    # Safety envelope (admitsim/safety.py); `safety: false` keeps only the command speed cap.
+    safety: bool = True
+    force_cap: float = 60.0  # N, measured |F| that stops the arm (UR5e FT range: 50 N)
+    tcp_speed_limit: float = 0.75  # m/s, measured TCP speed that stops the arm
+    angular_speed_cap: float = 1.0  # rad/s, commanded angular speed cap
+    workspace_min: list[float] = field(default_factory=lambda: [-0.9, -0.9, -0.05])  # m, base
+    workspace_max: list[float] = field(default_factory=lambda: [0.9, 0.9, 0.9])  # m, base
+    watchdog_hz: float = 50.0  # RTDE watchdog: program stops if inputs come slower; 0 = off
+    connection_timeout_s: float = 0.1  # s without a new RTDE sample -> connection_lost
+    connect_timeout_s: float = 3.0  # s to reach the robot before a one-line error
+    stop_deceleration: float = 10.0  # m/s², speedStop's deceleration
+    start_tolerance: float = 0.01  # m, TCP distance to waypoint 1 accepted at reset
+    dry_run_log: Optional[str] = None  # dry run: command log path (default: run folder)
+    # Robotiq 2F-140 on the URCap socket
+    gripper: bool = True
+    gripper_port: int = 63352
+    gripper_speed: int = 255  # 0..255
+    gripper_force: int = 100  # 0..255 (2F-140: 10-125 N)
 
 
 @dataclass
@@ -352,6 +369,12 @@ def _check_trial(tc: TrialConf) -> None:
     for i, wp in enumerate(t.waypoints):
         _vector(f"task.waypoints[{i}]", wp, 3)
     n = len(t.waypoints)
+    from admitsim.robots.ur5e import unreachable_waypoint
+
+    bad = unreachable_waypoint(t.waypoints)
+    if bad is not None:
+        raise ConfigError(f"task.waypoints[{bad}]", t.waypoints[bad],
+                          f"waypoint {bad + 1} is outside the UR5e's reach with the tool down")
     _finite("task.epsilon", t.epsilon, positive=True)
     _finite("task.timeout_s", t.timeout_s, positive=True)
     _finite("task.gripper_wait_s", t.gripper_wait_s, nonneg=True)
@@ -433,5 +456,29 @@ def _check_trial(tc: TrialConf) -> None:
         if not b.host or not isinstance(b.host, str):
             raise ConfigError("backend.host", b.host, "required: the robot's IP address")
         _finite("backend.force_cap", b.force_cap, positive=True)
-        _vector("backend.workspace_min", b.workspace_min, 3)
-        _vector("backend.workspace_max", b.workspace_max, 3)
+        lo = _vector("backend.workspace_min", b.workspace_min, 3)
+        hi = _vector("backend.workspace_max", b.workspace_max, 3)
+        if any(a >= c for a, c in zip(lo, hi)):
+            raise ConfigError("backend.workspace_max", b.workspace_max,
+                              "expected every coordinate > workspace_min's")
+        _vector("backend.gripper_cog", b.gripper_cog, 3)
+        _finite("backend.tcp_speed_limit", b.tcp_speed_limit, positive=True)
+        if b.tcp_speed_limit < b.speed_cap:
+            raise ConfigError("backend.tcp_speed_limit", b.tcp_speed_limit,
+                              f"expected >= backend.speed_cap = {b.speed_cap:g}")
+        _finite("backend.angular_speed_cap", b.angular_speed_cap, positive=True)
+        _range("backend.angular_speed_cap", b.angular_speed_cap, 1e-3, 3.2)
+        _finite("backend.watchdog_hz", b.watchdog_hz, nonneg=True)
+        if 0 < b.watchdog_hz < 2:
+            raise ConfigError("backend.watchdog_hz", b.watchdog_hz, "expected 0 (off) or >= 2")
+        _finite("backend.connection_timeout_s", b.connection_timeout_s, positive=True)
+        _range("backend.connection_timeout_s", b.connection_timeout_s, 0.01, 5.0)
+        _finite("backend.connect_timeout_s", b.connect_timeout_s, positive=True)
+        _range("backend.connect_timeout_s", b.connect_timeout_s, 0.1, 30.0)
+        _finite("backend.stop_deceleration", b.stop_deceleration, positive=True)
+        _finite("backend.start_tolerance", b.start_tolerance, positive=True)
+        if not 1 <= b.gripper_port <= 65535:
+            raise ConfigError("backend.gripper_port", b.gripper_port, "expected a TCP port")
+        for key in ("gripper_speed", "gripper_force"):
+            if not 0 <= getattr(b, key) <= 255:
+                raise ConfigError(f"backend.{key}", getattr(b, key), "expected 0..255")

@@ -67,6 +67,7 @@ BAD = [
     (["estimator.mode=sometimes"], "estimator.mode='sometimes'", "latched"),
     (["backend.speed_cap=3"], "backend.speed_cap=3.0", "<= 1"),
     (["hydra/launcher=nope"], "hydra/launcher='nope'", "joblib"),
+    (["task.waypoints.4=[1.2,0,0.2]"], "task.waypoints[4]=[1.2, 0, 0.2]", "outside the UR5e's reach"),
 ]
 
 

@@ -86,7 +86,7 @@ def crossbar_underside_z(conf: PyBulletConf, payload: PayloadConf, task: TaskCon
     top = max(w5[2], w6[2]) + payload.size[2] / 2  # the payload's own top
     q = _home_q(task)
     for s in np.linspace(0.0, 1.0, 29):
-        q = ur5e.inverse_kinematics(_tool_down(w5 + s * (w6 - w5)), q, ur5e.GRIPPER.tcp_z)
+        q = ur5e.inverse_kinematics(ur5e.tool_down_pose(w5 + s * (w6 - w5)), q, ur5e.GRIPPER.tcp_z)
         for a, b, r in ur5e.collision_cylinders(q):
             pts = a + np.linspace(0.0, 1.0, 41)[:, None] * (b - a)
             near = (pts[:, 0] > x0 - r) & (pts[:, 0] < x1 + r)
@@ -121,16 +121,9 @@ def _quat_to_rotvec(quat) -> tuple[float, float, float]:
     return (x * k, y * k, z * k)
 
 
-def _tool_down(position: np.ndarray) -> np.ndarray:
-    """TCP pose with the tool z pointing down, tool x along base x (fingers move along y)."""
-    t = np.diag([1.0, -1.0, -1.0, 1.0])
-    t[:3, 3] = position
-    return t
-
-
 def _home_q(task: TaskConf) -> np.ndarray:
     return ur5e.inverse_kinematics(
-        _tool_down(np.asarray(task.waypoints[0], float)), ur5e.HOME_SEED, ur5e.GRIPPER.tcp_z
+        ur5e.tool_down_pose(np.asarray(task.waypoints[0], float)), ur5e.HOME_SEED, ur5e.GRIPPER.tcp_z
     )
 
 

@@ -191,6 +191,29 @@ def inverse_kinematics(
     return (q + np.pi) % (2 * np.pi) - np.pi
 
 
+def tool_down_pose(position) -> np.ndarray:
+    """TCP pose ``(4, 4)`` at ``position`` with the tool z pointing down and the tool x along
+    the base x (the fingers move along y): the orientation of the whole task."""
+    t = np.diag([1.0, -1.0, -1.0, 1.0])
+    t[:3, 3] = position
+    return t
+
+
+def unreachable_waypoint(waypoints, tcp_z: float = GRIPPER.tcp_z) -> int | None:
+    """Index of the first waypoint the TCP cannot reach with the tool pointing down, or None.
+
+    Each waypoint is solved from the previous one's joints (elbow up from :data:`HOME_SEED`),
+    as the arm will move through them.
+    """
+    q = np.array(HOME_SEED, dtype=float)
+    for i, wp in enumerate(waypoints):
+        try:
+            q = inverse_kinematics(tool_down_pose(np.asarray(wp, dtype=float)), q, tcp_z)
+        except ValueError:
+            return i
+    return None
+
+
 # --------------------------------------------------------------------------------------------
 # URDF
 # --------------------------------------------------------------------------------------------
