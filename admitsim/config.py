@@ -101,6 +101,7 @@ class EstimatorConf:
     min_specific_force: float = 2.0  # m/s²; below this |(p''-g).z| the estimate is held
     latch_delay_s: float = 0.3  # latched: s after the lift starts before sampling
     latch_window_s: float = 0.2  # latched: s of samples whose median is latched
+    latch_max_std_kg: float = 0.03  # latched: the window slides on until its spread is this low
     spread_window: int = 100  # samples over which the estimate's spread is reported
     max_mass_kg: float = 10.0  # |estimate| beyond this is rejected as implausible
     force_gate_N: float = 30.0  # a force sample this far from the last good one is an outlier
@@ -397,6 +398,7 @@ def _check_trial(tc: TrialConf) -> None:
     _finite("estimator.min_specific_force", e.min_specific_force, positive=True)
     _finite("estimator.latch_delay_s", e.latch_delay_s, nonneg=True)
     _finite("estimator.latch_window_s", e.latch_window_s, positive=True)
+    _finite("estimator.latch_max_std_kg", e.latch_max_std_kg, positive=True)
     _finite("estimator.max_mass_kg", e.max_mass_kg, positive=True)
 
     _finite("estimator.force_gate_N", e.force_gate_N, positive=True)

@@ -112,7 +112,8 @@ class MassAdaptiveController:
             estimator=dict(
                 mode=e.mode, force_window=e.force_window, accel_window=e.accel_window,
                 min_specific_force=e.min_specific_force, latch_delay_s=e.latch_delay_s,
-                latch_window_s=e.latch_window_s, spread_window=e.spread_window,
+                latch_window_s=e.latch_window_s, latch_max_std_kg=e.latch_max_std_kg,
+                spread_window=e.spread_window,
                 max_mass_kg=e.max_mass_kg, force_gate_N=e.force_gate_N,
                 accel_gate_mps2=e.accel_gate_mps2, gate_max_hold=e.gate_max_hold,
             ),

@@ -89,17 +89,35 @@ def test_latched_mode_holds_estimate_against_later_push(rng):
     assert out.mass_kg == 0.0 and not out.latched
 
 
-def test_latched_median_rejects_spikes(rng):
-    """Spikes of 200 N on 5 % of the latch window's samples move the latched median < 5 %."""
-    est = MassEstimator(M_G, DT, mode="latched", latch_delay_s=0.1, latch_window_s=0.4,
-                        force_window=5, accel_window=5)
+@pytest.mark.parametrize("gate", [False, True])
+def test_latched_estimate_rejects_spikes(rng, gate):
+    """Spikes of 200 N on 5 % of the samples move the latched estimate < 5 %: by the median of
+    the window alone (gate off, short filters), and with the outlier gate (which also keeps
+    them out of the filters, so the spread limit can be met)."""
+    kw = dict(force_window=5, accel_window=5, gate_max_hold=0, latch_max_std_kg=10.0)
+    if gate:
+        kw = {}
+    est = MassEstimator(M_G, DT, mode="latched", latch_delay_s=0.1, latch_window_s=0.4, **kw)
     out = None
-    for i in range(400):
-        f = tool_force(M_G + 1.5, 0.0) + rng.normal(0.0, 1.0, 3)
+    for i in range(800):
+        f = tool_force(M_G + 1.5, 0.0) + rng.normal(0.0, F_NOISE, 3)
         if rng.random() < 0.05:
             f[2] += 200.0
         out = est.update(f, specific_force(0.0), True)
     assert out.latched and out.mass_kg == pytest.approx(1.5, rel=0.05)
+    assert (est.force_gate.rejected > 0) == gate
+
+
+def test_latch_waits_for_a_quiet_window(rng):
+    """A burst of accelerometer noise in the latch window is not latched: the window slides on
+    until the spread of its estimates is under latch_max_std_kg, then latches the true mass."""
+    est = MassEstimator(M_G, DT, mode="latched", latch_delay_s=0.1, latch_window_s=0.2)
+    noisy = lambda: run(est, 1, rng, 1.5, a_noise=3.0)  # noqa: E731
+    for _ in range(300):
+        out = noisy()
+    assert not out.latched
+    out = run(est, 600, rng, 1.5)
+    assert out.latched and out.mass_kg == pytest.approx(1.5, rel=0.02)
 
 
 def test_guard_holds_estimate_near_free_fall(rng):

@@ -19,7 +19,8 @@ Two modes:
   the samples as in ``continuous`` mode while it samples a window in free space
   (``latch_delay_s`` after the lift begins, for ``latch_window_s``); it then latches the
   median of that window (robust to FT spikes and dropouts) and holds it until the gripper
-  opens. A later push on the tool is then felt by the admittance as a force, not absorbed as
+  opens. The window slides on until its spread is at most ``latch_max_std_kg``, so that a
+  burst of accelerometer noise or a bump is not latched. A later push on the tool is then felt by the admittance as a force, not absorbed as
   "mass".
 
 Stale samples: a real FT sensor's noise never repeats a reading exactly, so a sample equal to
@@ -33,6 +34,7 @@ not made and the last estimate is held. Estimates beyond ``max_mass_kg`` are rej
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,6 +77,8 @@ class MassEstimator:
         Guard on ``|a_z|``, m/s².
     latch_delay_s, latch_window_s : float
         Latched mode: when and how long to sample after the lift begins, s.
+    latch_max_std_kg : float
+        Latched mode: the largest spread of the window's estimates that may be latched, kg.
     spread_window : int
         Samples over which ``std_kg`` is computed.
     max_mass_kg : float
@@ -94,6 +98,7 @@ class MassEstimator:
         min_specific_force: float = 2.0,
         latch_delay_s: float = 0.3,
         latch_window_s: float = 0.2,
+        latch_max_std_kg: float = 0.03,
         spread_window: int = 100,
         max_mass_kg: float = 10.0,
         force_gate_N: float = 30.0,
@@ -109,6 +114,8 @@ class MassEstimator:
         self.max_mass_kg = float(max_mass_kg)
         self._delay_ticks = int(round(latch_delay_s / dt))
         self._window_ticks = max(1, int(round(latch_window_s / dt)))
+        self.latch_max_std_kg = float(latch_max_std_kg)
+        self._latch_stats = RunningStats(self._window_ticks)
         self.force_gate = OutlierGate(force_gate_N, gate_max_hold)
         self.accel_gate = OutlierGate(accel_gate_mps2, gate_max_hold)
         self._full = max(force_window, accel_window)
@@ -129,7 +136,8 @@ class MassEstimator:
         self.stale = 0  # stale samples skipped so far
         self._fresh = 0  # fresh samples since the last stale one
         self._carry_ticks = 0
-        self._samples: list[float] = []
+        self._samples: deque[float] = deque(maxlen=self._window_ticks)
+        self._latch_stats.reset()
 
     def update(self, force_base: np.ndarray, accel_base: np.ndarray, carrying: bool) -> EstimatorOutput:
         """Take one sample and return the estimate.
@@ -176,6 +184,7 @@ class MassEstimator:
             # Gripper open, or the payload not yet carried: nothing to compensate.
             self._carry_ticks = 0
             self._samples.clear()
+            self._latch_stats.reset()
             out.latched = False
             out.mass_kg = 0.0
             return out
@@ -185,7 +194,9 @@ class MassEstimator:
             # Latch only on filters full of fresh samples (not half of them from before a dropout).
             if self._carry_ticks > self._delay_ticks and out.valid and self._fresh >= self._full:
                 self._samples.append(self._raw)
-                if len(self._samples) >= self._window_ticks:
+                self._latch_stats.update(self._raw)
+                if (len(self._samples) == self._window_ticks
+                        and self._latch_stats.std <= self.latch_max_std_kg):
                     out.mass_kg = float(np.median(self._samples))
                     out.latched = True
         return out

@@ -1,0 +1,67 @@
+"""Signals: a trial sent SIGINT ends cleanly as 'interrupted'; one killed with SIGKILL still
+leaves every finished chunk of its time series on disk."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from admitsim.recorder import read_timeseries
+
+pytestmark = pytest.mark.sim
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def start(run_dir: Path) -> subprocess.Popen:
+    """Exp. 4 with a long waypoint timeout: it runs until stopped."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [sys.executable, str(ROOT / "run.py"), "exp=4", "task.timeout_s=500",
+         "max_duration_s=600", f"hydra.run.dir={run_dir}"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_chunk(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    t0 = time.monotonic()
+    while not list((run_dir / "timeseries.chunks").glob("part-*.parquet")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < timeout, "no chunk written"
+        time.sleep(0.1)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_and_sigterm_end_the_trial_cleanly(tmp_path, sig):
+    """The signal ends the trial at the next tick: exit code 0, metrics.json says
+    'interrupted', and the time series holds every tick up to the signal."""
+    run_dir = tmp_path / "run"
+    proc = start(run_dir)
+    wait_for_chunk(run_dir, proc)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["failure_reason"] == "interrupted" and not m["completed"]
+    df, partial = read_timeseries(run_dir)
+    assert not partial and len(df) == m["ticks"] and m["ticks"] > 5000
+    assert "interrupted" in out and "Traceback" not in err
+
+
+def test_sigkill_leaves_the_finished_chunks(tmp_path):
+    """SIGKILL cannot be caught: no metrics.json, but each finished 10 s chunk is a complete
+    Parquet file, read back as partial data from t = 0 on."""
+    run_dir = tmp_path / "run"
+    proc = start(run_dir)
+    wait_for_chunk(run_dir, proc)
+    proc.kill()
+    proc.communicate(timeout=30)
+    assert not (run_dir / "metrics.json").exists()
+    df, partial = read_timeseries(run_dir)
+    assert partial and len(df) >= 5000 and len(df) % 5000 == 0
+    assert df["t_s"].iloc[0] == 0.0 and df["t_s"].is_monotonic_increasing
