@@ -32,17 +32,20 @@ orientation is held at the start orientation with a proportional angular velocit
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from admitsim.backends.base import GripperCommand, Observation
 from admitsim.core.admittance import AdmittanceParams, AdmittanceRule
-from admitsim.core.estimator import MassEstimator, excitation_force
+from admitsim.core.estimator import MassEstimator, excitation_force_z
 from admitsim.core.sequencer import Reference, WaypointSequencer
-from admitsim.frames import gripper_weight_base, matrix_to_rotvec, rotvec_to_matrix
+from admitsim.frames import gripper_weight_base, orientation_error, rotvec_to_quat
 
 __all__ = ["ControllerParams", "MassAdaptiveController", "TickOutput"]
+
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -62,13 +65,14 @@ class ControllerParams:
 
 @dataclass
 class TickOutput:
-    """The command of one tick and the values behind it (for logging)."""
+    """The command of one tick and the values behind it (for logging). One object is updated
+    in place each tick."""
 
     twist: np.ndarray  # (6,) commanded TCP twist, base frame, m/s and rad/s
     gripper: GripperCommand
     ref: Reference
-    f_ext: np.ndarray  # (3,) filtered external force into Eq. (9), N
-    f_exc: np.ndarray  # (3,) excitation force, N
+    f_ext: list  # (3,) filtered external force into Eq. (9), N
+    f_exc: list  # (3,) excitation force, N (only z is ever non-zero)
 
 
 class MassAdaptiveController:
@@ -90,13 +94,11 @@ class MassAdaptiveController:
         self.ideal = AdmittanceRule(params.admittance)
         self.estimator = MassEstimator(params.gripper_mass_kg, self.dt, **params.estimator)
         self.sequencer = WaypointSequencer(**params.sequencer)
-        self._gripper_weight = gripper_weight_base(params.gripper_mass_kg)
-        self._zero3 = np.zeros(3)
-        self._f_exc = np.zeros(3)
-        self._f_ext = np.zeros(3)
-        self._twist = np.zeros(6)
-        self._r_ref = np.eye(3)
+        self._gripper_weight = gripper_weight_base(params.gripper_mass_kg).tolist()
+        self._q_ref = (1.0, 0.0, 0.0, 0.0)
         self.wrench_includes_gripper = True
+        self.out = TickOutput(twist=np.zeros(6), gripper=None, ref=self.sequencer.ref,
+                              f_ext=[0.0, 0.0, 0.0], f_exc=[0.0, 0.0, 0.0])
 
     @classmethod
     def from_conf(cls, conf, dt: float, wrench_includes_gripper: bool = True):
@@ -134,32 +136,47 @@ class MassAdaptiveController:
         self.ideal.reset(p)
         self.estimator.reset()
         self.sequencer.reset(obs.t)
-        self._r_ref = rotvec_to_matrix(obs.tcp_pose[3:])
-        self._f_exc[:] = 0.0
+        self._q_ref = rotvec_to_quat(*obs.tcp_pose[3:].tolist())
+        self.out.f_exc[2] = 0.0
 
     def step(self, obs: Observation) -> TickOutput:
-        """One control tick: observation in, TCP twist and gripper command out."""
+        """One control tick: observation in, TCP twist and gripper command out.
+
+        Written in plain floats: three-component NumPy operations would cost several times the
+        arithmetic they do (``python -m runners.bench`` measures the tick).
+        """
         prm = self.params
-        dt = self.dt
-        tcp = obs.tcp_pose[:3]
-        ref = self.sequencer.update(obs.t, tcp)
+        out = self.out
+        pose = obs.tcp_pose.tolist()
+        ref = self.sequencer.update(obs.t, pose)
 
-        f_raw = obs.wrench_base[:3]
-        force_total = f_raw if self.wrench_includes_gripper else f_raw + self._gripper_weight
-        est = self.estimator.update(force_total, obs.accel_base, ref.carrying)
-        f_ext = self._f_ext
-        np.subtract(self.estimator.force_filtered, self._gripper_weight, out=f_ext)
-
+        f = obs.wrench_base[:3].tolist()
+        gw = self._gripper_weight
+        if not self.wrench_includes_gripper:
+            f[0], f[1], f[2] = f[0] + gw[0], f[1] + gw[1], f[2] + gw[2]
+        est = self.estimator.update(f, obs.accel_base.tolist(), ref.carrying)
+        ff = self.estimator.force_filtered
+        f_ext = out.f_ext
+        f_ext[0], f_ext[1], f_ext[2] = ff[0] - gw[0], ff[1] - gw[1], ff[2] - gw[2]
+        f_exc = out.f_exc
         if prm.compensation:
-            self._f_exc = excitation_force(est.mass_kg, self.estimator.specific_force_z)
-        v_a = self.rule.step(dt, f_ext, ref.p0, self._f_exc)
-        self.ideal.step(dt, self._zero3, ref.p0)
+            f_exc[2] = excitation_force_z(est.mass_kg, self.estimator.specific_force_z)
+        v_a = self.rule.step(self.dt, f_ext, ref.p0, f_exc)
+        self.ideal.step(self.dt, _ZERO3, ref.p0)
 
-        twist = self._twist
-        twist[:3] = v_a + prm.tracking_gain * (self.rule.state.p_a - tcp)
-        speed = float(np.linalg.norm(twist[:3]))
+        pa = self.rule.state.p_a
+        kt = prm.tracking_gain
+        vx = v_a[0] + kt * (pa[0] - pose[0])
+        vy = v_a[1] + kt * (pa[1] - pose[1])
+        vz = v_a[2] + kt * (pa[2] - pose[2])
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         if speed > prm.speed_cap:
-            twist[:3] *= prm.speed_cap / speed
-        r_err = self._r_ref @ rotvec_to_matrix(obs.tcp_pose[3:]).T
-        twist[3:] = prm.orientation_gain * matrix_to_rotvec(r_err)
-        return TickOutput(twist=twist, gripper=ref.gripper, ref=ref, f_ext=f_ext, f_exc=self._f_exc)
+            scale = prm.speed_cap / speed
+            vx, vy, vz = vx * scale, vy * scale, vz * scale
+        ex, ey, ez = orientation_error(self._q_ref, rotvec_to_quat(pose[3], pose[4], pose[5]))
+        kr = prm.orientation_gain
+        tw = out.twist
+        tw[0], tw[1], tw[2], tw[3], tw[4], tw[5] = vx, vy, vz, kr * ex, kr * ey, kr * ez
+        out.gripper = ref.gripper
+        out.ref = ref
+        return out

@@ -6,6 +6,8 @@ the paper uses to bring tool-frame FT and accelerometer data into the base frame
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -14,8 +16,10 @@ __all__ = [
     "Z_HAT",
     "gripper_weight_base",
     "matrix_to_rotvec",
+    "orientation_error",
     "quat_to_matrix",
     "rotvec_to_matrix",
+    "rotvec_to_quat",
 ]
 
 #: Standard gravity, m/s².
@@ -64,6 +68,34 @@ def quat_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def rotvec_to_quat(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(w, x, y, z)`` of a rotation vector, in plain floats (for the tick)."""
+    theta = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if theta < 1e-12:
+        return 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+    s = math.sin(0.5 * theta) / theta
+    return math.cos(0.5 * theta), rx * s, ry * s, rz * s
+
+
+def orientation_error(q_ref, q) -> tuple[float, float, float]:
+    """Rotation vector of ``R_ref R^T`` (the rotation that takes ``q`` onto ``q_ref``), base
+    frame, from two ``(w, x, y, z)`` quaternions; the shorter way round, angle in [0, pi]."""
+    w1, x1, y1, z1 = q_ref
+    w2, x2, y2, z2 = q
+    # q_ref * conj(q)
+    w = w1 * w2 + x1 * x2 + y1 * y2 + z1 * z2
+    x = -w1 * x2 + x1 * w2 - y1 * z2 + z1 * y2
+    y = -w1 * y2 + x1 * z2 + y1 * w2 - z1 * x2
+    z = -w1 * z2 - x1 * y2 + y1 * x2 + z1 * w2
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    k = 2.0 * math.atan2(n, w) / n
+    return x * k, y * k, z * k
 
 
 def gripper_weight_base(gripper_mass_kg: float) -> np.ndarray:

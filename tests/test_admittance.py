@@ -105,3 +105,15 @@ def test_zero_stiffness_axis_integrates_force():
     rule.reset(np.zeros(3))
     simulate(rule, np.array([2.0, 0, 0]), np.zeros(3), 3.0)
     assert rule.state.v_a[0] == pytest.approx(0.1, rel=1e-3)
+
+
+def test_orientation_error_matches_rotation_matrices(rng):
+    """The float quaternion path gives the rotation vector of R_ref R^T, as matrices do."""
+    from admitsim.frames import (matrix_to_rotvec, orientation_error, rotvec_to_matrix,
+                                 rotvec_to_quat)
+
+    for _ in range(50):
+        r_ref, r = rng.normal(size=3), rng.normal(size=3)
+        expected = matrix_to_rotvec(rotvec_to_matrix(r_ref) @ rotvec_to_matrix(r).T)
+        got = orientation_error(rotvec_to_quat(*r_ref), rotvec_to_quat(*r))
+        np.testing.assert_allclose(got, expected, atol=1e-9)

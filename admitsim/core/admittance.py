@@ -64,11 +64,11 @@ class AdmittanceParams:
 
 @dataclass
 class AdmittanceState:
-    """Integrator state of the ideal admittance system, base frame."""
+    """Integrator state of the ideal admittance system, base frame (lists of 3 floats)."""
 
-    p_a: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m
-    v_a: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s
-    a_a: np.ndarray = field(default_factory=lambda: np.zeros(3))  # m/s², last Eq. (6) value
+    p_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m
+    v_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s
+    a_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s², last Eq. (6) value
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
@@ -116,65 +116,59 @@ class AdmittanceRule:
         self.params = params
         self.state = AdmittanceState()
         self._dt = -1.0
-        self._phi = np.zeros((3, 2, 2))
-        self._gamma = np.zeros((3, 2))
+        self._coef: tuple = ()
 
-    def reset(self, p_a: np.ndarray, v_a: np.ndarray | None = None) -> None:
+    def reset(self, p_a, v_a=None) -> None:
         """Start the ideal system at ``p_a`` (usually the measured TCP position), at rest."""
         self.state = AdmittanceState(
-            p_a=np.array(p_a, dtype=float),
-            v_a=np.zeros(3) if v_a is None else np.array(v_a, dtype=float),
+            p_a=[float(x) for x in p_a],
+            v_a=[0.0, 0.0, 0.0] if v_a is None else [float(x) for x in v_a],
         )
 
     def _discretise(self, dt: float) -> None:
         p = self.params
+        coef = []
         for i in range(3):
-            self._phi[i], self._gamma[i] = _zoh(p.m[i], p.b[i], p.k[i], dt)
-        # Rows of the per-axis maps, laid out for vectorised updates.
-        self._pe, self._pv = self._phi[:, 0, 0].copy(), self._phi[:, 0, 1].copy()
-        self._ve, self._vv = self._phi[:, 1, 0].copy(), self._phi[:, 1, 1].copy()
-        self._gp, self._gv = self._gamma[:, 0].copy(), self._gamma[:, 1].copy()
+            phi, gamma = _zoh(p.m[i], p.b[i], p.k[i], dt)
+            coef.append(tuple(float(c) for c in (phi[0, 0], phi[0, 1], gamma[0], phi[1, 0],
+                                                 phi[1, 1], gamma[1], p.m[i], p.b[i], p.k[i])))
+        self._coef = tuple(coef)
         self._dt = dt
 
-    def step(
-        self,
-        dt: float,
-        wrench_base: np.ndarray,
-        p0: np.ndarray,
-        f_exc: np.ndarray | None = None,
-        v0: np.ndarray | None = None,
-    ) -> np.ndarray:
+    def step(self, dt: float, wrench_base, p0, f_exc=None, v0=None) -> list:
         """Advance the ideal system by ``dt`` and return its velocity ``p_a'`` (Eq. 7).
 
         Parameters
         ----------
         dt : float
             Control period, s.
-        wrench_base : (3,) or (6,) array
+        wrench_base : (3,) or (6,) sequence of float
             External force on the robot, base frame, N (a torque part is ignored), with the
             gripper's weight already removed.
-        p0 : (3,) array
+        p0 : (3,) sequence of float
             Reference position, base frame, m.
-        f_exc : (3,) array, optional
+        f_exc : (3,) sequence of float, optional
             Excitation force (Eq. 13), N. Zero when compensation is off.
-        v0 : (3,) array, optional
+        v0 : (3,) sequence of float, optional
             Reference velocity ``p0'``, m/s; zero for static waypoints.
 
         Returns
         -------
-        (3,) array
-            Commanded TCP velocity, m/s, base frame (a view of the state: copy to keep it).
+        list of 3 float
+            Commanded TCP velocity, m/s, base frame (the state's own list: copy to keep it).
         """
         if dt != self._dt:
             self._discretise(dt)
         s = self.state
-        u = wrench_base[:3] if f_exc is None else wrench_base[:3] + f_exc
-        e = s.p_a - p0
-        ed = s.v_a if v0 is None else s.v_a - v0
-        e_new = self._pe * e + self._pv * ed + self._gp * u
-        ed_new = self._ve * e + self._vv * ed + self._gv * u
-        p = self.params
-        s.a_a = (u - p.b * ed_new - p.k * e_new) / p.m  # Eq. (6), at the end of the step
-        s.p_a = p0 + e_new
-        s.v_a = ed_new if v0 is None else ed_new + v0
-        return s.v_a
+        pa, va, aa = s.p_a, s.v_a, s.a_a
+        for i in range(3):
+            pe, pv, gp, ve, vv, gv, m, b, k = self._coef[i]
+            u = wrench_base[i] if f_exc is None else wrench_base[i] + f_exc[i]
+            e = pa[i] - p0[i]
+            ed = va[i] if v0 is None else va[i] - v0[i]
+            e_new = pe * e + pv * ed + gp * u
+            ed_new = ve * e + vv * ed + gv * u
+            aa[i] = (u - b * ed_new - k * e_new) / m  # Eq. (6), at the end of the step
+            pa[i] = p0[i] + e_new
+            va[i] = ed_new if v0 is None else ed_new + v0[i]
+        return va

@@ -34,6 +34,7 @@ not made and the last estimate is held. Estimates beyond ``max_mass_kg`` are rej
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -42,12 +43,17 @@ import numpy as np
 from admitsim.core.filters import MovingAverage, OutlierGate, RunningStats
 from admitsim.frames import Z_HAT
 
-__all__ = ["EstimatorOutput", "MassEstimator", "excitation_force"]
+__all__ = ["EstimatorOutput", "MassEstimator", "excitation_force", "excitation_force_z"]
 
 
 def excitation_force(mass_kg: float, specific_force_z: float) -> np.ndarray:
     """Eq. (13): ``F_exc = m_u ((p'' - g) . z) z_hat``, N, base frame."""
-    return (mass_kg * specific_force_z) * Z_HAT
+    return excitation_force_z(mass_kg, specific_force_z) * Z_HAT
+
+
+def excitation_force_z(mass_kg: float, specific_force_z: float) -> float:
+    """The z component of Eq. (13), the only one it has, N (scalar form for the tick)."""
+    return mass_kg * specific_force_z
 
 
 @dataclass
@@ -132,22 +138,22 @@ class MassEstimator:
         self._stats.reset()
         self.out = EstimatorOutput()
         self._raw = 0.0
-        self._last_force = np.full(3, np.nan)
+        self._last_force = [math.nan, math.nan, math.nan]
         self.stale = 0  # stale samples skipped so far
         self._fresh = 0  # fresh samples since the last stale one
         self._carry_ticks = 0
         self._samples: deque[float] = deque(maxlen=self._window_ticks)
         self._latch_stats.reset()
 
-    def update(self, force_base: np.ndarray, accel_base: np.ndarray, carrying: bool) -> EstimatorOutput:
+    def update(self, force_base, accel_base, carrying: bool) -> EstimatorOutput:
         """Take one sample and return the estimate.
 
         Parameters
         ----------
-        force_base : (3,) array
+        force_base : (3,) sequence of float
             Total force the tool side exerts on the robot, base frame, N, *including* the
             gripper's weight and inertia.
-        accel_base : (3,) array
+        accel_base : (3,) sequence of float
             Accelerometer specific force ``p'' - g``, base frame, m/s².
         carrying : bool
             True while the gripper holds the payload after the grasp (the task knows this);
@@ -155,14 +161,15 @@ class MassEstimator:
         """
         out = self.out
         last = self._last_force
-        if force_base[0] == last[0] and force_base[1] == last[1] and force_base[2] == last[2]:
+        f0, f1, f2 = force_base
+        if f0 == last[0] and f1 == last[1] and f2 == last[2]:
             self.stale += 1
             self._fresh = 0
             out.valid = False
             return out
-        last[:] = force_base
+        last[0], last[1], last[2] = f0, f1, f2
         self._fresh += 1
-        f = self.force_filter.update(self.force_gate.update(force_base))
+        f = self.force_filter.update(self.force_gate.update(last))
         a = self.accel_filter.update(self.accel_gate.update(accel_base))
         a_z = a[2]
         out.valid = abs(a_z) >= self.min_specific_force
@@ -182,9 +189,10 @@ class MassEstimator:
 
         if not carrying:
             # Gripper open, or the payload not yet carried: nothing to compensate.
-            self._carry_ticks = 0
-            self._samples.clear()
-            self._latch_stats.reset()
+            if self._carry_ticks:
+                self._carry_ticks = 0
+                self._samples.clear()
+                self._latch_stats.reset()
             out.latched = False
             out.mass_kg = 0.0
             return out
@@ -204,9 +212,9 @@ class MassEstimator:
     @property
     def specific_force_z(self) -> float:
         """Filtered ``(p'' - g) . z``, m/s² (the denominator of Eq. 12)."""
-        return float(self.accel_filter.value[2])
+        return self.accel_filter.value[2]
 
     @property
-    def force_filtered(self) -> np.ndarray:
-        """Filtered total force on the robot, base frame, N."""
+    def force_filtered(self) -> list[float]:
+        """Filtered total force on the robot, base frame, N (a list, updated in place)."""
         return self.force_filter.value

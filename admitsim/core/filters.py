@@ -1,19 +1,28 @@
-"""O(1) moving-average filters on vectors (the paper's smoothing of force and acceleration)."""
+"""O(1) filters of the control tick: moving averages, windowed statistics, an outlier gate.
+
+They work on plain Python floats: at three components, a float expression costs a fraction of
+a NumPy call, and the whole control tick must fit well inside the real robot's 2 ms (see
+``python -m runners.bench``). Vectors go in as any sequence of floats and come out as lists.
+"""
 
 from __future__ import annotations
 
-import numpy as np
+import math
+from typing import Sequence
 
 __all__ = ["MovingAverage", "OutlierGate", "RunningStats"]
 
+#: Running sums are recomputed from their buffer once every this many wraps of the ring, so
+#: floating-point round-off cannot accumulate (and the cost of recomputing stays off the p99).
+_RESUM_WRAPS = 64
+
 
 class MovingAverage:
-    """Moving average over the last ``window`` samples of a ``(dim,)`` signal, O(1) per sample.
+    """Moving average over the last ``window`` samples of a ``dim``-vector, O(1) per sample.
 
-    A running sum is kept and corrected by the sample that leaves the ring buffer. To keep
-    floating-point round-off from accumulating over long trials, the sum is recomputed from the
-    buffer once per wrap of the ring. Until the window has filled, the mean is over the samples
-    seen so far. Its group delay is ``(window - 1) / 2`` samples.
+    A running sum is kept and corrected by the sample that leaves the ring buffer. Until the
+    window has filled, the mean is over the samples seen so far. Its group delay is
+    ``(window - 1) / 2`` samples. :attr:`value` is the current mean (a list, updated in place).
     """
 
     def __init__(self, window: int, dim: int = 3) -> None:
@@ -23,26 +32,41 @@ class MovingAverage:
         self.reset()
 
     def reset(self) -> None:
-        self._buf = np.zeros((self.window, self.dim))
-        self._sum = np.zeros(self.dim)
+        self._buf = [0.0] * (self.window * self.dim)
+        self._sum = [0.0] * self.dim
         self._i = 0
         self._n = 0
-        self.value = np.zeros(self.dim)
+        self._wraps = 0
+        self.value = [0.0] * self.dim
 
-    def update(self, x: np.ndarray) -> np.ndarray:
-        """Add one sample and return the current mean (the same array object each call)."""
-        i = self._i
-        self._sum += x - self._buf[i]
-        self._buf[i] = x
-        i += 1
-        if i == self.window:
-            i = 0
-            np.sum(self._buf, axis=0, out=self._sum)
-        self._i = i
+    def update(self, x: Sequence[float]) -> list[float]:
+        """Add one sample and return the current mean (the same list object each call)."""
+        buf, s, v, d = self._buf, self._sum, self.value, self.dim
+        j = self._i * d
         if self._n < self.window:
             self._n += 1
-        np.divide(self._sum, self._n, out=self.value)
-        return self.value
+        inv = 1.0 / self._n
+        if d == 3:
+            x0, x1, x2 = x
+            s0 = s[0] + x0 - buf[j]
+            s1 = s[1] + x1 - buf[j + 1]
+            s2 = s[2] + x2 - buf[j + 2]
+            buf[j], buf[j + 1], buf[j + 2] = x0, x1, x2
+            s[0], s[1], s[2] = s0, s1, s2
+            v[0], v[1], v[2] = s0 * inv, s1 * inv, s2 * inv
+        else:
+            for k in range(d):
+                s[k] += x[k] - buf[j + k]
+                buf[j + k] = x[k]
+                v[k] = s[k] * inv
+        self._i += 1
+        if self._i == self.window:
+            self._i = 0
+            self._wraps += 1
+            if self._wraps % _RESUM_WRAPS == 0:
+                for k in range(d):
+                    s[k] = math.fsum(buf[k::d])
+        return v
 
 
 class RunningStats:
@@ -56,24 +80,29 @@ class RunningStats:
         self._buf = [0.0] * self.window
         self._i = 0
         self._n = 0
+        self._wraps = 0
         self._s = 0.0
         self._s2 = 0.0
 
     def update(self, x: float) -> None:
-        old = self._buf[self._i]
+        i = self._i
+        old = self._buf[i]
         if self._n == self.window:
-            self._s -= old
-            self._s2 -= old * old
+            self._s += x - old
+            self._s2 += x * x - old * old
         else:
             self._n += 1
-        self._buf[self._i] = x
-        self._s += x
-        self._s2 += x * x
-        self._i += 1
-        if self._i == self.window:
-            self._i = 0
-            self._s = float(sum(self._buf[: self._n]))
-            self._s2 = float(sum(v * v for v in self._buf[: self._n]))
+            self._s += x
+            self._s2 += x * x
+        self._buf[i] = x
+        i += 1
+        if i == self.window:
+            i = 0
+            self._wraps += 1
+            if self._wraps % _RESUM_WRAPS == 0:
+                self._s = math.fsum(self._buf)
+                self._s2 = math.fsum(v * v for v in self._buf)
+        self._i = i
 
     @property
     def mean(self) -> float:
@@ -83,12 +112,13 @@ class RunningStats:
     def std(self) -> float:
         if self._n < 2:
             return 0.0
-        var = self._s2 / self._n - (self._s / self._n) ** 2
-        return float(np.sqrt(max(var, 0.0)))
+        m = self._s / self._n
+        var = self._s2 / self._n - m * m
+        return math.sqrt(var) if var > 0.0 else 0.0
 
 
 class OutlierGate:
-    """Replaces isolated outliers of a ``(dim,)`` signal by the last good sample.
+    """Replaces isolated outliers of a 3-vector signal by the last good sample.
 
     A sample farther than ``threshold`` (Euclidean) from the last accepted one is an outlier
     and is replaced by it (sample and hold), unless ``max_hold`` outliers have come in a row:
@@ -97,27 +127,28 @@ class OutlierGate:
     followed ``max_hold`` ticks late. ``max_hold = 0`` disables the gate.
     """
 
-    def __init__(self, threshold: float, max_hold: int = 5, dim: int = 3) -> None:
+    def __init__(self, threshold: float, max_hold: int = 5) -> None:
         self.threshold = float(threshold)
         self.max_hold = int(max_hold)
-        self.dim = dim
         self.reset()
 
     def reset(self) -> None:
-        self._last = np.zeros(self.dim)
+        self._last = [0.0, 0.0, 0.0]
         self._primed = False
         self._held = 0
         self.rejected = 0  # outliers replaced so far
 
-    def update(self, x: np.ndarray) -> np.ndarray:
-        """Return the sample to use (``x`` itself, or the last good sample)."""
+    def update(self, x: Sequence[float]) -> list[float]:
+        """Return the sample to use: ``x`` (as a list), or the last good sample."""
+        x0, x1, x2 = x
+        last = self._last
         if self._primed and self._held < self.max_hold:
-            d = x - self._last
-            if d @ d > self.threshold * self.threshold:
+            d0, d1, d2 = x0 - last[0], x1 - last[1], x2 - last[2]
+            if d0 * d0 + d1 * d1 + d2 * d2 > self.threshold * self.threshold:
                 self._held += 1
                 self.rejected += 1
-                return self._last
+                return last
         self._held = 0
         self._primed = True
-        self._last[:] = x
-        return self._last
+        last[0], last[1], last[2] = x0, x1, x2
+        return last

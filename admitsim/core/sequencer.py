@@ -9,6 +9,7 @@ on. A waypoint that is not reached within ``timeout_s`` ends the task as failed 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -31,9 +32,10 @@ class Phase(IntEnum):
 
 @dataclass
 class Reference:
-    """The sequencer's output for one tick; ``p0`` is shared with the sequencer, do not mutate."""
+    """The sequencer's output for one tick. One object is updated in place each tick, and
+    ``p0`` is the sequencer's own waypoint: read it, do not mutate it."""
 
-    p0: np.ndarray
+    p0: list
     index: int  # 0-based index of the current waypoint
     phase: Phase
     gripper: GripperCommand  # command to send this tick (None: leave as is)
@@ -69,6 +71,7 @@ class WaypointSequencer:
         self.waypoints = np.array(waypoints, dtype=float)
         if self.waypoints.ndim != 2 or self.waypoints.shape[1] != 3:
             raise ValueError("waypoints must be an (n, 3) array")
+        self._wp = self.waypoints.tolist()  # floats for the tick
         self.epsilon = float(epsilon)
         self.timeout_s = float(timeout_s)
         self.grasp_index = grasp_waypoint - 1
@@ -84,8 +87,10 @@ class WaypointSequencer:
         self.failure: str | None = None
         self.t_grasp: float | None = None  # time the gripper was told to close
         self.t_lift: float | None = None  # time the waypoint after the grasp became active
-        self.error_m = np.inf
+        self.error_m = math.inf
         self._carrying = False
+        self.ref = Reference(p0=self._wp[0], index=0, phase=Phase.APPROACH, gripper=None,
+                             carrying=False)
 
     @property
     def n(self) -> int:
@@ -113,11 +118,12 @@ class WaypointSequencer:
             self.t_lift = t
             self._carrying = True
 
-    def update(self, t: float, tcp_position: np.ndarray) -> Reference:
+    def update(self, t: float, tcp_position) -> Reference:
         """Advance the task to time ``t`` given the measured TCP position (base frame, m)."""
-        p0 = self.waypoints[self.index]
+        p0 = self._wp[self.index]
         cmd: GripperCommand = None
-        self.error_m = float(np.linalg.norm(tcp_position - p0))
+        dx, dy, dz = tcp_position[0] - p0[0], tcp_position[1] - p0[1], tcp_position[2] - p0[2]
+        self.error_m = math.sqrt(dx * dx + dy * dy + dz * dz)
         if self.phase == Phase.APPROACH:
             if self.error_m < self.epsilon:
                 self.reached += 1
@@ -134,6 +140,7 @@ class WaypointSequencer:
         elif self.phase in (Phase.GRASP, Phase.RELEASE):
             if t - self.t_enter >= self.gripper_wait_s:
                 self._advance(t)
-        p0 = self.waypoints[self.index]
-        return Reference(p0=p0, index=self.index, phase=self.phase, gripper=cmd,
-                         carrying=self._carrying)
+        ref = self.ref
+        ref.p0, ref.index, ref.phase = self._wp[self.index], self.index, self.phase
+        ref.gripper, ref.carrying = cmd, self._carrying
+        return ref
