@@ -261,19 +261,20 @@ class _FailureMonitor:
 
     def check_inputs(self, obs) -> str | None:
         """Before the controller sees them: a non-finite sample would poison every filter."""
-        if not np.all(np.isfinite(obs.wrench_base)):
+        # One sum per signal: it is finite exactly when every element is (inf - inf is nan).
+        if not math.isfinite(obs.wrench_base.sum()):
             return "diverged:wrench"
-        if not np.all(np.isfinite(obs.accel_base)):
+        if not math.isfinite(obs.accel_base.sum()):
             return "diverged:accel"
-        if not (np.all(np.isfinite(obs.tcp_pose)) and np.all(np.isfinite(obs.tcp_twist))):
+        if not math.isfinite(obs.tcp_pose.sum() + obs.tcp_twist.sum()):
             return "diverged:pose"
-        v = obs.tcp_twist[:3]
-        if v @ v > self.max_speed * self.max_speed:
+        vx, vy, vz = obs.tcp_twist[:3].tolist()
+        if vx * vx + vy * vy + vz * vz > self.max_speed * self.max_speed:
             return "diverged:tcp_speed"
         return None
 
     def check(self, tick, obs) -> str | None:
-        if not np.all(np.isfinite(tick.twist)):
+        if not math.isfinite(tick.twist.sum()):
             return "diverged:command"
         if not tick.ref.carrying:
             return None

@@ -5,6 +5,9 @@
 defaults:
   - trial_schema
   - backend: pybullet
+  # -m sweeps run in parallel on this machine's cores (hydra-joblib-launcher, n_jobs=-1).
+  # Presets in conf/hydra/launcher/: ray_local, ray_cluster, slurm (see docs/results.md).
+  - override hydra/launcher: joblib
   - _self_
 
 # The paper's experiments (Table 1). `exp` picks one; k and compensation follow it (the

@@ -1,0 +1,295 @@
+"""The aggregator: tables and figures rebuilt from run folders, and bad folders survived.
+
+The run folders are made by the real trial loop driven by the kinematic test double
+(tests/fakes.py), with the ``.hydra/`` files Hydra would write beside them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from fakes import FakeBackend
+from omegaconf import OmegaConf
+
+from admitsim.cli import compose
+from admitsim.config import validate
+from admitsim.results import PAPER, collect, general_table, table2, table3, write_tables
+from admitsim.trial import run_trial
+
+#: (overrides, folder). Short trials: the lift is at about 1.2-1.7 s, the RMSE segment ends
+#: 1 s later. exp=4 k=1800 is experiment 1's setting under another label.
+JOBS = [
+    (["exp=1"], "0"),
+    (["exp=2"], "1"),
+    (["exp=3", "seed=0"], "2"),
+    (["exp=3", "seed=1"], "3"),
+    (["exp=4"], "4"),
+    (["exp=4", "k=1800"], "5"),
+    (["exp=3", "payload.mass=3.0"], "6"),
+    (["exp=4", "k=1000"], "7"),
+]
+SHORT = ["max_duration_s=3"]
+
+
+def make_run(root: Path, overrides: list[str], name: str) -> Path:
+    """One run folder as ``python run.py`` would leave it (the fake backend instead of
+    PyBullet): metrics.json, timeseries.parquet and .hydra/{config,overrides}.yaml."""
+    d = root / name
+    (d / ".hydra").mkdir(parents=True)
+    cfg = compose(overrides)
+    OmegaConf.save(cfg, d / ".hydra" / "config.yaml")
+    (d / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+    run_trial(validate(cfg), d, backend_factory=FakeBackend, quiet=True)
+    return d
+
+
+@pytest.fixture(scope="session")
+def sweep_dir(tmp_path_factory) -> Path:
+    """A sweep folder with the paper's four settings (experiment 3 twice, experiment 1 once
+    under the label exp=4) and two settings outside the paper. Read-only: copy to change."""
+    root = tmp_path_factory.mktemp("multirun")
+    (root / "multirun.yaml").write_text("hydra: {}\n")
+    for overrides, name in JOBS:
+        make_run(root, overrides + SHORT, name)
+    return root
+
+
+@pytest.fixture
+def sweep_copy(sweep_dir, tmp_path) -> Path:
+    dst = tmp_path / "sweep"
+    shutil.copytree(sweep_dir, dst)
+    return dst
+
+
+# ---- independent recomputation, from the definitions in admitsim/core/metrics.py ----------
+
+
+def recompute(df: pd.DataFrame, settle_s: float = 3.0, steps: int = 500) -> tuple[float, float]:
+    """(sag_mm, rmse_z_mm) from the columns, by their documented definitions:
+    RMSE of pa_z - pref_z over the ``steps`` ticks from the first carrying tick; sag the mean
+    of p0_z - tcp_z over the 0.5 s ending settle_s after the lift (or at the release)."""
+    carrying = df["carrying"].to_numpy(dtype=bool)
+    i0 = int(np.argmax(carrying))
+    assert carrying[i0], "the payload was never lifted"
+    pa, pref = df["pa_z_m"].to_numpy(), df["pref_z_m"].to_numpy()
+    e = (pa - pref)[i0:i0 + steps]
+    rmse_mm = 1000.0 * math.sqrt(float(np.sum(e * e)) / len(e))
+    t = df["t_s"].to_numpy()
+    released = np.where(~carrying[i0:])[0]
+    i1 = i0 + int(released[0]) if len(released) else len(t)
+    rel = t[i0:i1] - t[i0]
+    end = min(settle_s, rel[-1])
+    win = [i0 + j for j in range(len(rel)) if end - 0.5 <= rel[j] <= end]
+    gap = df["p0_z_m"].to_numpy()[win] - df["tcp_z_m"].to_numpy()[win]
+    return 1000.0 * float(sum(gap) / len(gap)), rmse_mm
+
+
+def recomputed(root: Path, name: str) -> tuple[float, float]:
+    return recompute(pd.read_parquet(root / name / "timeseries.parquet"))
+
+
+def test_tables_match_values_recomputed_from_the_time_series(sweep_dir):
+    """Each paper row of Tables 2 and 3 holds the sag and RMSE that the runs' own time series
+    give (one run: that value; two seeds: their mean and sample std)."""
+    coll = collect([sweep_dir])
+    t2 = table2(coll.runs).data.set_index("exp")
+    t3 = table3(coll.runs).data.set_index("exp")
+    members = {1: ["0", "5"], 2: ["1"], 3: ["2", "3"], 4: ["4"]}
+    for exp, names in members.items():
+        vals = np.array([recomputed(sweep_dir, n) for n in names])
+        assert t2.loc[exp, "n"] == len(names)
+        assert t2.loc[exp, "sag_mm_mean"] == pytest.approx(vals[:, 0].mean(), abs=1e-9)
+        assert t3.loc[exp, "rmse_z_mm_mean"] == pytest.approx(vals[:, 1].mean(), abs=1e-9)
+        if len(names) > 1:
+            assert t2.loc[exp, "sag_mm_std"] == pytest.approx(vals[:, 0].std(ddof=1), abs=1e-9)
+            assert t3.loc[exp, "rmse_z_mm_std"] == pytest.approx(vals[:, 1].std(ddof=1),
+                                                                 abs=1e-9)
+        assert t3.loc[exp, "paper_rmse_mm"] == PAPER[exp].rmse_mm
+    # The physics of the double: without compensation the sag approaches the spring's m g / K
+    # (within 10 %: this short trial ends 1.3 s after the lift, before it has fully settled).
+    assert t2.loc[4, "sag_mm_mean"] == pytest.approx(t2.loc[4, "sag_theory_mm"], rel=0.1)
+    assert t2.loc[4, "sag_theory_mm"] == pytest.approx(1000 * 1.5 * 9.81 / 300)
+
+
+def test_runs_match_the_paper_by_setting_not_by_label(sweep_dir):
+    """exp=4 with k=1800 ran experiment 1's setting and is counted there; a 3 kg payload or a
+    different K is no paper experiment and appears only in the sweep table."""
+    coll = collect([sweep_dir])
+    by_name = {r.path.name: r.paper_exp for r in coll.runs}
+    assert by_name == {"0": 1, "1": 2, "2": 3, "3": 3, "4": 4, "5": 1, "6": None, "7": None}
+    assert table2(coll.runs).n_runs == 6 and table3(coll.runs).n_runs == 6
+    g = general_table(coll.runs)
+    assert g.n_runs == 8
+    rows = g.data.set_index(["k_n_per_m", "payload_mass_kg", "compensation"])
+    assert pd.isna(rows.loc[(1000.0, 1.5, False), "paper_exp"])
+    assert pd.isna(rows.loc[(300.0, 3.0, True), "paper_exp"])
+    assert len(g.data.query("k_n_per_m == 1800")) == 2  # one row per exp label (1 and 4)
+    assert "max_duration_s" in g.shown.columns  # a swept key has a column
+
+
+def test_a_changed_task_is_no_paper_experiment(tmp_path):
+    """The paper's settings include its task: a run with another waypoint threshold is not
+    counted as experiment 3, whatever its K and compensation."""
+    make_run(tmp_path, ["exp=3", "task.epsilon=0.005", "max_duration_s=3"], "0")
+    coll = collect([tmp_path])
+    assert coll.runs[0].paper_exp is None
+    assert table2(coll.runs).n_runs == 0
+
+
+def test_corrupt_and_empty_folders_are_skipped_and_reported(sweep_copy, capsys):
+    """A broken metrics.json, a folder with only .hydra/, and a metrics.json that is not an
+    object are listed as skipped with their reasons; the tables are still built from the rest
+    and say how many runs they used."""
+    from runners.tables import main
+
+    (sweep_copy / "2" / "metrics.json").write_text('{"exp": 3, "k": 30')
+    (sweep_copy / "1" / "metrics.json").unlink()
+    (sweep_copy / "1" / "timeseries.parquet").unlink()
+    (sweep_copy / "7" / "metrics.json").write_text("[1, 2]")
+    assert main([str(sweep_copy)]) == 0
+    shown = capsys.readouterr().out
+    assert "5 runs read, 3 skipped" in shown
+    assert re.search(r"2`: metrics.json unreadable: JSONDecodeError", shown)
+    assert re.search(r"1`: no metrics.json", shown)
+    assert re.search(r"7`: metrics.json is a list", shown)
+    assert "Table 2: Summary of experiments (simulation beside paper) — from 4 runs" in shown
+    skipped = pd.read_csv(sweep_copy / "skipped.csv")
+    assert sorted(Path(p).name for p in skipped["path"]) == ["1", "2", "7"]
+
+
+def test_partial_runs_are_read_as_partial(sweep_copy):
+    """A run that says partial, and a run killed before metrics.json (only time-series
+    chunks), are read and marked partial; the killed run's sag comes from its chunks."""
+    m = json.loads((sweep_copy / "0" / "metrics.json").read_text())
+    m["partial"] = True
+    (sweep_copy / "0" / "metrics.json").write_text(json.dumps(m))
+    killed = sweep_copy / "4"
+    df = pd.read_parquet(killed / "timeseries.parquet")
+    (killed / "timeseries.chunks").mkdir()
+    for i, start in enumerate(range(0, len(df), 600)):
+        df.iloc[start:start + 600].to_parquet(killed / "timeseries.chunks" / f"part-{i:05d}.parquet")
+    (killed / "timeseries.parquet").unlink()
+    (killed / "metrics.json").unlink()
+
+    coll = collect([sweep_copy])
+    runs = {r.path.name: r for r in coll.runs}
+    assert runs["0"].partial and runs["4"].partial and not runs["1"].partial
+    assert runs["4"].metrics["completed"] is False
+    assert runs["4"].metrics["sag_mm"] == pytest.approx(recompute(df)[0], abs=1e-9)
+    t2 = table2(coll.runs)
+    assert t2.data.set_index("exp").loc[4, "n_partial"] == 1
+    assert "1 partial" in t2.markdown()
+    report, _ = write_tables(coll, sweep_copy)
+    assert "(2 partial)" in report and "recomputed from time-series chunks" in report
+
+
+def test_files_are_written_in_markdown_latex_and_csv(sweep_copy):
+    """tables.md, and .md/.tex/.csv per table, land in the folder; LaTeX is booktabs; every
+    caption states its run count; the CSV holds the numbers."""
+    coll = collect([sweep_copy])
+    report, files = write_tables(coll, sweep_copy)
+    names = {f.name for f in files}
+    for t in ("table2", "table3", "sweep"):
+        assert {f"{t}.md", f"{t}.tex", f"{t}.csv"} <= names
+        tex = (sweep_copy / f"{t}.tex").read_text()
+        assert "\\toprule" in tex and "\\midrule" in tex and "\\bottomrule" in tex
+        assert re.search(r"from \d+ runs", tex)
+    assert "runs.csv" in names and (sweep_copy / "tables.md").read_text() == report
+    assert report.count("— from ") == 3
+    csv = pd.read_csv(sweep_copy / "table2.csv")
+    assert list(csv["exp"]) == [1, 2, 3, 4] and list(csv["n"]) == [2, 1, 2, 1]
+    runs = pd.read_csv(sweep_copy / "runs.csv")
+    assert len(runs) == 8 and "swept:max_duration_s" in runs.columns
+
+
+@pytest.mark.parametrize("args, message", [
+    (["{tmp}/nope"], "no such folder"),
+    (["{tmp}"], "no run folders under"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
+    """A folder that does not exist, or holds no run, is one line on stderr and exit 2."""
+    from runners.tables import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(tmp=tmp_path) for a in args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_only_unreadable_runs_is_exit_2(tmp_path, capsys):
+    """Run folders none of which can be read: one line that names the first reason."""
+    from runners.tables import main
+
+    (tmp_path / "0").mkdir()
+    (tmp_path / "0" / "metrics.json").write_text("garbage")
+    with pytest.raises(SystemExit) as exc:
+        main([str(tmp_path)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "no readable runs" in err and "1 skipped" in err and err.count("\n") == 1
+
+
+UNIT = re.compile(r"\((s|kg|mm|N/m|fraction of runs|2 ms each)\)")
+
+
+def _labels_have_units(fig) -> None:
+    """Every y label, and every x label drawn (shared axes label only the bottom one), names
+    its unit; each figure has at least one x label."""
+    xlabels = [ax.get_xlabel() for ax in fig.axes if ax.get_xlabel()]
+    assert xlabels
+    for ax in fig.axes:
+        labels = [ax.get_ylabel()] + ([ax.get_xlabel()] if ax.get_xlabel() else [])
+        for label in labels:
+            assert UNIT.search(label), f"axis label without a unit: {label!r}"
+
+
+def test_figures_are_written_non_empty_with_units(sweep_dir, tmp_path):
+    """Figs. 4/5 per experiment, Fig. 6, the sweep plots and the completion map are written
+    as PNG and PDF, are not empty, and every axis label carries its unit."""
+    from admitsim import plots
+    from admitsim.results import runs_frame
+
+    coll = collect([sweep_dir])
+    files, messages = plots.write_figures(coll, tmp_path, formats=("png",), dpi=40)
+    names = {f.name for f in files}
+    stems = ["fig45_exp1", "fig45_exp2", "fig45_exp3", "fig45_exp4", "fig6_z_error",
+             "sweep_sag_rmse", "sweep_completion"]
+    assert names == {f"{s}.png" for s in stems} and not messages
+    runs = {r.path.name: r for r in coll.runs}
+    frame = runs_frame(coll.runs)
+    files += plots.save(plots.fig_completion_map(frame), tmp_path, "map", formats=("pdf",))
+    for f in files:
+        head = f.read_bytes()[:8]
+        assert f.stat().st_size > 2000
+        assert head.startswith(b"\x89PNG") if f.suffix == ".png" else head.startswith(b"%PDF")
+    for fig in (plots.fig_mass_and_z(runs["0"]), plots.fig_z_error([runs["0"], runs["4"]]),
+                plots.fig_sweep(frame), plots.fig_completion_map(frame)):
+        _labels_have_units(fig)
+        assert all(ax.has_data() for ax in fig.axes if ax.get_label() != "<colorbar>")
+
+
+def test_fig45_shades_the_discrepancy(sweep_dir):
+    """Figs. 4/5: the lower axes hold p_a,z and the TCP z in mm and a shaded band between
+    them; the upper axes the estimate beside the true 1.5 kg."""
+    from matplotlib.collections import PolyCollection
+
+    from admitsim import plots
+
+    run = next(r for r in collect([sweep_dir]).runs if r.path.name == "0")
+    fig = plots.fig_mass_and_z(run)
+    ax_m, ax_z = fig.axes
+    assert any(isinstance(c, PolyCollection) for c in ax_z.collections)
+    z_lines = {ln.get_label(): ln.get_ydata() for ln in ax_z.lines}
+    df = run.timeseries()
+    assert np.nanmax(z_lines["ideal admittance $p_{a,z}$"]) == pytest.approx(
+        1000 * df["pa_z_m"].max(), rel=1e-6)
+    assert any(np.allclose(ln.get_ydata(), 1.5) for ln in ax_m.lines)

@@ -1,0 +1,177 @@
+"""Sweeps through Hydra launchers, run by the real entry point, and the tables built from them.
+
+The launcher presets live in conf/hydra/launcher/ (ray_local, ray_cluster, slurm); the default
+launcher is joblib. The sweep tests start ``python run.py -m ...`` as a user would, with
+4-second trials, and then read the sweep folder with the aggregator.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from admitsim.cli import check_command_line
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER_SWEEP = ["exp=1,2,3,4", "max_duration_s=4"]
+
+
+def _has(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+needs_ray = pytest.mark.skipif(not (_has("ray") and _has("hydra_plugins.hydra_ray_launcher")),
+                               reason='needs the ray extra: pip install -e ".[ray]"')
+needs_submitit = pytest.mark.skipif(
+    not _has("hydra_plugins.hydra_submitit_launcher"),
+    reason='needs the slurm extra: pip install -e ".[slurm]"')
+
+
+def _launcher(overrides: list[str]):
+    """The composed hydra.launcher node for a command line's overrides."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from admitsim import CONF_DIR
+    from admitsim.config import register_configs
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=overrides, return_hydra_config=True)
+    GlobalHydra.instance().clear()
+    return cfg.hydra.launcher
+
+
+def test_default_launcher_is_joblib_on_every_core():
+    """-m without a launcher override runs on joblib with n_jobs=-1 (all of this machine's
+    cores)."""
+    node = _launcher([])
+    assert node._target_.endswith("JoblibLauncher") and node.n_jobs == -1
+
+
+@pytest.mark.parametrize("option, target, needs", [
+    ("joblib", "JoblibLauncher", None),
+    ("basic", "BasicLauncher", None),
+    ("ray", "RayLauncher", "ray"),
+    ("ray_local", "RayLauncher", "ray"),
+    ("ray_cluster", "RayLauncher", "ray"),
+    ("submitit_local", "LocalLauncher", "submitit"),
+    ("submitit_slurm", "SlurmLauncher", "submitit"),
+    ("slurm", "SlurmLauncher", "submitit"),
+])
+def test_launcher_options_pass_the_entry_points_check(option, target, needs):
+    """Every preset under conf/hydra/launcher and the plugins' own options compose and pass
+    the entry point's pre-validation of hydra/... overrides."""
+    if needs == "ray" and not _has("hydra_plugins.hydra_ray_launcher"):
+        pytest.skip("needs the ray extra")
+    if needs == "submitit" and not _has("hydra_plugins.hydra_submitit_launcher"):
+        pytest.skip("needs the slurm extra")
+    jobs = check_command_line(["-m", f"hydra/launcher={option}", "exp=1,4"])
+    assert [j.k for j in jobs] == [1800.0, 300.0]
+    assert _launcher([f"hydra/launcher={option}"])._target_.endswith(target)
+
+
+@needs_ray
+def test_ray_presets_local_by_default_and_take_an_address():
+    """ray_local starts a local cluster (address null) unless an address is given; its
+    num_cpus can be set without '+'; ray_cluster joins a running cluster."""
+    local = _launcher(["hydra/launcher=ray_local"])
+    assert local.ray.init.address is None and local.ray.remote.num_cpus == 1
+    two = _launcher(["hydra/launcher=ray_local", "hydra.launcher.ray.init.num_cpus=2",
+                     "hydra.launcher.ray.init.address=ray://head:10001"])
+    assert two.ray.init.num_cpus == 2 and two.ray.init.address == "ray://head:10001"
+    assert _launcher(["hydra/launcher=ray_cluster"]).ray.init.address == "auto"
+
+
+@needs_submitit
+def test_slurm_preset_is_a_valid_submitit_queue():
+    """The slurm preset composes on the plugin's schema: one CPU per trial, a partition that
+    can be set, and its folder of logs inside the sweep folder."""
+    node = _launcher(["hydra/launcher=slurm", "hydra.launcher.partition=cpu"])
+    assert node.cpus_per_task == 1 and node.partition == "cpu" and node.timeout_min > 0
+    from hydra_plugins.hydra_submitit_launcher.config import SlurmQueueConf
+    from omegaconf import OmegaConf
+
+    assert OmegaConf.to_container(node)["submitit_folder"].startswith("${hydra.sweep.dir}")
+
+    OmegaConf.merge(OmegaConf.structured(SlurmQueueConf), node)  # types check
+
+
+def run_sweep(sweep_dir: Path, *extra: str, timeout: float = 600) -> float:
+    """``python run.py -m exp=1,2,3,4 max_duration_s=4 <extra> hydra.sweep.dir=...`` as a user
+    runs it; returns its wall time in seconds."""
+    cmd = [sys.executable, "run.py", "-m", *PAPER_SWEEP, *extra, f"hydra.sweep.dir={sweep_dir}"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join(
+                              p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)})
+    wall = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return wall
+
+
+def assert_complete_sweep_and_tables(sweep_dir: Path) -> None:
+    """Four complete run folders (metrics.json not partial, the joined time series, Hydra's
+    files), and Tables 2 and 3 built from all four, one run per experiment, with the values
+    the runs wrote."""
+    from admitsim.results import collect, table2, table3
+    from runners.tables import main
+
+    jobs = sorted(p for p in sweep_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
+    assert [p.name for p in jobs] == ["0", "1", "2", "3"]
+    for job in jobs:
+        m = json.loads((job / "metrics.json").read_text())
+        assert m["partial"] is False and m["ticks"] > 0
+        assert not str(m["failure_reason"]).startswith(("error:", "backend_error")), m
+        assert (job / "timeseries.parquet").stat().st_size > 0
+        assert not (job / "timeseries.chunks").exists()
+        for f in ("config.yaml", "overrides.yaml", "hydra.yaml"):
+            assert (job / ".hydra" / f).exists()
+    coll = collect([sweep_dir])
+    assert not coll.skipped and len(coll.runs) == 4
+    t2, t3 = table2(coll.runs), table3(coll.runs)
+    assert t2.n_runs == 4 and t3.n_runs == 4
+    assert list(t2.data["n"]) == [1, 1, 1, 1] and list(t3.data["n"]) == [1, 1, 1, 1]
+    by_exp = {r.paper_exp: r.metrics for r in coll.runs}
+    for row in t3.data.itertuples():
+        want = by_exp[row.exp]["rmse_z_mm"]
+        assert (want is None and row.rmse_z_mm_mean != row.rmse_z_mm_mean) or \
+            row.rmse_z_mm_mean == pytest.approx(want)
+    assert main([str(sweep_dir), "--quiet"]) == 0
+    assert (sweep_dir / "table2.tex").exists() and (sweep_dir / "table3.csv").exists()
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_joblib_sweep_gives_both_tables(tmp_path):
+    """The paper's four experiments through the default joblib launcher (2 workers)."""
+    run_sweep(tmp_path / "sweep", "hydra.launcher.n_jobs=2")
+    assert_complete_sweep_and_tables(tmp_path / "sweep")
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+@needs_ray
+def test_ray_local_cluster_sweep_gives_both_tables(tmp_path):
+    """The paper's four experiments on a local Ray cluster of 2 CPUs (ray_local preset)."""
+    run_sweep(tmp_path / "sweep", "hydra/launcher=ray_local",
+              "hydra.launcher.ray.init.num_cpus=2")
+    assert_complete_sweep_and_tables(tmp_path / "sweep")
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+@needs_submitit
+def test_submitit_local_sweep_gives_both_tables(tmp_path):
+    """The same through submitit on this machine: what the slurm preset runs on a cluster."""
+    run_sweep(tmp_path / "sweep", "hydra/launcher=submitit_local",
+              "hydra.launcher.cpus_per_task=1", "hydra.launcher.timeout_min=10")
+    assert_complete_sweep_and_tables(tmp_path / "sweep")
