@@ -178,7 +178,7 @@ class RtdeConf(BackendConf):
     angular_speed_cap: float = 1.0  # rad/s, commanded angular speed cap
     workspace_min: list[float] = field(default_factory=lambda: [-0.9, -0.9, -0.05])  # m, base
     workspace_max: list[float] = field(default_factory=lambda: [0.9, 0.9, 0.9])  # m, base
-    watchdog_hz: float = 50.0  # RTDE watchdog: program stops if inputs come slower; 0 = off
+    watchdog_hz: float = 10.0  # RTDE watchdog: program stops if inputs come slower; 0 = off
     connection_timeout_s: float = 0.1  # s without a new RTDE sample -> connection_lost
     connect_timeout_s: float = 3.0  # s to reach the robot before a one-line error
     stop_deceleration: float = 10.0  # m/s², speedStop's deceleration

@@ -146,7 +146,15 @@ def check_backend(
             )
         ts = [o.t for o in rest]
         assert all(np.diff(ts) > 0), "obs.t does not increase from one command to the next"
-        assert np.allclose(np.diff(ts), b1.dt, rtol=0.5), f"obs.t advances by {np.diff(ts)[:3]}, dt={b1.dt}"
+        steps = np.diff(ts) / b1.dt
+        if deterministic:
+            assert np.allclose(steps, 1.0, rtol=0.5), f"obs.t advances by {np.diff(ts)[:3]}, dt={b1.dt}"
+        else:
+            # A real link may miss a sample now and then: each step is a whole number of
+            # periods, and most are one.
+            whole = np.allclose(steps, np.round(steps), atol=0.25)
+            assert whole and round(float(np.median(steps))) == 1, (
+                f"obs.t advances by {np.diff(ts)[:5]} s, not whole periods of dt={b1.dt}")
 
         run1 = _run(b1, seed, commands)
         if deterministic:

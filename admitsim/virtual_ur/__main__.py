@@ -1,0 +1,79 @@
+"""``python -m admitsim.virtual_ur [options] [overrides...]``: run the virtual UR controller.
+
+Examples::
+
+    python -m admitsim.virtual_ur                         # PyBullet scene, 127.0.0.1
+    python -m admitsim.virtual_ur payload.mass=3.0        # any trial override for the scene
+    python -m admitsim.virtual_ur --host 127.0.0.2 --fault protective_stop@6
+
+Then, in another shell: ``python run.py exp=3 backend=rtde backend.host=127.0.0.1``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m admitsim.virtual_ur",
+                                 description="A loopback UR e-Series controller whose arm is "
+                                             "the PyBullet UR5e scene.")
+    ap.add_argument("overrides", nargs="*", help="trial config overrides for the scene "
+                                                 "(payload.mass=1.5, seed=3, ...)")
+    ap.add_argument("--host", default="127.0.0.1", help="loopback address to bind (127.x.y.z)")
+    ap.add_argument("--robot", default="pybullet",
+                    help="'pybullet' or module:factory taking a TrialConf (tests: "
+                         "tests.fakes:FakeBackend)")
+    ap.add_argument("--seed", type=int, default=None, help="scene seed (default: conf seed)")
+    ap.add_argument("--fault", action="append", default=[],
+                    help="KIND[@DELAY][:MAGNITUDE[:DURATION]] after the control script starts; "
+                         "KIND: protective_stop, estop, drop_connection, force_spike")
+    ap.add_argument("--local-control", action="store_true",
+                    help="answer 'is in remote control' with false (a pendant in local mode)")
+    ap.add_argument("--log-dir", default=None, help="keep uploaded control scripts here")
+    ap.add_argument("-v", "--verbose", action="store_true", help="log every controller event")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s virtual_ur %(message)s", stream=sys.stderr)
+    from admitsim.config import ConfigError
+    from admitsim.virtual_ur.server import VirtualUR, check_loopback, make_from_conf, parse_fault
+
+    sys.setswitchinterval(0.0005)  # the 2 ms cycle must not wait 5 ms for the GIL
+    try:
+        check_loopback(args.host)
+        faults = [parse_fault(f) for f in args.fault]
+        backend, conf = make_from_conf(args.overrides, args.robot)
+    except (ValueError, ConfigError) as err:
+        print(f"virtual_ur: {err}", file=sys.stderr)
+        return 2
+    seed = args.seed if args.seed is not None else conf.seed
+    vur = VirtualUR(backend, args.host, seed=seed, remote_control=not args.local_control,
+                    faults=faults, log_dir=args.log_dir)
+    try:
+        vur.start()
+    except OSError as err:
+        vur.close()
+        print(f"virtual_ur: cannot bind {args.host}: {err.strerror} (is another controller "
+              f"running there? try --host 127.0.0.2)", file=sys.stderr)
+        return 1
+    signal.signal(signal.SIGTERM, lambda *_: vur._stop.set())
+    print(f"virtual UR ready on {args.host}: RTDE 30004, dashboard 29999, script 30003, "
+          f"gripper 63352 (Ctrl-C stops)", flush=True)
+    try:
+        vur.serve_forever()
+    except KeyboardInterrupt:
+        vur.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

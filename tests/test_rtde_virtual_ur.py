@@ -1,0 +1,247 @@
+"""The RTDE backend, driven by the real ur_rtde client, against the virtual UR controller.
+
+Each test starts ``python -m admitsim.virtual_ur`` on its own loopback address (127.x.y.z):
+ur_rtde only connects to the controller's fixed ports, so addresses, not ports, keep
+concurrent tests apart. Tests that need only the protocol use the kinematic FakeBackend as the
+virtual UR's arm; the trial and the conformance check use the PyBullet scene (``sim``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rtde_control", reason="ur_rtde is not installed (pip install .[rtde])")
+
+from admitsim.backends.base import BackendError  # noqa: E402
+from admitsim.cli import compose  # noqa: E402
+from admitsim.config import validate  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+PORTS = (30004, 29999, 30003, 63352)
+#: SHA-256 of the control script ur_rtde 1.6.5 uploads to a 5.15 e-Series controller, as the
+#: virtual UR received it on port 30003. A new ur_rtde changes it: then re-read the script's
+#: register protocol (admitsim/virtual_ur/server.py, ControlScript) before updating this.
+PINNED_SCRIPT_SHA256 = "596761a93dfb175355b265245f9b94f8807528bf7ff85a654a61448f82ae8bf8"
+FAKE = "tests.fakes:FakeBackend"
+
+
+def _free_loopback() -> str:
+    """A 127.x.y.z address whose controller ports are all free."""
+    rnd = random.Random(os.getpid() * 1000 + time.time_ns() % 1000)
+    for _ in range(50):
+        host = f"127.{rnd.randint(1, 254)}.{rnd.randint(1, 254)}.{rnd.randint(2, 254)}"
+        try:
+            for port in PORTS:
+                with socket.socket() as s:
+                    s.bind((host, port))
+            return host
+        except OSError:
+            continue
+    raise RuntimeError("no free loopback address")
+
+
+class VirtualURProcess:
+    """``python -m admitsim.virtual_ur`` as a child process on a free loopback address."""
+
+    def __init__(self, *args: str, robot: str = FAKE, log_dir: Path | None = None) -> None:
+        self.host = _free_loopback()
+        cmd = [sys.executable, "-m", "admitsim.virtual_ur", "--host", self.host, "--robot", robot]
+        if log_dir is not None:
+            cmd += ["--log-dir", str(log_dir)]
+        self.proc = subprocess.Popen(cmd + list(args), cwd=REPO, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True)
+        line = self.proc.stdout.readline()
+        if "ready" not in line:
+            self.stop()
+            raise RuntimeError(f"virtual UR did not start: {line!r}")
+
+    def dashboard(self, line: str) -> str:
+        with socket.create_connection((self.host, 29999), timeout=5) as s:
+            f = s.makefile("rb")
+            f.readline()
+            s.sendall((line + "\n").encode())
+            return f.readline().decode().strip()
+
+    def status(self) -> dict:
+        return json.loads(self.dashboard("virtual status"))
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+@pytest.fixture
+def vur_factory():
+    started: list[VirtualURProcess] = []
+
+    def make(*args: str, **kw) -> VirtualURProcess:
+        v = VirtualURProcess(*args, **kw)
+        started.append(v)
+        return v
+
+    yield make
+    for v in started:
+        v.stop()
+
+
+def _conf(host: str, *overrides: str):
+    return validate(compose(["exp=3", "backend=rtde", f"backend.host={host}", *overrides]))
+
+
+def _trial(host: str, out: Path, *overrides: str) -> dict:
+    from admitsim.trial import run_trial
+
+    return run_trial(_conf(host, *overrides), out, quiet=True)
+
+
+# ---------------------------------------------------------------------------- contract
+
+
+def test_pinned_ur_rtde_and_its_control_script(vur_factory, tmp_path):
+    """The client is ur_rtde 1.6.5 and the script it uploads is the one the virtual UR's
+    register protocol was written from: fails loudly on any other version."""
+    from importlib.metadata import version
+
+    from admitsim.backends.rtde_backend import UR_RTDE_VERSION
+
+    assert version("ur_rtde") == UR_RTDE_VERSION == "1.6.5", (
+        f"ur_rtde {version('ur_rtde')} installed, admitsim is pinned to {UR_RTDE_VERSION}")
+    import rtde_control
+
+    v = vur_factory(log_dir=tmp_path)
+    c = rtde_control.RTDEControlInterface(v.host, 500.0)
+    try:
+        assert c.isProgramRunning()
+    finally:
+        c.stopScript()
+        c.disconnect()
+    scripts = v.status()["scripts"]
+    assert scripts, "no control script reached port 30003"
+    text = next(tmp_path.glob("script_*.urscript")).read_text()
+    for key in ("def rtde_control():", "elif cmd == 10:", "# speedL", "elif cmd == 15:",
+                "elif cmd == 17:", "elif cmd == 35:", "if cmd == 24 or cmd == 11 or cmd == 9 "
+                "or cmd == 10"):
+        assert key in text, f"the uploaded control script lacks {key!r}"
+    assert scripts[0] == PINNED_SCRIPT_SHA256, (
+        f"the control script changed (sha256 {scripts[0]}): ur_rtde is not the pinned version; "
+        "check its register layout against admitsim/virtual_ur/server.py")
+
+
+# ---------------------------------------------------------------------------- connecting
+
+
+def test_unreachable_robot_is_one_line_within_seconds():
+    """Nothing listens at the address: BackendError in one line, well before ur_rtde's own
+    connect timeout."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    host = _free_loopback()
+    t0 = time.monotonic()
+    with pytest.raises(BackendError) as err:
+        from_trial_conf(_conf(host, "backend.connect_timeout_s=1.0"))
+    assert time.monotonic() - t0 < 5.0
+    assert "\n" not in str(err.value) and "unreachable" in str(err.value)
+
+
+def test_robot_not_in_remote_control(vur_factory):
+    """A pendant in local mode: one-line BackendError naming remote control."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    v = vur_factory("--local-control")
+    with pytest.raises(BackendError, match="remote control") as err:
+        from_trial_conf(_conf(v.host))
+    assert "\n" not in str(err.value)
+    assert v.status()["scripts"] == [], "no script may be uploaded to a robot in local mode"
+
+
+# ---------------------------------------------------------------------------- trials
+
+
+@pytest.mark.sim
+def test_check_backend_passes_against_the_virtual_ur(vur_factory):
+    """The conformance check of every backend, over RTDE (readings cannot repeat exactly)."""
+    from admitsim.backends.check import check_backend
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    v = vur_factory(robot="pybullet")
+    conf = _conf(v.host)
+    check_backend(lambda: from_trial_conf(conf), deterministic=False, steps=100)
+
+
+@pytest.mark.sim
+def test_experiment_3_over_rtde_completes(vur_factory, tmp_path):
+    """Experiment 3 over ur_rtde against the PyBullet arm: all six waypoints, the mass estimate
+    within 5 % of the 1.5 kg payload, the tick period near 2 ms and recorded, and the arm told
+    to stop at the end."""
+    v = vur_factory(robot="pybullet")
+    m = _trial(v.host, tmp_path)
+    assert m["completed"], m.get("failure_reason")
+    assert m["waypoints_reached"] == 6
+    assert abs(m["mass_estimate_kg"] - 1.5) < 0.05 * 1.5, m["mass_estimate_kg"]
+    assert 1.9 < m["tick_period_p50_ms"] < 2.2
+    assert m["tick_period_p99_ms"] is not None
+    assert json.loads((tmp_path / "metrics.json").read_text())["tick_period_p50_ms"] > 0
+    st = v.status()
+    assert st["last_command_received"] in ("speed_stop", "stop_script")
+
+
+@pytest.mark.parametrize("fault, reason", [
+    ("protective_stop@1.0", "protective_stop"),
+    ("drop_connection@1.0::1.5", "connection_lost"),
+    ("force_spike@1.0:120:0.3", "force_cap"),
+    ("estop@1.0", "emergency_stop"),
+])
+def test_injected_fault_stops_the_trial_with_its_reason(vur_factory, tmp_path, fault, reason):
+    """A fault one second into the trial ends it with its reason, keeps the data, and the
+    arm's last command is a stop (or, on a dead link, the controller's watchdog stopped it)."""
+    v = vur_factory("--fault", fault)
+    t0 = time.monotonic()
+    m = _trial(v.host, tmp_path)
+    assert m["failure_reason"] == reason, m
+    assert m["ticks"] > 300, "the data up to the fault is kept"
+    assert (tmp_path / "timeseries.parquet").exists()
+    assert time.monotonic() - t0 < 15
+    if reason == "connection_lost":
+        time.sleep(1.0)  # the link comes back after 1.5 s
+    st = v.status()
+    assert not st["speeding"] and st["commanded_speed"] == 0.0, st
+    # What stopped the arm last: the client's speedStop where it could get through; the
+    # controller itself where it could not (a stopped program refuses commands; a dead link
+    # carries none, and the watchdog stops the program).
+    expected = {"force_cap": "speed_stop", "protective_stop": "protective_stop",
+                "emergency_stop": "emergency_stop", "connection_lost": "watchdog_stop"}[reason]
+    assert st["last_command_executed"] in (expected, "stop_script"), st
+    if reason == "force_cap":
+        assert st["last_command_received"] in ("speed_stop", "stop_script"), st
+
+
+def test_dry_run_sends_no_motion_command(vur_factory, tmp_path):
+    """A dry run reads the arm and logs what it would send, but uploads no script and sends no
+    motion command, so the arm never moves."""
+    v = vur_factory()
+    pose0 = v.status()["tcp_pose"]
+    log = tmp_path / "dry.jsonl"
+    m = _trial(v.host, tmp_path, "backend.dry_run=true", f"backend.dry_run_log={log}",
+               "max_duration_s=1.0")
+    assert m["failure_reason"] == "max_duration"
+    st = v.status()
+    assert st["scripts"] == [] and st["motion_commands_received"] == 0
+    assert np.allclose(st["tcp_pose"], pose0)
+    lines = log.read_text().splitlines()
+    assert len(lines) > 400 and json.loads(lines[0])["cmd"] == "speedL"
+    assert m["commands_sent"] == 0 and m["commands_logged_dry"] > 400
