@@ -21,14 +21,12 @@ import traceback
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 
 from admitsim.backends import make_backend
 from admitsim.backends.base import Backend, BackendError, SafetyStop
 from admitsim.config import TrialConf
 from admitsim.controller import MassAdaptiveController
 from admitsim.core.metrics import trial_metrics
-from admitsim.core.sequencer import Phase
 from admitsim.frames import G
 from admitsim.recorder import Recorder, read_timeseries, write_json_atomic
 

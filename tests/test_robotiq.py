@@ -5,9 +5,10 @@ from __future__ import annotations
 import time
 
 import pytest
+from test_rtde_virtual_ur import VirtualURProcess
 
 from admitsim.robotiq import STROKE_M, GripperError, ObjectStatus, RobotiqGripper, opening_m
-from test_rtde_virtual_ur import VirtualURProcess, _free_loopback  # noqa: F401
+from admitsim.virtual_ur.process import free_loopback
 
 
 @pytest.fixture
@@ -53,5 +54,5 @@ def test_bad_arguments_and_lost_socket(vur):
 
 def test_unreachable_gripper_is_one_line():
     with pytest.raises(GripperError, match="cannot reach") as err:
-        RobotiqGripper(_free_loopback(), timeout_s=0.5).connect()
+        RobotiqGripper(free_loopback(), timeout_s=0.5).connect()
     assert "\n" not in str(err.value)

@@ -9,11 +9,6 @@ virtual UR's arm; the trial and the conformance check use the PyBullet scene (``
 from __future__ import annotations
 
 import json
-import os
-import random
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,12 +17,13 @@ import pytest
 
 pytest.importorskip("rtde_control", reason="ur_rtde is not installed (pip install .[rtde])")
 
-from admitsim.backends.base import BackendError  # noqa: E402
-from admitsim.cli import compose  # noqa: E402
-from admitsim.config import validate  # noqa: E402
+from admitsim.backends.base import BackendError
+from admitsim.cli import compose
+from admitsim.config import validate
+from admitsim.virtual_ur.process import VirtualURProcess as _VirtualURProcess
+from admitsim.virtual_ur.process import free_loopback
 
 REPO = Path(__file__).resolve().parent.parent
-PORTS = (30004, 29999, 30003, 63352)
 #: SHA-256 of the control script ur_rtde 1.6.5 uploads to a 5.15 e-Series controller, as the
 #: virtual UR received it on port 30003. A new ur_rtde changes it: then re-read the script's
 #: register protocol (admitsim/virtual_ur/server.py, ControlScript) before updating this.
@@ -35,54 +31,11 @@ PINNED_SCRIPT_SHA256 = "596761a93dfb175355b265245f9b94f8807528bf7ff85a654a61448f
 FAKE = "tests.fakes:FakeBackend"
 
 
-def _free_loopback() -> str:
-    """A 127.x.y.z address whose controller ports are all free."""
-    rnd = random.Random(os.getpid() * 1000 + time.time_ns() % 1000)
-    for _ in range(50):
-        host = f"127.{rnd.randint(1, 254)}.{rnd.randint(1, 254)}.{rnd.randint(2, 254)}"
-        try:
-            for port in PORTS:
-                with socket.socket() as s:
-                    s.bind((host, port))
-            return host
-        except OSError:
-            continue
-    raise RuntimeError("no free loopback address")
-
-
-class VirtualURProcess:
-    """``python -m admitsim.virtual_ur`` as a child process on a free loopback address."""
+class VirtualURProcess(_VirtualURProcess):
+    """The tests' virtual UR: the kinematic FakeBackend is its arm unless told otherwise."""
 
     def __init__(self, *args: str, robot: str = FAKE, log_dir: Path | None = None) -> None:
-        self.host = _free_loopback()
-        cmd = [sys.executable, "-m", "admitsim.virtual_ur", "--host", self.host, "--robot", robot]
-        if log_dir is not None:
-            cmd += ["--log-dir", str(log_dir)]
-        self.proc = subprocess.Popen(cmd + list(args), cwd=REPO, stdout=subprocess.PIPE,
-                                     stderr=subprocess.DEVNULL, text=True)
-        line = self.proc.stdout.readline()
-        if "ready" not in line:
-            self.stop()
-            raise RuntimeError(f"virtual UR did not start: {line!r}")
-
-    def dashboard(self, line: str) -> str:
-        with socket.create_connection((self.host, 29999), timeout=5) as s:
-            f = s.makefile("rb")
-            f.readline()
-            s.sendall((line + "\n").encode())
-            return f.readline().decode().strip()
-
-    def status(self) -> dict:
-        return json.loads(self.dashboard("virtual status"))
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        super().__init__(*args, robot=robot, log_dir=log_dir)
 
 
 @pytest.fixture
@@ -150,7 +103,7 @@ def test_unreachable_robot_is_one_line_within_seconds():
     connect timeout."""
     from admitsim.backends.rtde_backend import from_trial_conf
 
-    host = _free_loopback()
+    host = free_loopback()
     t0 = time.monotonic()
     with pytest.raises(BackendError) as err:
         from_trial_conf(_conf(host, "backend.connect_timeout_s=1.0"))
