@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 pytest.importorskip("rtde_control", reason="ur_rtde is not installed (pip install .[rtde])")
@@ -166,8 +167,11 @@ def test_injected_fault_stops_the_trial_with_its_reason(vur_factory, tmp_path, f
     t0 = time.monotonic()
     m = _trial(v.host, tmp_path)
     assert m["failure_reason"] == reason, m
-    assert m["ticks"] > 300, "the data up to the fault is kept"
-    assert (tmp_path / "timeseries.parquet").exists()
+    # The fault comes 1 s after the control script starts; reset (FT zeroing, a 0.15 s pause)
+    # takes part of that second, more on a loaded machine. Some hundreds of ticks precede it.
+    assert m["ticks"] > 100, "the data up to the fault is kept"
+    df = pd.read_parquet(tmp_path / "timeseries.parquet")
+    assert len(df) == m["ticks"] and df["t_s"].is_monotonic_increasing
     assert time.monotonic() - t0 < 15
     if reason == "connection_lost":
         time.sleep(1.0)  # the link comes back after 1.5 s

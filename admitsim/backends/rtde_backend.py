@@ -350,14 +350,12 @@ class RtdeBackend(Backend):
             # soon as the inputs come slower than watchdog_hz, setup pauses included.
             self._watchdog_pending = False
             if not self.rtde_c.setWatchdog(self.conf.watchdog_hz):
-                self._sample()
-                self._safety_stop(Violation("program_stopped", "setWatchdog refused"))
+                self._refused("setWatchdog")
             self._watchdog_armed = True
         if self._dry:
             self._log_dry(twist, gripper)
         elif not self.rtde_c.speedL(twist.tolist(), self.conf.acceleration, self.dt):
-            self._sample()  # a refused speedL: the robot's state says why
-            self._safety_stop(Violation("program_stopped", "speedL refused by the robot"))
+            self._refused("speedL")
         if gripper is not None and self._gripper is not None:
             self._gripper.request(gripper)
         self._n_commands += 1
@@ -396,6 +394,13 @@ class RtdeBackend(Backend):
         if ok is None:
             log.warning("speedStop did not return within 1 s; the controller's watchdog "
                         "stops the arm")
+
+    def _refused(self, what: str) -> None:
+        """A command the robot refused: its state says why (a protective or emergency stop
+        shows in the next samples, up to ~20 ms later); else the program has stopped."""
+        for _ in range(10):
+            self._sample(wait_new=True, wait_s=0.01)  # raises SafetyStop with the cause
+        self._safety_stop(Violation("program_stopped", f"{what} refused by the robot"))
 
     def _safety_stop(self, v: Violation) -> None:
         if v.reason == "connection_lost":

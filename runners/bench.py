@@ -1,0 +1,321 @@
+"""Benchmarks: ``python -m runners.bench [--smoke] [--only NAME ...]``.
+
+Each figure is measured here and now, on this machine, and printed with its target. Ratios
+are taken within one run (the machines are shared and noisy), and no test asserts a time.
+
+1. ``tick``: the control core (sequencer, estimator, filters, admittance rule) per tick, no
+   backend: p50 and p99 in µs. Target p99 <= 20 µs (1 % of the real robot's 2 ms).
+2. ``trial``: wall time of a full experiment-3 trial against bare ``stepSimulation`` of the
+   same scene for the same number of physics steps, as a ratio; and the real-time factor.
+   Target <= 1.5x.
+3. ``tables``: ``python run.py -m exp=1,2,3,4`` plus the tables command, wall time.
+   Target <= 20 s.
+4. ``scaling``: 16 trials with the joblib launcher on 1 worker against 2. Target >= 1.8x.
+5. ``rtde``: tick period of the real-robot loop against the virtual UR over 10 s: p50, p99,
+   overruns. Target p99 <= 2.5 ms and no tick over 10 ms.
+6. ``memory``: peak resident memory of one trial and of a 4-job joblib sweep, and the RSS of
+   a long trial sampled along the way (flat: the time series streams to disk in chunks).
+   Target <= 400 MB for one trial.
+
+``--smoke`` runs every benchmark at tiny sizes (the test suite uses it to keep this command
+working); its numbers mean nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+RUN = [sys.executable, str(ROOT / "run.py")]
+
+
+def machine() -> str:
+    try:
+        model = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo")
+                     if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        model = platform.processor() or "unknown CPU"
+    try:
+        load = "load %.2f" % os.getloadavg()[0]
+    except OSError:
+        load = ""
+    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, {load}"
+
+
+def _conf(*overrides: str):
+    from admitsim.cli import compose
+    from admitsim.config import validate
+
+    return validate(compose(list(overrides)))
+
+
+# ------------------------------------------------------------------------------------ 1 tick
+
+
+def bench_tick(smoke: bool) -> dict:
+    """The control core on a recorded observation stream (a real exp-3 trial's own inputs)."""
+    from admitsim.backends.pybullet_backend import from_trial_conf
+    from admitsim.controller import MassAdaptiveController
+
+    conf = _conf("exp=3")
+    n_obs = 300 if smoke else 2500
+    obs = []
+    with from_trial_conf(conf) as backend:
+        o = backend.reset(conf.seed)
+        ctrl = MassAdaptiveController.from_conf(conf, backend.dt, backend.wrench_includes_gripper)
+        ctrl.reset(o)
+        for _ in range(n_obs):
+            obs.append(o)
+            tick = ctrl.step(o)
+            backend.command(tick.twist, tick.gripper)
+            o = backend.read()
+    ctrl = MassAdaptiveController.from_conf(conf, conf.backend.control_period_s)
+    ctrl.reset(obs[0])
+    reps = 2 if smoke else 20
+    times = np.empty(reps * len(obs))
+    clock = time.perf_counter_ns
+    k = 0
+    for _ in range(reps):
+        ctrl.reset(obs[0])
+        for o in obs:
+            t0 = clock()
+            ctrl.step(o)
+            times[k] = clock() - t0
+            k += 1
+    us = times / 1000.0
+    return {"tick_p50_us": float(np.percentile(us, 50)), "tick_p99_us": float(np.percentile(us, 99)),
+            "ticks": int(len(us))}
+
+
+# ----------------------------------------------------------------------------------- 2 trial
+
+
+def bench_trial(smoke: bool) -> dict:
+    """A full exp-3 trial (run_trial: controller, recorder, metrics) against bare stepping."""
+    import pybullet as p
+
+    from admitsim.backends.pybullet_backend import from_trial_conf
+    from admitsim.trial import run_trial
+
+    overrides = ["exp=3"] + (["max_duration_s=0.5"] if smoke else [])
+    conf = _conf(*overrides)
+    reps = 1 if smoke else 3
+    trial_s, ticks = [], 0
+    for _ in range(reps):
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            m = run_trial(conf, d, quiet=True)
+            trial_s.append(time.perf_counter() - t0)
+            ticks = m["ticks"]
+            sim_s = m["sim_time_s"]
+    steps = ticks * conf.backend.physics_substeps
+    bare_s = []
+    for _ in range(reps):
+        backend = from_trial_conf(conf)
+        backend.reset(conf.seed)
+        cid = backend.client_id
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            p.stepSimulation(physicsClientId=cid)
+        bare_s.append(time.perf_counter() - t0)
+        backend.close()
+    trial, bare = min(trial_s), min(bare_s)
+    return {"trial_wall_s": trial, "bare_step_s": bare, "ratio": trial / bare,
+            "physics_steps": steps, "real_time_factor": sim_s / trial,
+            "us_per_tick": 1e6 * trial / ticks, "us_per_bare_step": 1e6 * bare / steps}
+
+
+# --------------------------------------------------------------------------- 3, 4 and 6 sweeps
+
+
+def _tree_rss_kb(pid: int) -> int:
+    """Resident memory of a process and all its descendants, kB (from /proc)."""
+    children: dict[int, list[int]] = {}
+    rss: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/status") as fh:
+                ppid = r = 0
+                for ln in fh:
+                    if ln.startswith("PPid:"):
+                        ppid = int(ln.split()[1])
+                    elif ln.startswith("VmRSS:"):
+                        r = int(ln.split()[1])
+        except OSError:
+            continue
+        children.setdefault(ppid, []).append(int(entry))
+        rss[int(entry)] = r
+    total, stack = 0, [pid]
+    while stack:
+        q = stack.pop()
+        total += rss.get(q, 0)
+        stack.extend(children.get(q, []))
+    return total
+
+
+def run_measured(cmd: list[str], sample_s: float = 0.05) -> tuple[float, int, list, str]:
+    """Run a command; return wall time, peak RSS of its process tree (kB), the RSS samples
+    (t, kB) and its stdout."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    samples: list[tuple[float, int]] = []
+    stop = threading.Event()
+
+    def sampler() -> None:
+        while not stop.is_set():
+            samples.append((time.perf_counter() - t0, _tree_rss_kb(proc.pid)))
+            stop.wait(sample_s)
+
+    th = threading.Thread(target=sampler, daemon=True)
+    th.start()
+    out, err = proc.communicate()
+    wall = time.perf_counter() - t0
+    stop.set()
+    th.join()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd[1:])} failed ({proc.returncode}): {err.strip()[-300:]}")
+    return wall, max((s[1] for s in samples), default=0), samples, out
+
+
+def bench_tables(smoke: bool) -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        extra = ["max_duration_s=0.5"] if smoke else []
+        t0 = time.perf_counter()
+        run_measured(RUN + ["-m", "exp=1,2,3,4", f"hydra.sweep.dir={d}/sweep", *extra])
+        t_sweep = time.perf_counter() - t0
+        run_measured([sys.executable, "-m", "runners.tables", f"{d}/sweep", "-q"])
+        total = time.perf_counter() - t0
+    return {"sweep_s": t_sweep, "tables_s": total - t_sweep, "total_s": total}
+
+
+def bench_scaling(smoke: bool) -> dict:
+    n = 4 if smoke else 16
+    seeds = ",".join(str(i) for i in range(n // 4))
+    extra = ["max_duration_s=0.5"] if smoke else []
+    walls = {}
+    for jobs in (1, 2):
+        with tempfile.TemporaryDirectory() as d:
+            walls[jobs], _, _, _ = run_measured(
+                RUN + ["-m", "exp=1,2,3,4", f"seed={seeds}", f"hydra.launcher.n_jobs={jobs}",
+                       f"hydra.sweep.dir={d}", *extra])
+    return {"trials": n, "one_worker_s": walls[1], "two_workers_s": walls[2],
+            "speedup": walls[1] / walls[2]}
+
+
+def bench_memory(smoke: bool) -> dict:
+    res = {}
+    with tempfile.TemporaryDirectory() as d:
+        _, res["one_trial_peak_mb"], _, _ = run_measured(
+            RUN + ["exp=3", f"hydra.run.dir={d}/one"] + (["max_duration_s=0.5"] if smoke else []))
+        _, res["sweep4_peak_mb"], _, _ = run_measured(
+            RUN + ["-m", "exp=1,2,3,4", f"hydra.sweep.dir={d}/sweep"]
+            + (["max_duration_s=0.5"] if smoke else []))
+        long_s = 5.0 if smoke else 600.0
+        _, res["long_trial_peak_mb"], samples, _ = run_measured(
+            RUN + ["exp=4", f"task.timeout_s={long_s + 10}", f"max_duration_s={long_s}",
+                   f"hydra.run.dir={d}/long"], sample_s=0.5)
+        res["long_trial_sim_s"] = long_s
+        # RSS at 10 %, 50 % and 100 % of the long trial: flat if nothing grows per tick.
+        ts = np.array([s[0] for s in samples])
+        rss = np.array([s[1] for s in samples])
+        if len(ts) > 2:
+            res["long_trial_rss_mb_at"] = {
+                f"{int(100 * f)}%": float(rss[min(len(rss) - 1, int(np.searchsorted(ts, f * ts[-1])))] / 1024)
+                for f in (0.1, 0.5, 0.95)}
+        res["long_trial_ticks"] = json.loads((Path(d) / "long" / "metrics.json").read_text())["ticks"]
+    for k in ("one_trial_peak_mb", "sweep4_peak_mb", "long_trial_peak_mb"):
+        res[k] = res[k] / 1024.0
+    return res
+
+
+# ------------------------------------------------------------------------------------ 5 rtde
+
+
+def bench_rtde(smoke: bool) -> dict:
+    try:
+        import rtde_control  # noqa: F401
+    except ImportError:
+        return {"skipped": "ur_rtde is not installed (pip install -e .[rtde])"}
+    from admitsim.trial import run_trial
+    from admitsim.virtual_ur.process import VirtualURProcess
+
+    seconds = 2.0 if smoke else 10.0
+    with VirtualURProcess() as vur, tempfile.TemporaryDirectory() as d:
+        # Exp. 3 holding the grasp waypoint for most of the time: the loop runs for `seconds`
+        # whatever the task does.
+        conf = _conf("exp=3", "backend=rtde", f"backend.host={vur.host}",
+                     f"max_duration_s={seconds}", f"task.gripper_wait_s={seconds}")
+        m = run_trial(conf, d, quiet=True)
+        import pandas as pd
+
+        df = pd.read_parquet(Path(d) / "timeseries.parquet")
+        tick_ms = 1000.0 * df["tick_wall_s"].to_numpy()[1:]
+    return {"seconds": seconds, "p50_ms": m.get("tick_period_p50_ms"),
+            "p99_ms": m.get("tick_period_p99_ms"), "max_ms": m.get("tick_period_max_ms"),
+            "overruns": m.get("overruns"), "ticks_over_10ms": int(np.sum(tick_ms > 10.0)),
+            "ticks": m["ticks"], "ended": m["failure_reason"]}
+
+
+BENCHES = {"tick": bench_tick, "trial": bench_trial, "tables": bench_tables,
+           "scaling": bench_scaling, "rtde": bench_rtde, "memory": bench_memory}
+
+TARGETS = {
+    "tick": ("tick_p99_us", "<=", 20.0, "µs p99"),
+    "trial": ("ratio", "<=", 1.5, "x bare stepSimulation"),
+    "tables": ("total_s", "<=", 20.0, "s"),
+    "scaling": ("speedup", ">=", 1.8, "x with 2 workers"),
+    "rtde": ("p99_ms", "<=", 2.5, "ms p99"),
+    "memory": ("one_trial_peak_mb", "<=", 400.0, "MB one trial"),
+}
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k}: {_fmt(x)}" for k, x in v.items()) + "}"
+    return str(v)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m runners.bench", description=__doc__.split("\n")[0])
+    ap.add_argument("--smoke", action="store_true", help="tiny sizes (keeps the command working)")
+    ap.add_argument("--only", nargs="+", choices=list(BENCHES), help="run only these")
+    ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    args = ap.parse_args(argv)
+    print(f"machine: {machine()}")
+    results = {}
+    for name in args.only or list(BENCHES):
+        t0 = time.perf_counter()
+        res = BENCHES[name](args.smoke)
+        results[name] = res
+        key, op, target, unit = TARGETS[name]
+        val = res.get(key)
+        if val is None:
+            verdict = "n/a"
+        else:
+            ok = val <= target if op == "<=" else val >= target
+            verdict = f"{'met' if ok else 'MISSED'} (target {op} {target:g} {unit})"
+        detail = ", ".join(f"{k}={_fmt(v)}" for k, v in res.items())
+        print(f"{name:8s} {verdict:40s} {detail}   [{time.perf_counter() - t0:.0f} s]", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps({"machine": machine(), **results}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
