@@ -116,22 +116,28 @@ def compose(overrides: Sequence[str] = (), with_hydra: bool = False) -> "DictCon
     With ``with_hydra`` the ``hydra`` node is composed too (so ``hydra/...`` overrides are
     checked) and then removed, leaving the trial's config.
     """
+    return next(compose_many([overrides], with_hydra))
+
+
+def compose_many(jobs: Sequence[Sequence[str]], with_hydra: bool = False):
+    """Compose one config per override list, under one initialisation of Hydra (a generator:
+    the error of a job is raised when that job is reached)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
 
     register_configs()
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = hydra_compose(config_name="config", overrides=list(overrides),
-                            return_hydra_config=with_hydra)
-    if with_hydra:
-        from omegaconf import OmegaConf
-
-        OmegaConf.set_struct(cfg, False)
-        cfg.pop("hydra", None)
-        OmegaConf.set_struct(cfg, True)
-    return cfg
+        for overrides in jobs:
+            cfg = hydra_compose(config_name="config", overrides=list(overrides),
+                                return_hydra_config=with_hydra)
+            if with_hydra:
+                OmegaConf.set_struct(cfg, False)
+                cfg.pop("hydra", None)
+                OmegaConf.set_struct(cfg, True)
+            yield cfg
 
 
 def _jobs(overrides: list[str], multirun: bool) -> list[list[str]]:
@@ -171,9 +177,12 @@ def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
     if not runs:
         return []
     checked = []
-    for job in _jobs(overrides, multirun):
+    configs = compose_many(_jobs(overrides, multirun), with_hydra=True)
+    while True:
         try:
-            cfg = compose(job, with_hydra=True)
+            cfg = next(configs)
+        except StopIteration:
+            break
         except ConfigError:
             raise
         except Exception as err:  # noqa: BLE001 - Hydra's and OmegaConf's many error types

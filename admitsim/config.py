@@ -210,12 +210,14 @@ class FaultsConf:
     accel_burst_std: float = 3.0  # m/s² of extra white noise during the burst
     command_latency_ticks: int = 0  # commands reach the robot this many ticks late
     command_drop_rate: float = 0.0  # probability that a command is lost (the last one holds)
+    ft_nan_start_s: Optional[float] = None  # the FT sensor fails: NaN from this time on
 
     def active(self) -> bool:
         return bool(
             self.ft_dropout_ticks or self.ft_spike_rate_hz or any(self.ft_bias_step_N)
             or any(self.ft_drift_N_per_s) or self.accel_burst_duration_s
             or self.command_latency_ticks or self.command_drop_rate
+            or self.ft_nan_start_s is not None
         )
 
 
@@ -317,10 +319,15 @@ def validate(cfg: DictConfig | TrialConf) -> TrialConf:
         if bname not in BACKEND_SCHEMAS:
             raise ConfigError("backend", bname, f"expected one of {', '.join(BACKEND_SCHEMAS)}")
         try:
-            merged = OmegaConf.merge(OmegaConf.structured(BACKEND_SCHEMAS[bname]), backend)
-            OmegaConf.set_struct(cfg, False)
-            cfg.backend = merged
-            tc = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrialConf), cfg))
+            typed = (OmegaConf.get_type(cfg) is TrialConf
+                     and OmegaConf.get_type(backend) is BACKEND_SCHEMAS[bname])
+            if not typed:
+                # An untyped config (not composed on the schema): type it first.
+                merged = OmegaConf.merge(OmegaConf.structured(BACKEND_SCHEMAS[bname]), backend)
+                OmegaConf.set_struct(cfg, False)
+                cfg.backend = merged
+                cfg = OmegaConf.merge(OmegaConf.structured(TrialConf), cfg)
+            tc = OmegaConf.to_object(cfg)
         except OmegaConfBaseException as err:
             raise _omegaconf_error(err) from None
     _check_trial(tc)
@@ -416,6 +423,8 @@ def _check_trial(tc: TrialConf) -> None:
         if not 0 <= getattr(fc, key) <= 100000:
             raise ConfigError(f"faults.{key}", getattr(fc, key), "expected an integer 0..100000")
     _finite("faults.command_drop_rate", fc.command_drop_rate, nonneg=True)
+    if fc.ft_nan_start_s is not None:
+        _finite("faults.ft_nan_start_s", fc.ft_nan_start_s, nonneg=True)
     _range("faults.command_drop_rate", fc.command_drop_rate, 0.0, 1.0)
 
     b = tc.backend

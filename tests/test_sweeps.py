@@ -175,3 +175,27 @@ def test_submitit_local_sweep_gives_both_tables(tmp_path):
     run_sweep(tmp_path / "sweep", "hydra/launcher=submitit_local",
               "hydra.launcher.cpus_per_task=1", "hydra.launcher.timeout_min=10")
     assert_complete_sweep_and_tables(tmp_path / "sweep")
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+@pytest.mark.parametrize("launcher", ["joblib", pytest.param("ray_local", marks=needs_ray)])
+def test_a_diverging_job_does_not_spoil_the_others(tmp_path, launcher):
+    """Sweep isolation: in a 4-job sweep whose last job's FT sensor fails (NaN from t = 1 s),
+    that job ends with diverged:wrench and its data, and the other three complete."""
+    sweep = tmp_path / "sweep"
+    extra = ["hydra.launcher.n_jobs=2"] if launcher == "joblib" else [
+        "hydra/launcher=ray_local", "hydra.launcher.ray.init.num_cpus=2"]
+    cmd = [sys.executable, "run.py", "-m", "exp=3", "faults.ft_nan_start_s=100,101,102,1.0",
+           *extra, f"hydra.sweep.dir={sweep}"]
+    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
+                          timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = [json.loads((sweep / str(i) / "metrics.json").read_text()) for i in range(4)]
+    assert [m["completed"] for m in metrics] == [True, True, True, False]
+    assert metrics[3]["failure_reason"] == "diverged:wrench"
+    assert metrics[3]["ticks"] >= 500 and (sweep / "3" / "timeseries.parquet").exists()
+    from admitsim.results import collect
+
+    coll = collect([sweep])
+    assert len(coll.runs) == 4 and not coll.skipped

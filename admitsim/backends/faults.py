@@ -8,6 +8,7 @@ reproducible as a clean one:
 * FT spikes: single-tick spikes of a given size in a random direction, at a mean rate;
 * an FT bias step and a slow FT drift (base frame, added to the force part);
 * an accelerometer noise burst;
+* a failed FT sensor that reads NaN from a given time on;
 * command latency of N ticks;
 * dropped commands (the robot keeps the last twist it received, as speedL does until its
   ``time`` runs out).
@@ -77,6 +78,10 @@ class FaultyBackend(Backend):
             wrench[:3] += f.ft_spike_N * d / np.linalg.norm(d)
             changed = True
             self._count("ft_spike")
+        if f.ft_nan_start_s is not None and t >= f.ft_nan_start_s:
+            wrench[:] = np.nan
+            changed = True
+            self._count("ft_nan")
         accel = obs.accel_base
         if f.accel_burst_duration_s and \
                 f.accel_burst_start_s <= t < f.accel_burst_start_s + f.accel_burst_duration_s:

@@ -19,6 +19,7 @@ the flange's y axis; the TCP is between the finger pads, ``GRIPPER.tcp_z`` along
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -203,8 +204,13 @@ def unreachable_waypoint(waypoints, tcp_z: float = GRIPPER.tcp_z) -> int | None:
     """Index of the first waypoint the TCP cannot reach with the tool pointing down, or None.
 
     Each waypoint is solved from the previous one's joints (elbow up from :data:`HOME_SEED`),
-    as the arm will move through them.
+    as the arm will move through them. Answers are cached (every job of a sweep asks).
     """
+    return _unreachable(tuple(tuple(float(x) for x in wp) for wp in waypoints), float(tcp_z))
+
+
+@functools.lru_cache(maxsize=256)
+def _unreachable(waypoints: tuple, tcp_z: float) -> int | None:
     q = np.array(HOME_SEED, dtype=float)
     for i, wp in enumerate(waypoints):
         try:
