@@ -139,8 +139,11 @@ class Recorder:
         return final
 
 
-def read_timeseries(run_dir: Path | str):
+def read_timeseries(run_dir: Path | str, columns: Sequence[str] | None = None):
     """Read a run's time series as a DataFrame, joined or (for a killed run) from its chunks.
+
+    ``columns`` reads only those columns (the metrics need 7 of 64: a 10-minute trial's
+    full table is 150 MB, its metric columns 17 MB).
 
     Returns
     -------
@@ -152,8 +155,10 @@ def read_timeseries(run_dir: Path | str):
     run_dir = Path(run_dir)
     final = run_dir / TIMESERIES
     if final.exists():
-        return pd.read_parquet(final), False
+        cols = None if columns is None else list(columns)
+        return pd.read_parquet(final, columns=cols), False
     parts = sorted((run_dir / CHUNKS_DIR).glob("part-*.parquet"))
     if not parts:
         return None, True
-    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True), True
+    cols = None if columns is None else list(columns)
+    return pd.concat([pd.read_parquet(p, columns=cols) for p in parts], ignore_index=True), True

@@ -13,6 +13,7 @@ safety stop, a backend error, SIGINT or SIGTERM, an exception) the data recorded
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import signal
 import sys
@@ -26,7 +27,7 @@ from admitsim.backends import make_backend
 from admitsim.backends.base import Backend, BackendError, SafetyStop
 from admitsim.config import TrialConf
 from admitsim.controller import MassAdaptiveController
-from admitsim.core.metrics import trial_metrics
+from admitsim.core.metrics import METRIC_COLUMNS, trial_metrics
 from admitsim.frames import G
 from admitsim.recorder import Recorder, read_timeseries, write_json_atomic
 
@@ -142,6 +143,7 @@ def run_trial(
     sl = _SLICES
     bar = None
     backend: Backend | None = None
+    gc_was_enabled = gc.isenabled()
     try:
         with _Interrupt() as interrupt:
             backend = backend_factory(conf)
@@ -155,6 +157,11 @@ def run_trial(
             t_end = obs.t + conf.max_duration_s
             bar = None if quiet else _progress(conf.max_duration_s)
             monitor = _FailureMonitor(conf.backend.speed_cap)
+            # The loop makes no reference cycles (its per-tick objects die by reference
+            # counting), so the cyclic collector only adds pauses of up to milliseconds at
+            # random ticks: a real 2 ms loop cannot afford them. Off during the loop.
+            gc.collect()
+            gc.disable()
             tick_prev = time.perf_counter()
             n = 0
             while True:
@@ -229,6 +236,8 @@ def run_trial(
         extra["error"] = str(err).splitlines()[0] if str(err) else type(err).__name__
         (out / "error.txt").write_text(traceback.format_exc())
     finally:
+        if gc_was_enabled:
+            gc.enable()
         if bar is not None:
             bar.close()
         if backend is not None:
@@ -286,7 +295,7 @@ class _FailureMonitor:
 
 
 def _metrics(conf: TrialConf, out: Path, failure, reached, sim_time, wall_time, extra) -> dict:
-    df, partial = read_timeseries(out)
+    df, partial = read_timeseries(out, columns=METRIC_COLUMNS)
     data = {c: df[c].to_numpy() for c in df.columns} if df is not None else {}
     m = {
         "exp": conf.exp,

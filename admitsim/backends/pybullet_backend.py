@@ -51,6 +51,7 @@ Several backends can live in one process: each has its own physics client.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -77,14 +78,27 @@ _SHELF_WIDTH = 0.8  # m along y
 
 
 def crossbar_underside_z(conf: PyBulletConf, payload: PayloadConf, task: TaskConf) -> float:
-    """Height of the crossbar's underside (m), see the module docstring."""
+    """Height of the crossbar's underside (m), see the module docstring.
+
+    The arm's path is the straight line between the two waypoints before and at the release
+    (5 and 6 in the paper's task). Cached: every trial of a sweep builds the same scene.
+    """
     sc = conf.scene
     if sc.crossbar_underside_z is not None:
         return float(sc.crossbar_underside_z)
-    x0, x1 = sc.shelf_front_x, sc.shelf_front_x + _CROSSBAR_DEPTH
-    w5, w6 = np.asarray(task.waypoints[4], float), np.asarray(task.waypoints[5], float)
-    top = max(w5[2], w6[2]) + payload.size[2] / 2  # the payload's own top
-    q = _home_q(task)
+    i6 = task.release_waypoint - 1
+    path = (tuple(task.waypoints[i6 - 1]), tuple(task.waypoints[i6]))
+    return _highest_on_path(sc.shelf_front_x, float(payload.size[2]), path,
+                            tuple(task.waypoints[0])) + sc.slot_clearance
+
+
+@functools.lru_cache(maxsize=64)
+def _highest_on_path(shelf_front_x: float, payload_h: float, path: tuple, start: tuple) -> float:
+    x0, x1 = shelf_front_x, shelf_front_x + _CROSSBAR_DEPTH
+    w5, w6 = np.asarray(path[0], float), np.asarray(path[1], float)
+    top = max(w5[2], w6[2]) + payload_h / 2  # the payload's own top
+    q = ur5e.inverse_kinematics(ur5e.tool_down_pose(np.asarray(start, float)), ur5e.HOME_SEED,
+                                ur5e.GRIPPER.tcp_z)
     for s in np.linspace(0.0, 1.0, 29):
         q = ur5e.inverse_kinematics(ur5e.tool_down_pose(w5 + s * (w6 - w5)), q, ur5e.GRIPPER.tcp_z)
         for a, b, r in ur5e.collision_cylinders(q):
@@ -95,7 +109,7 @@ def crossbar_underside_z(conf: PyBulletConf, payload: PayloadConf, task: TaskCon
         corners = ur5e.gripper_corners(q)
         if corners[:, 0].min() < x1 and corners[:, 0].max() > x0:
             top = max(top, float(corners[:, 2].max()))
-    return top + sc.slot_clearance
+    return top
 
 
 def _quat_to_rotvec(quat) -> tuple[float, float, float]:

@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-__all__ = ["mass_stats", "rmse", "sag", "segment", "trial_metrics"]
+__all__ = ["METRIC_COLUMNS", "mass_stats", "rmse", "sag", "segment", "trial_metrics"]
 
 
 def segment(start: int | None, steps: int, n: int) -> slice | None:
@@ -53,6 +53,9 @@ def mass_stats(mass_kg: np.ndarray) -> tuple[float, float]:
         return math.nan, math.nan
     return float(np.mean(mass_kg)), float(np.std(mass_kg))
 
+
+#: The time-series columns :func:`trial_metrics` reads.
+METRIC_COLUMNS = ("t_s", "carrying", "pa_z_m", "pref_z_m", "p0_z_m", "tcp_z_m", "mass_est_kg")
 
 #: Length of the window over which the sag is averaged, s.
 SAG_WINDOW_S = 0.5
