@@ -129,6 +129,10 @@ class Recorder:
 
         parts = sorted(self._chunks.glob("part-*.parquet"))
         final = self.out_dir / TIMESERIES
+        if len(parts) == 1:  # a short trial: its one chunk is the file
+            os.replace(parts[0], final)
+            shutil.rmtree(self._chunks, ignore_errors=True)
+            return final
         tmp = final.with_name(final.name + ".tmp")
         schema = pq.read_schema(parts[0])
         with pq.ParquetWriter(tmp, schema) as writer:

@@ -160,7 +160,6 @@ def run_trial(
             # The loop makes no reference cycles (its per-tick objects die by reference
             # counting), so the cyclic collector only adds pauses of up to milliseconds at
             # random ticks: a real 2 ms loop cannot afford them. Off during the loop.
-            gc.collect()
             gc.disable()
             tick_prev = time.perf_counter()
             n = 0

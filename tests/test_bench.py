@@ -1,0 +1,28 @@
+"""The benchmark command keeps working (tiny sizes; its numbers are not checked: no timed
+assertions in tests)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from runners.bench import BENCHES, main
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
+
+def test_bench_smoke_runs_every_benchmark(tmp_path, capsys):
+    """python -m runners.bench --smoke prints one line per benchmark with its target, and
+    writes every figure to JSON."""
+    out = tmp_path / "bench.json"
+    assert main(["--smoke", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("machine: ")
+    for name in BENCHES:
+        assert any(line.startswith(name) and "target" in line for line in text.splitlines()) \
+            or f"{name}" in text and "skipped" in text, name
+    data = json.loads(out.read_text())
+    assert data["tick"]["tick_p99_us"] > 0
+    assert data["trial"]["physics_steps"] > 0 and data["trial"]["ratio"] > 0
+    assert data["memory"]["one_trial_peak_mb"] > 0
