@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -59,6 +60,7 @@ values = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(key=st.sampled_from(KEYS), value=values)
 def test_any_value_at_any_key_is_accepted_or_one_line(key, value):
@@ -74,6 +76,7 @@ def test_any_value_at_any_key_is_accepted_or_one_line(key, value):
         assert len(jobs) == 1 and isinstance(jobs[0], TrialConf)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(text=st.text(alphabet="abk=,[]{}()'\"\\$:. -+~@0123456789", max_size=16))
 def test_malformed_override_syntax_is_one_line(text):

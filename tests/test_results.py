@@ -252,6 +252,7 @@ def _labels_have_units(fig) -> None:
             assert UNIT.search(label), f"axis label without a unit: {label!r}"
 
 
+@pytest.mark.slow
 def test_figures_are_written_non_empty_with_units(sweep_dir, tmp_path):
     """Figs. 4/5 per experiment, Fig. 6, the sweep plots and the completion map are written
     as PNG and PDF, are not empty, and every axis label carries its unit."""

@@ -10,6 +10,8 @@ from test_rtde_virtual_ur import VirtualURProcess
 from admitsim.robotiq import STROKE_M, GripperError, ObjectStatus, RobotiqGripper, opening_m
 from admitsim.virtual_ur.process import free_loopback
 
+pytestmark = pytest.mark.slow  # starts controller processes: seconds per test
+
 
 @pytest.fixture
 def vur():

@@ -24,6 +24,8 @@ from admitsim.config import validate
 from admitsim.virtual_ur.process import VirtualURProcess as _VirtualURProcess
 from admitsim.virtual_ur.process import free_loopback
 
+pytestmark = pytest.mark.slow  # starts controller processes: seconds per test
+
 REPO = Path(__file__).resolve().parent.parent
 #: SHA-256 of the control script ur_rtde 1.6.5 uploads to a 5.15 e-Series controller, as the
 #: virtual UR received it on port 30003. A new ur_rtde changes it: then re-read the script's
