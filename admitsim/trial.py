@@ -327,6 +327,8 @@ def summary_line(m: dict, out: Path | str) -> str:
         return "n/a" if v is None else f"{v:.1f} mm"
 
     status = "SUCCESS" if m["completed"] else f"FAIL ({m['failure_reason']})"
+    if m.get("error"):
+        status = f"FAIL ({m['failure_reason']}: {m['error']})"
     mass = ("n/a" if m.get("mass_estimate_kg") is None
             else f"{m['mass_estimate_kg']:.3f}±{m['mass_estimate_std_kg']:.3f} kg")
     return (f"exp {m['exp']} k={m['k']:g} N/m comp={'on' if m['compensation'] else 'off'} "

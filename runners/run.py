@@ -18,6 +18,10 @@ from admitsim.config import register_configs, validate
 
 register_configs()
 
+#: Failures of the machinery rather than outcomes of the task: the command exits 1 on them.
+_ERRORS = ("backend_error", "error:")
+_last: dict = {}
+
 
 @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base="1.3")
 def app(cfg: DictConfig) -> dict:
@@ -27,12 +31,19 @@ def app(cfg: DictConfig) -> dict:
     from admitsim.trial import run_trial
 
     trial_conf = validate(cfg)  # already checked by the entry point; cheap, and keeps jobs safe
-    return run_trial(trial_conf, out_dir=HydraConfig.get().runtime.output_dir)
+    metrics = run_trial(trial_conf, out_dir=HydraConfig.get().runtime.output_dir)
+    _last["metrics"] = metrics
+    return metrics
 
 
 def main() -> None:
+    """Check the command line, run the trial(s); exit 1 if a single trial could not run (a
+    robot that cannot be reached, a crash), 0 for any outcome of the task itself."""
     exit_on_user_error(sys.argv[1:])
     app()
+    reason = (_last.get("metrics") or {}).get("failure_reason") or ""
+    if reason.startswith(_ERRORS):
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":
