@@ -202,6 +202,31 @@ def bench_tables(smoke: bool) -> dict:
     return {"sweep_s": t_sweep, "tables_s": total - t_sweep, "total_s": total}
 
 
+_ONE_TRIAL = """
+import sys, tempfile
+from admitsim.cli import compose
+from admitsim.config import validate
+from admitsim.trial import run_trial
+run_trial(validate(compose(sys.argv[1:])), tempfile.mkdtemp(), quiet=True)
+"""
+
+
+def _machine_parallel_speedup(smoke: bool) -> float:
+    """What the machine itself gives: one trial process alone against two at once."""
+    cmd = [sys.executable, "-c", _ONE_TRIAL, "exp=4", f"max_duration_s={1 if smoke else 15}",
+           "task.timeout_s=100"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=ROOT, env=env, check=True, capture_output=True)
+    one = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    procs = [subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL) for _ in range(2)]
+    for p in procs:
+        p.wait()
+    return 2 * one / (time.perf_counter() - t0)
+
+
 def bench_scaling(smoke: bool) -> dict:
     n = 4 if smoke else 16
     seeds = ",".join(str(i) for i in range(n // 4))
@@ -213,7 +238,8 @@ def bench_scaling(smoke: bool) -> dict:
                 RUN + ["-m", "exp=1,2,3,4", f"seed={seeds}", f"hydra.launcher.n_jobs={jobs}",
                        f"hydra.sweep.dir={d}", *extra])
     return {"trials": n, "one_worker_s": walls[1], "two_workers_s": walls[2],
-            "speedup": walls[1] / walls[2]}
+            "speedup": walls[1] / walls[2],
+            "machine_two_process_speedup": _machine_parallel_speedup(smoke)}
 
 
 def bench_memory(smoke: bool) -> dict:
