@@ -523,11 +523,7 @@ def table2(runs: Sequence[Run]) -> Table:
             "Mass est. sim (kg)": _fmt(*mass, n, 3),
             "notes": _notes_for(group),
         })
-    shown_df = pd.DataFrame(shown)
-    if not has_variant:
-        shown_df = shown_df.drop(columns="variant")
-    if not shown_df["notes"].astype(bool).any():
-        shown_df = shown_df.drop(columns="notes")
+    shown_df = _drop_empty(pd.DataFrame(shown), has_variant)
     notes = [
         ("A run counts for an experiment by what it ran (K, compensation, 1.5 kg payload, "
         "default task, M = 4 kg, B = 2 sqrt(MK)), not by its exp label."),
@@ -537,6 +533,15 @@ def table2(runs: Sequence[Run]) -> Table:
     ]
     return Table("table2", "Table 2: Summary of experiments (simulation beside paper)",
                  pd.DataFrame(rows), shown_df, used, notes)
+
+
+def _drop_empty(shown: pd.DataFrame, has_variant: bool) -> pd.DataFrame:
+    """Drop the variant and notes columns of a shown table when they would be empty."""
+    if not has_variant:
+        shown = shown.drop(columns="variant")
+    if not shown["notes"].astype(bool).any():
+        shown = shown.drop(columns="notes")
+    return shown
 
 
 def table3(runs: Sequence[Run]) -> Table:
@@ -560,11 +565,7 @@ def table3(runs: Sequence[Run]) -> Table:
                       "RMSE sim (mm)": _fmt(*rm, n, 3),
                       "RMSE sim vs p0 (mm)": _fmt(*rm0, n, 3),
                       "RMSE paper (mm)": f"{p.rmse_mm:.3f}", "notes": _notes_for(group)})
-    shown_df = pd.DataFrame(shown)
-    if not has_variant:
-        shown_df = shown_df.drop(columns="variant")
-    if not shown_df["notes"].astype(bool).any():
-        shown_df = shown_df.drop(columns="notes")
+    shown_df = _drop_empty(pd.DataFrame(shown), has_variant)
     notes = [
         ("RMSE sim: Eq. (15) over the 500 control steps from the lift, of p_a,z − p_ref,z "
         "(p_ref: the same admittance rule with no payload); vs p0: of p_a,z − p_0,z, "
