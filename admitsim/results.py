@@ -298,7 +298,11 @@ def collect(roots: Sequence[Path | str]) -> Collection:
     runs: list[Run] = []
     skipped: list[Skipped] = []
     for d in find_run_dirs(roots):
-        r = read_run(d)
+        try:
+            r = read_run(d)
+        except Exception as err:  # noqa: BLE001 - a broken folder must never stop the tables
+            first = str(err).splitlines()[0] if str(err) else ""
+            r = Skipped(d, f"unreadable run data ({type(err).__name__}: {first[:160]})")
         (runs if isinstance(r, Run) else skipped).append(r)
     return Collection(runs, skipped, [Path(r) for r in roots])
 

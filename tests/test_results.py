@@ -294,3 +294,16 @@ def test_fig45_shades_the_discrepancy(sweep_dir):
     assert np.nanmax(z_lines["ideal admittance $p_{a,z}$"]) == pytest.approx(
         1000 * df["pa_z_m"].max(), rel=1e-6)
     assert any(np.allclose(ln.get_ydata(), 1.5) for ln in ax_m.lines)
+
+
+def test_a_corrupt_chunk_is_skipped_not_a_crash(tmp_path):
+    """A killed run whose only chunk is not Parquet (a broken disk, a foreign file) is listed
+    as skipped with the reason; it never raises out of the aggregator."""
+    from admitsim.results import collect
+
+    bad = tmp_path / "run"
+    (bad / "timeseries.chunks").mkdir(parents=True)
+    (bad / "timeseries.chunks" / "part-00000.parquet").write_bytes(b"not parquet")
+    coll = collect([tmp_path])
+    assert not coll.runs and len(coll.skipped) == 1
+    assert "unreadable" in coll.skipped[0].reason
