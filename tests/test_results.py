@@ -301,8 +301,14 @@ def test_a_corrupt_chunk_is_skipped_not_a_crash(tmp_path):
     as skipped with the reason; it never raises out of the aggregator."""
     from admitsim.results import collect
 
+    from omegaconf import OmegaConf
+
+    from admitsim.cli import compose
+
     bad = tmp_path / "run"
     (bad / "timeseries.chunks").mkdir(parents=True)
+    (bad / ".hydra").mkdir()
+    OmegaConf.save(compose(["exp=3"]), bad / ".hydra" / "config.yaml")
     (bad / "timeseries.chunks" / "part-00000.parquet").write_bytes(b"not parquet")
     coll = collect([tmp_path])
     assert not coll.runs and len(coll.skipped) == 1
