@@ -57,10 +57,11 @@ _LAYOUT: list[tuple[str, list[str]]] = [
     ("tick", ["tick_wall_s"]),  # wall time between ticks, s
 ]
 COLUMNS: list[str] = [c for _, cols in _LAYOUT for c in cols]
-_SLICES: dict[str, slice] = {}
+#: Where each group of _LAYOUT sits in a row: a slice, or an index for a single column.
+_SLOTS: dict[str, slice | int] = {}
 _offset = 0
 for _name, _cols in _LAYOUT:
-    _SLICES[_name] = slice(_offset, _offset + len(_cols))
+    _SLOTS[_name] = _offset if len(_cols) == 1 else slice(_offset, _offset + len(_cols))
     _offset += len(_cols)
 INT_COLUMNS = ["waypoint", "phase"]
 BOOL_COLUMNS = ["mass_valid", "gripper_closed", "object_detected", "carrying", "contact_table",
@@ -140,7 +141,6 @@ def run_trial(
     recorder = Recorder(out, COLUMNS, INT_COLUMNS, BOOL_COLUMNS)
     sim_t0 = sim_t = 0.0
     waypoints_reached = 0
-    sl = _SLICES
     bar = None
     backend: Backend | None = None
     gc_was_enabled = gc.isenabled()
@@ -157,6 +157,11 @@ def run_trial(
             t_end = obs.t + conf.max_duration_s
             bar = None if quiet else _progress(conf.max_duration_s)
             monitor = _FailureMonitor(conf.backend.speed_cap)
+            S = _SLOTS  # noqa: N806 - the row's slots, looked up once, not every tick
+            T, WP, PHASE, P0, PA, VA, PREF = (S[k] for k in ("t", "waypoint", "phase", "p0", "pa", "va", "pref"))  # noqa: N806,E501
+            TCP, CMD, WRENCH, ACC, FEXT = (S[k] for k in ("tcp", "cmd", "wrench", "acc", "fext"))  # noqa: N806,E501
+            FFILT, AFILT, MASS, FEXC = (S[k] for k in ("ffilt", "afilt", "mass", "fexc"))  # noqa: N806
+            GRIP, CONTACT, TICK = (S[k] for k in ("gripper", "contact", "tick"))  # noqa: N806
             # The loop makes no reference cycles (its per-tick objects die by reference
             # counting), so the cyclic collector only adds pauses of up to milliseconds at
             # random ticks: a real 2 ms loop cannot afford them. Off during the loop.
@@ -176,29 +181,28 @@ def run_trial(
                 now = time.perf_counter()
 
                 row = recorder.row()
-                row[0] = obs.t
-                row[1] = ref.index + 1
-                row[2] = ref.phase
-                row[sl["p0"]] = ref.p0
-                row[sl["pa"]] = rule_s.p_a
-                row[sl["va"]] = rule_s.v_a
-                row[12] = ctrl.ideal.state.p_a[2]
-                row[sl["tcp"]] = obs.tcp_pose[:3]
-                row[sl["cmd"]] = tick.twist
-                row[sl["wrench"]] = obs.wrench_base
-                row[sl["acc"]] = obs.accel_base
-                row[sl["fext"]] = tick.f_ext
-                row[sl["ffilt"]] = ctrl.estimator.force_filtered[2]
-                row[sl["afilt"]] = ctrl.estimator.specific_force_z
-                row[sl["mass"]] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid)
-                row[sl["fexc"]] = tick.f_exc[2]
-                row[sl["gripper"]] = (grip.opening_m, grip.closed, grip.object_detected,
-                                      ref.carrying)
+                row[T] = obs.t
+                row[WP] = ref.index + 1
+                row[PHASE] = ref.phase
+                row[P0] = ref.p0
+                row[PA] = rule_s.p_a
+                row[VA] = rule_s.v_a
+                row[PREF] = ctrl.ideal.state.p_a[2]
+                row[TCP] = obs.tcp_pose[:3]
+                row[CMD] = tick.twist
+                row[WRENCH] = obs.wrench_base
+                row[ACC] = obs.accel_base
+                row[FEXT] = tick.f_ext
+                row[FFILT] = ctrl.estimator.force_filtered[2]
+                row[AFILT] = ctrl.estimator.specific_force_z
+                row[MASS] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid)
+                row[FEXC] = tick.f_exc[2]
+                row[GRIP] = (grip.opening_m, grip.closed, grip.object_detected, ref.carrying)
                 if obs.contacts:
-                    row[sl["contact"]] = [c in obs.contacts for c in CONTACT_NAMES]
+                    row[CONTACT] = [c in obs.contacts for c in CONTACT_NAMES]
                 else:
-                    row[sl["contact"]] = 0.0
-                row[-1] = now - tick_prev
+                    row[CONTACT] = 0.0
+                row[TICK] = now - tick_prev
                 tick_prev = now
                 recorder.commit()
                 n += 1
