@@ -20,6 +20,7 @@ import sys
 import time
 import traceback
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Callable
 
 
@@ -63,6 +64,7 @@ _offset = 0
 for _name, _cols in _LAYOUT:
     _SLOTS[_name] = _offset if len(_cols) == 1 else slice(_offset, _offset + len(_cols))
     _offset += len(_cols)
+_ROW = SimpleNamespace(**_SLOTS)
 INT_COLUMNS = ["waypoint", "phase"]
 BOOL_COLUMNS = ["mass_valid", "gripper_closed", "object_detected", "carrying", "contact_table",
                 "contact_bin", "contact_shelf", "contact_crossbar"]
@@ -157,11 +159,7 @@ def run_trial(
             t_end = obs.t + conf.max_duration_s
             bar = None if quiet else _progress(conf.max_duration_s)
             monitor = _FailureMonitor(conf.backend.speed_cap)
-            S = _SLOTS  # noqa: N806 - the row's slots, looked up once, not every tick
-            T, WP, PHASE, P0, PA, VA, PREF = (S[k] for k in ("t", "waypoint", "phase", "p0", "pa", "va", "pref"))  # noqa: N806,E501
-            TCP, CMD, WRENCH, ACC, FEXT = (S[k] for k in ("tcp", "cmd", "wrench", "acc", "fext"))  # noqa: N806,E501
-            FFILT, AFILT, MASS, FEXC = (S[k] for k in ("ffilt", "afilt", "mass", "fexc"))  # noqa: N806
-            GRIP, CONTACT, TICK = (S[k] for k in ("gripper", "contact", "tick"))  # noqa: N806
+            s = _ROW  # where each value goes in a row
             # The loop makes no reference cycles (its per-tick objects die by reference
             # counting), so the cyclic collector only adds pauses of up to milliseconds at
             # random ticks: a real 2 ms loop cannot afford them. Off during the loop.
@@ -181,28 +179,28 @@ def run_trial(
                 now = time.perf_counter()
 
                 row = recorder.row()
-                row[T] = obs.t
-                row[WP] = ref.index + 1
-                row[PHASE] = ref.phase
-                row[P0] = ref.p0
-                row[PA] = rule_s.p_a
-                row[VA] = rule_s.v_a
-                row[PREF] = ctrl.ideal.state.p_a[2]
-                row[TCP] = obs.tcp_pose[:3]
-                row[CMD] = tick.twist
-                row[WRENCH] = obs.wrench_base
-                row[ACC] = obs.accel_base
-                row[FEXT] = tick.f_ext
-                row[FFILT] = ctrl.estimator.force_filtered[2]
-                row[AFILT] = ctrl.estimator.specific_force_z
-                row[MASS] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid)
-                row[FEXC] = tick.f_exc[2]
-                row[GRIP] = (grip.opening_m, grip.closed, grip.object_detected, ref.carrying)
+                row[s.t] = obs.t
+                row[s.waypoint] = ref.index + 1
+                row[s.phase] = ref.phase
+                row[s.p0] = ref.p0
+                row[s.pa] = rule_s.p_a
+                row[s.va] = rule_s.v_a
+                row[s.pref] = ctrl.ideal.state.p_a[2]
+                row[s.tcp] = obs.tcp_pose[:3]
+                row[s.cmd] = tick.twist
+                row[s.wrench] = obs.wrench_base
+                row[s.acc] = obs.accel_base
+                row[s.fext] = tick.f_ext
+                row[s.ffilt] = ctrl.estimator.force_filtered[2]
+                row[s.afilt] = ctrl.estimator.specific_force_z
+                row[s.mass] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid)
+                row[s.fexc] = tick.f_exc[2]
+                row[s.gripper] = (grip.opening_m, grip.closed, grip.object_detected, ref.carrying)
                 if obs.contacts:
-                    row[CONTACT] = [c in obs.contacts for c in CONTACT_NAMES]
+                    row[s.contact] = [c in obs.contacts for c in CONTACT_NAMES]
                 else:
-                    row[CONTACT] = 0.0
-                row[TICK] = now - tick_prev
+                    row[s.contact] = 0.0
+                row[s.tick] = now - tick_prev
                 tick_prev = now
                 recorder.commit()
                 n += 1
