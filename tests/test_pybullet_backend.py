@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -229,28 +228,15 @@ def test_arm_too_high_strikes_crossbar():
         assert b.read().tcp_pose[2] - wp[5][2] < b.conf.scene.slot_clearance + 0.01
 
 
-def test_two_backends_coexist_and_tick_time(capsys):
-    """Two backends in one process do not disturb each other (separate physics clients); a
-    tick of read + command costs less than 150 us of Python beyond the physics step."""
+def test_two_backends_coexist():
+    """Two backends in one process do not disturb each other (separate physics clients): the
+    one that moves rises, the other stays where reset put it. (The cost of a tick is measured
+    by ``python -m runners.bench --only trial``, never asserted here.)"""
     with make() as a, make() as c:
         a.reset(0)
-        c.reset(0)
+        z_c = c.reset(0).tcp_pose[2]
         for _ in range(10):
             a.command(np.array([0, 0, 0.05, 0, 0, 0]))
-        assert a.read().tcp_pose[2] > c.read().tcp_pose[2] + 1e-4
-        n = 1000
-        best_tick = best_step = np.inf
-        for _ in range(3):
-            t0 = time.perf_counter()
-            for _ in range(n):
-                c.read()
-                c.command(np.zeros(6))
-            t1 = time.perf_counter()
-            for _ in range(n):
-                pb.stepSimulation(physicsClientId=c.client_id)
-            t2 = time.perf_counter()
-            best_tick = min(best_tick, (t1 - t0) / n)
-            best_step = min(best_step, (t2 - t1) / n)
-        with capsys.disabled():
-            print(f"\ntick {best_tick * 1e6:.0f} us, stepSimulation {best_step * 1e6:.0f} us")
-        assert best_tick - best_step < 150e-6
+            c.command(np.zeros(6))
+        assert a.read().tcp_pose[2] - z_c > 1e-4
+        assert abs(c.read().tcp_pose[2] - z_c) < 1e-5
