@@ -3,7 +3,9 @@
 A trial appends one row per control tick into a preallocated chunk. A full chunk is written as
 one Parquet file ``timeseries.chunks/part-NNNNN.parquet`` (to a temporary name, then renamed),
 so memory stays flat however long the trial runs and a process killed even with SIGKILL leaves
-every chunk it finished. When the trial ends the chunks are joined into ``timeseries.parquet``
+every chunk it finished. Chunks are written by a background thread while the next one fills
+(two buffers, swapped): a 5000-row write takes ~20-30 ms, which the 2 ms loop of a real arm
+must never wait for (pyarrow releases the GIL while it encodes and writes). When the trial ends the chunks are joined into ``timeseries.parquet``
 (again temporary file, then rename) and the chunk folder is removed. :func:`read_timeseries`
 reads either form, so a killed run's data can still be read.
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -58,7 +61,8 @@ class Recorder:
     int_columns, bool_columns : sequence of str
         Columns stored as int32 / bool in the file (kept as float64 while collecting).
     chunk_rows : int
-        Rows per chunk (5000 rows = 10 s at 500 Hz, 2.6 MB of 64 columns).
+        Rows per chunk (5000 rows = 10 s at 500 Hz, 2.6 MB of 64 columns). At most two chunks
+        are in memory: the one filling and the one being written.
     """
 
     def __init__(
@@ -69,60 +73,91 @@ class Recorder:
         bool_columns: Sequence[str] = (),
         chunk_rows: int = 5000,
     ) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        # The first table built also loads pandas (~0.3 s, holding the GIL): do it now, not
+        # at the first chunk of a running trial.
+        pq.write_table(pa.table({"warm_up": np.zeros(1)}), pa.BufferOutputStream())
+
         self.out_dir = Path(out_dir)
         self.columns = list(columns)
         self.index = {name: i for i, name in enumerate(self.columns)}
         self._int = set(int_columns)
         self._bool = set(bool_columns)
         self.chunk_rows = int(chunk_rows)
-        self._buf = np.zeros((self.chunk_rows, len(self.columns)))
+        # Column-major, so that a chunk's columns go to Arrow without a copy; two buffers, so
+        # that one fills while the writer thread encodes the other.
+        self._buf = np.zeros((len(self.columns), self.chunk_rows))
+        self._spare = np.zeros_like(self._buf)
         self._n = 0  # rows in the current chunk
         self._parts = 0
         self.rows = 0  # rows recorded in all
         self._chunks = self.out_dir / CHUNKS_DIR
         self._closed = False
+        self._writer: ThreadPoolExecutor | None = None
+        self._pending: Future | None = None
 
     def row(self) -> np.ndarray:
         """The next row to fill in place (a view into the chunk). Call :meth:`commit` after."""
-        return self._buf[self._n]
+        return self._buf[:, self._n]
 
     def commit(self) -> None:
-        """Keep the row just filled; write the chunk when it is full."""
+        """Keep the row just filled; hand the chunk to the writer thread when it is full."""
         self._n += 1
         self.rows += 1
         if self._n == self.chunk_rows:
-            self.flush()
+            self._flush(background=True)
 
     def flush(self) -> None:
-        """Write the rows collected so far as one chunk file."""
+        """Write the rows collected so far as one chunk file, and wait until it is on disk."""
+        self._flush(background=False)
+
+    def _flush(self, background: bool) -> None:
+        self._wait()  # the previous chunk is on disk (or its error is raised) before the next
         if self._n == 0:
             return
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
         self._chunks.mkdir(parents=True, exist_ok=True)
-        table = pa.table({name: self._column(i, name) for i, name in enumerate(self.columns)})
         path = self._chunks / f"part-{self._parts:05d}.parquet"
-        tmp = path.with_name(path.name + ".tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        # The table is built here (under a millisecond: the float columns are views of the
+        # buffer) so that the writer thread only encodes and writes, with the GIL released.
+        table = pa.table({name: self._column(i, name) for i, name in enumerate(self.columns)})
         self._parts += 1
         self._n = 0
+        if not background:
+            _write_parquet(table, path)
+            return
+        if self._writer is None:
+            self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recorder")
+        # The table holds views of this buffer: fill the other one until it is written.
+        self._buf, self._spare = self._spare, self._buf
+        self._pending = self._writer.submit(_write_parquet, table, path)
+
+    def _wait(self) -> None:
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            pending.result()  # re-raises a write error (disk full, ...) in the trial's thread
 
     def _column(self, i: int, name: str) -> np.ndarray:
-        col = self._buf[: self._n, i]
+        col = self._buf[i, : self._n]
         if name in self._bool:
             return col != 0.0
         if name in self._int:
             return col.astype(np.int32)
-        return col.copy()
+        return col
 
     def close(self) -> Path | None:
         """Write the last chunk and join all chunks into ``timeseries.parquet``."""
         if self._closed:
             return self.out_dir / TIMESERIES if self.rows else None
         self._closed = True
-        self.flush()
+        try:
+            self.flush()
+        finally:
+            if self._writer is not None:
+                self._writer.shutdown(wait=True)
         if not self._chunks.exists():
             return None
         import pyarrow.parquet as pq
@@ -141,6 +176,15 @@ class Recorder:
         os.replace(tmp, final)
         shutil.rmtree(self._chunks, ignore_errors=True)
         return final
+
+
+def _write_parquet(table, path: Path) -> None:
+    """Write ``table`` to ``path`` through a temporary file and a rename."""
+    import pyarrow.parquet as pq
+
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
 
 
 def read_timeseries(run_dir: Path | str, columns: Sequence[str] | None = None):

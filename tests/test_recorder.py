@@ -1,0 +1,48 @@
+"""The run-data recorder: chunks written in the background hold exactly the rows recorded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from admitsim.recorder import CHUNKS_DIR, TIMESERIES, Recorder, read_timeseries
+
+COLUMNS = ["t_s", "waypoint", "held", "x_m"]
+
+
+def _record(rec: Recorder, rows: range) -> None:
+    for i in rows:
+        r = rec.row()
+        r[:] = (i * 0.002, i % 7, i % 2, np.sin(i))
+        rec.commit()
+
+
+def test_chunks_written_in_the_background_hold_every_row_in_order(tmp_path):
+    """2 300 rows in chunks of 500: four chunks go to the writer thread while the two buffers
+    take turns, the last 300 rows are written at close; the joined file has every row once,
+    in order, with the int and bool columns typed."""
+    rec = Recorder(tmp_path, COLUMNS, int_columns=["waypoint"], bool_columns=["held"],
+                   chunk_rows=500)
+    _record(rec, range(2300))
+    rec.flush()  # the chunks so far are on disk before close (a killed run keeps them)
+    assert len(list((tmp_path / CHUNKS_DIR).glob("part-*.parquet"))) == 5
+    assert rec.close() == tmp_path / TIMESERIES
+    assert not (tmp_path / CHUNKS_DIR).exists()
+    df, partial = read_timeseries(tmp_path)
+    assert not partial
+    i = np.arange(2300)
+    assert len(df) == 2300
+    assert np.array_equal(df["t_s"].to_numpy(), i * 0.002)
+    assert np.array_equal(df["x_m"].to_numpy(), np.sin(i))
+    assert df["waypoint"].dtype == np.int32 and np.array_equal(df["waypoint"], i % 7)
+    assert df["held"].dtype == bool and np.array_equal(df["held"], i % 2 == 1)
+
+
+def test_a_failed_chunk_write_is_raised_in_the_trials_thread(tmp_path):
+    """A chunk that cannot be written (here its folder is a file) raises at the next hand-over
+    or at close, never silently in the writer thread."""
+    rec = Recorder(tmp_path, COLUMNS, chunk_rows=10)
+    (tmp_path / CHUNKS_DIR).write_text("not a folder")
+    with pytest.raises(OSError):
+        _record(rec, range(25))
+        rec.close()
