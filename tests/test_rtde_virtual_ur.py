@@ -125,6 +125,36 @@ def test_robot_not_in_remote_control(vur_factory):
     assert v.status()["scripts"] == [], "no script may be uploaded to a robot in local mode"
 
 
+def test_accelerometer_that_does_not_read_up_is_refused_at_reset(vur_factory):
+    """At rest the tool accelerometer, rotated into the base frame, reads +g up. One that reads
+    -g (a flipped sign, a TCP offset rotated 180 degrees) would turn Eq. 12's estimate negative
+    and F_exc into a push down: reset refuses it in one line, before any motion."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    class Flipped:  # the receive interface, with the accelerometer upside down
+        def __init__(self, inner):
+            self._inner = inner
+
+        def getActualToolAccelerometer(self):
+            return [-a for a in self._inner.getActualToolAccelerometer()]
+
+        def __getattr__(self, name):
+            return getattr(self._inner, name)
+
+    v = vur_factory()
+    b = from_trial_conf(_conf(v.host))
+    try:
+        assert b.reset(0).accel_base[2] == pytest.approx(9.81, abs=0.5)
+        b.rtde_r = Flipped(b.rtde_r)
+        with pytest.raises(BackendError, match="accelerometer at rest") as err:
+            b.reset(0)
+        assert "\n" not in str(err.value)
+        b.rtde_r = b.rtde_r._inner
+    finally:
+        b.close()
+    assert v.status()["speedl_count"] == 0  # close() sent only its stops
+
+
 # ---------------------------------------------------------------------------- trials
 
 
@@ -182,11 +212,21 @@ def test_injected_fault_stops_the_trial_with_its_reason(vur_factory, tmp_path, f
     # What stopped the arm last: the client's speedStop where it could get through; the
     # controller itself where it could not (a stopped program refuses commands; a dead link
     # carries none, and the watchdog stops the program).
+    # The event log must hold that stop itself, after the fault: close() always ends with
+    # stopScript, so the last command alone would not show that speedStop was sent.
     expected = {"force_cap": "speed_stop", "protective_stop": "protective_stop",
                 "emergency_stop": "emergency_stop", "connection_lost": "watchdog_stop"}[reason]
+    stop_event = {"force_cap": ("speed_stop", ""), "protective_stop": ("halt", "protective stop"),
+                  "emergency_stop": ("halt", "emergency stop"),
+                  "connection_lost": ("halt", "RTDE watchdog")}[reason]
+    events = v.events()
+    t_fault = next(t for t, what, _ in events if what == "fault")
+    after = [(what, detail) for t, what, detail in events if t >= t_fault]
+    hits = [i for i, (what, detail) in enumerate(after)
+            if what == stop_event[0] and detail.startswith(stop_event[1])]
+    assert hits, after[-20:]
+    assert "speedl_start" not in [w for w, _ in after[hits[0]:]], "motion after the stop"
     assert st["last_command_executed"] in (expected, "stop_script"), st
-    if reason == "force_cap":
-        assert st["last_command_received"] in ("speed_stop", "stop_script"), st
 
 
 def test_dry_run_sends_no_motion_command(vur_factory, tmp_path):

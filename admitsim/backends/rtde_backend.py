@@ -61,7 +61,7 @@ from admitsim.backends.base import (
     SafetyStop,
 )
 from admitsim.config import RtdeConf, TrialConf
-from admitsim.frames import rotvec_to_matrix
+from admitsim.frames import G, rotvec_to_matrix
 from admitsim.robotiq import GripperError, ObjectStatus, RobotiqGripper, opening_m
 from admitsim.safety import EnvelopeParams, SafetyEnvelope, Violation, check_robot_state
 
@@ -71,6 +71,9 @@ log = logging.getLogger("admitsim.rtde")
 
 #: The pinned client version (pyproject.toml, extra ``rtde``).
 UR_RTDE_VERSION = "1.6.5"
+#: m/s², largest distance of the accelerometer at rest (base frame) from +g accepted at reset.
+#: The UR5e's accelerometer scatters by ~0.05 m/s²; a 6 degree frame error gives 1 m/s².
+ACCEL_REST_TOLERANCE = 1.0
 #: Frame in which the controller reports ``ft_raw_wrench``.
 RAW_WRENCH_FRAME = "tool"
 #: RTDE outputs the backend reads (a short recipe keeps the 500 Hz stream small).
@@ -219,6 +222,15 @@ class RtdeBackend(Backend):
             if not self.rtde_c.zeroFtSensor():
                 raise BackendError("zeroFtSensor was refused by the robot")
             obs = self._sample(wait_new=True)
+        # The arm is still: the tool accelerometer, rotated into the base frame with the TCP's
+        # rotation, must read +g up. Anything else means the frames do not hold (a TCP offset
+        # with a rotation, a robot mounted other than upright) and Eq. 12-13 would be wrong.
+        err = np.asarray(obs.accel_base) - np.array([0.0, 0.0, G])
+        if float(np.linalg.norm(err)) > ACCEL_REST_TOLERANCE:
+            raise BackendError(
+                f"accelerometer at rest reads {np.round(obs.accel_base, 2).tolist()} m/s² in the "
+                f"base frame, expected [0, 0, {G:.2f}]: the TCP offset must have no rotation and "
+                "the robot must stand upright")
         if self._start is not None:
             d = float(np.linalg.norm(obs.tcp_pose[:3] - self._start))
             if d > self.conf.start_tolerance:
@@ -252,10 +264,12 @@ class RtdeBackend(Backend):
             pass
         if self._gripper is not None:
             self._gripper.close()
-        if self.rtde_c is not None and not self._stopped_link:
+        # Even on a lost link: the receive stream may be stale while the control socket still
+        # works, and each call is bounded in time, so trying costs at most seconds.
+        if self.rtde_c is not None:
             _bounded(self.rtde_c.stopScript, 2.0)
             _bounded(self.rtde_c.disconnect, 3.0)
-        if self.rtde_r is not None and not self._stopped_link:
+        if self.rtde_r is not None:
             _bounded(self.rtde_r.disconnect, 3.0)
         if self._dry_log is not None:
             self._dry_log.close()
@@ -383,17 +397,19 @@ class RtdeBackend(Backend):
             log.info("dry run: would send %s", entry)
 
     def stop(self) -> None:
-        """``speedStop`` now, bounded in time (a dead link cannot take the call)."""
+        """``speedStop`` now, bounded in time. Sent on a lost link too: the receive stream can
+        be stale while commands still get through; if they do not, the call times out and the
+        controller's watchdog stops the arm."""
         if self._dry:
             if self._dry_log is not None and not self._dry_log.closed:
                 self._dry_log.write(json.dumps({"cmd": "speedStop"}) + "\n")
             return
-        if self.rtde_c is None or self._stopped_link:
+        if self.rtde_c is None:
             return
         ok = _bounded(lambda: self.rtde_c.speedStop(self.conf.stop_deceleration), 1.0)
         if ok is None:
-            log.warning("speedStop did not return within 1 s; the controller's watchdog "
-                        "stops the arm")
+            log.warning("speedStop did not return within 1 s%s; the controller's watchdog "
+                        "stops the arm", " (link lost)" if self._stopped_link else "")
 
     def _refused(self, what: str) -> None:
         """A command the robot refused: its state says why (a protective or emergency stop

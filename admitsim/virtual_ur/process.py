@@ -74,6 +74,10 @@ class VirtualURProcess:
     def status(self) -> dict:
         return json.loads(self.dashboard("virtual status"))
 
+    def events(self) -> list[tuple[float, str, str]]:
+        """The controller's event log: (time s, what, detail), oldest first."""
+        return [tuple(e) for e in json.loads(self.dashboard("virtual events"))]
+
     def stop(self) -> None:
         if self.proc.poll() is None:
             self.proc.terminate()
