@@ -54,7 +54,9 @@ def _split(argv: Sequence[str]) -> tuple[list[str], bool, bool]:
     return overrides, multirun, runs
 
 
-_MISSING_GROUP = re.compile(r"Could not find '([^']+)/([^'/]+)'")
+_MISSING_GROUP = re.compile(r"Could not (?:find|load) '([^']+)/([^'/]+)'")
+#: Launchers whose Hydra plugin comes with an extra of admitsim's.
+_LAUNCHER_EXTRAS = {"ray": "ray", "submitit": "slurm"}
 _AVAILABLE = re.compile(r"Available options in '[^']+':\n((?:\t.+\n?)+)")
 _KEY_NOT_IN = re.compile(r"Key '([^']+)' is not in struct")
 _COULD_NOT_OVERRIDE = re.compile(r"Could not override '([^']+)'")
@@ -68,6 +70,10 @@ def _translate_hydra_error(err: Exception, override: str | None = None) -> Confi
         from admitsim.config import BACKEND_SCHEMAS
 
         avail = _AVAILABLE.search(msg)
+        extra = _LAUNCHER_EXTRAS.get(option.split("_")[0]) if "launcher" in group else None
+        if extra is not None:
+            return UsageError(f"hydra/launcher={option} needs its Hydra plugin: "
+                              f'pip install -e ".[{extra}]"')
         if group == "backend":
             allowed = ", ".join(BACKEND_SCHEMAS)
         elif avail:
@@ -119,9 +125,11 @@ def compose(overrides: Sequence[str] = (), with_hydra: bool = False) -> "DictCon
     return next(compose_many([overrides], with_hydra))
 
 
-def compose_many(jobs: Sequence[Sequence[str]], with_hydra: bool = False):
+def compose_many(jobs: Sequence[Sequence[str]], with_hydra: bool = False,
+                 output_dirs: list | None = None):
     """Compose one config per override list, under one initialisation of Hydra (a generator:
-    the error of a job is raised when that job is reached)."""
+    the error of a job is raised when that job is reached). With ``with_hydra``, the
+    ``(hydra.run.dir, hydra.sweep.dir)`` of each job is appended to ``output_dirs``."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
@@ -134,6 +142,10 @@ def compose_many(jobs: Sequence[Sequence[str]], with_hydra: bool = False):
             cfg = hydra_compose(config_name="config", overrides=list(overrides),
                                 return_hydra_config=with_hydra)
             if with_hydra:
+                if output_dirs is not None:
+                    output_dirs.append(tuple(
+                        OmegaConf.select(cfg, key, throw_on_resolution_failure=False)
+                        for key in ("hydra.run.dir", "hydra.sweep.dir")))
                 OmegaConf.set_struct(cfg, False)
                 cfg.pop("hydra", None)
                 OmegaConf.set_struct(cfg, True)
@@ -177,7 +189,8 @@ def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
     if not runs:
         return []
     checked = []
-    configs = compose_many(_jobs(overrides, multirun), with_hydra=True)
+    dirs: list = []
+    configs = compose_many(_jobs(overrides, multirun), with_hydra=True, output_dirs=dirs)
     while True:
         try:
             cfg = next(configs)
@@ -188,7 +201,50 @@ def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
         except Exception as err:  # noqa: BLE001 - Hydra's and OmegaConf's many error types
             raise _translate_hydra_error(err) from None
         checked.append(validate(cfg))
+        if len(checked) == 1:
+            _check_backend_installed(checked[0])
+        if len(dirs) == 1:
+            run_dir, sweep_dir = dirs[0]
+            _check_output_dir("hydra.sweep.dir" if multirun else "hydra.run.dir",
+                              sweep_dir if multirun else run_dir)
     return checked
+
+
+def _check_backend_installed(tc: TrialConf) -> None:
+    """A backend whose client library is an extra that is not installed: say which."""
+    import importlib.util
+
+    from admitsim.config import RtdeConf
+
+    if isinstance(tc.backend, RtdeConf) and importlib.util.find_spec("rtde_control") is None:
+        raise UsageError('backend=rtde needs ur_rtde: pip install -e ".[rtde]"')
+
+
+def _check_output_dir(key: str, value) -> None:
+    """The run folder can be made: not empty (Hydra would write into the current folder), and
+    its nearest existing parent is a folder this user can create files in."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    if value is None:
+        return  # an interpolation only Hydra's runtime resolves: Hydra checks it
+    if not str(value).strip():
+        raise ConfigError(key, value, "expected a folder for the run data, not empty")
+    path = Path(str(value)).expanduser().absolute()
+    parent = path
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ConfigError(key, str(value), f"expected a folder path, but {parent} is a file")
+    try:
+        tempfile.TemporaryDirectory(dir=parent).cleanup()
+    except OSError as err:
+        raise ConfigError(key, str(value),
+                          f"expected a folder that can be written ({parent}: "
+                          f"{err.strerror or type(err).__name__})") from None
+    if not os.access(parent, os.W_OK):
+        raise ConfigError(key, str(value), f"expected a folder that can be written ({parent})")
 
 
 def exit_on_user_error(argv: Sequence[str]) -> None:

@@ -173,12 +173,12 @@ class RtdeConf(BackendConf):
     gripper_cog: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1])  # m, flange frame
     # Safety envelope (admitsim/safety.py); `safety: false` keeps only the command speed cap.
     safety: bool = True
-    force_cap: float = 60.0  # N, measured |F| that stops the arm (UR5e FT range: 50 N)
+    force_cap: float = 45.0  # N, measured |F| that stops the arm (<= the FT sensor's 50 N range)
     tcp_speed_limit: float = 0.75  # m/s, measured TCP speed that stops the arm
     angular_speed_cap: float = 1.0  # rad/s, commanded angular speed cap
     workspace_min: list[float] = field(default_factory=lambda: [-0.9, -0.9, -0.05])  # m, base
     workspace_max: list[float] = field(default_factory=lambda: [0.9, 0.9, 0.9])  # m, base
-    watchdog_hz: float = 10.0  # RTDE watchdog: program stops if inputs come slower; 0 = off
+    watchdog_hz: float = 10.0  # RTDE watchdog: program stops if inputs come slower (0: dry run only)
     connection_timeout_s: float = 0.1  # s without a new RTDE sample -> connection_lost
     connect_timeout_s: float = 3.0  # s to reach the robot before a one-line error
     stop_deceleration: float = 10.0  # m/s², speedStop's deceleration
@@ -344,6 +344,18 @@ def _omegaconf_error(err: OmegaConfBaseException) -> ConfigError:
     return ConfigError(key, value, msg[:120])
 
 
+def _is_loopback(host: str) -> bool:
+    """True for 127.x.x.x, ::1 and localhost (the virtual UR binds only these)."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def _check_trial(tc: TrialConf) -> None:
     _check_numbers(tc, "")
     if tc.k is None:
@@ -360,6 +372,8 @@ def _check_trial(tc: TrialConf) -> None:
         _finite("b", tc.b, positive=True)
     _finite("tracking_gain", tc.tracking_gain, nonneg=True)
     _finite("orientation_gain", tc.orientation_gain, nonneg=True)
+    if isinstance(tc.seed, bool) or not isinstance(tc.seed, int) or not 0 <= tc.seed < 2**32:
+        raise ConfigError("seed", tc.seed, "expected an integer 0..2^32-1")
     _finite("max_duration_s", tc.max_duration_s, positive=True)
     _finite("settle_s", tc.settle_s, positive=True)
     if tc.rmse_steps < 1:
@@ -467,6 +481,7 @@ def _check_trial(tc: TrialConf) -> None:
         if not b.host or not isinstance(b.host, str):
             raise ConfigError("backend.host", b.host, "required: the robot's IP address")
         _finite("backend.force_cap", b.force_cap, positive=True)
+        _range("backend.force_cap", b.force_cap, 1.0, 50.0)  # above 50 N the UR5e FT saturates
         lo = _vector("backend.workspace_min", b.workspace_min, 3)
         hi = _vector("backend.workspace_max", b.workspace_max, 3)
         if any(a >= c for a, c in zip(lo, hi)):
@@ -482,6 +497,12 @@ def _check_trial(tc: TrialConf) -> None:
         _finite("backend.watchdog_hz", b.watchdog_hz, nonneg=True)
         if 0 < b.watchdog_hz < 2:
             raise ConfigError("backend.watchdog_hz", b.watchdog_hz, "expected 0 (off) or >= 2")
+        if b.watchdog_hz == 0 and not b.dry_run:
+            raise ConfigError("backend.watchdog_hz", b.watchdog_hz,
+                              "expected >= 2 on a moving arm (0 is allowed with backend.dry_run=true)")
+        if tc.faults.active() and not _is_loopback(b.host):
+            raise ConfigError("faults", "active", f"injected faults are for simulation and the "
+                              f"virtual UR (127.x.x.x), not a real robot at {b.host}")
         _finite("backend.connection_timeout_s", b.connection_timeout_s, positive=True)
         _range("backend.connection_timeout_s", b.connection_timeout_s, 0.01, 5.0)
         _finite("backend.connect_timeout_s", b.connect_timeout_s, positive=True)

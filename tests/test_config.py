@@ -68,6 +68,18 @@ BAD = [
     (["backend.speed_cap=3"], "backend.speed_cap=3.0", "<= 1"),
     (["hydra/launcher=nope"], "hydra/launcher='nope'", "joblib"),
     (["task.waypoints.4=[1.2,0,0.2]"], "task.waypoints[4]=[1.2, 0, 0.2]", "outside the UR5e's reach"),
+    (["seed=-1"], "seed=-1", "0..2^32-1"),
+    (["hydra.run.dir="], "hydra.run.dir=''", "not empty"),
+    (["hydra.run.dir=/proc/admitsim"], "hydra.run.dir='/proc/admitsim'", "can be written"),
+    (["-m", "exp=1,2", "hydra.sweep.dir=/proc/admitsim"], "hydra.sweep.dir='/proc/admitsim'",
+     "can be written"),
+    # The real-robot path refuses what would be unsafe on an arm.
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.force_cap=80"],
+     "backend.force_cap=80.0", "<= 50"),
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.watchdog_hz=0"],
+     "backend.watchdog_hz=0.0", "dry_run"),
+    (["backend=rtde", "backend.host=192.168.1.10", "faults.command_drop_rate=0.1"],
+     "faults='active'", "not a real robot at 192.168.1.10"),
 ]
 
 
@@ -79,6 +91,30 @@ def test_bad_values_name_key_value_and_what_is_allowed(overrides, shown, allowed
     msg = str(info.value)
     assert "\n" not in msg
     assert shown in msg and allowed in msg
+
+
+def test_dry_run_may_turn_the_watchdog_off_and_the_virtual_ur_takes_faults():
+    """What is refused on a moving arm is allowed where nothing can move."""
+    validate(compose(["backend=rtde", "backend.host=127.0.0.1", "backend.watchdog_hz=0",
+                      "backend.dry_run=true"]))
+    validate(compose(["backend=rtde", "backend.host=127.0.0.1", "faults.command_drop_rate=0.1"]))
+
+
+def test_missing_extras_say_what_to_install(monkeypatch):
+    """backend=rtde without ur_rtde, and a launcher whose Hydra plugin is missing, are one line
+    that names the pip extra to install."""
+    import importlib.util
+
+    from admitsim.cli import _translate_hydra_error
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "rtde_control" else real(name, *a))
+    with pytest.raises(UsageError, match=r'pip install -e "\.\[rtde\]"'):
+        check_command_line(["backend=rtde", "backend.host=127.0.0.1"])
+    err = _translate_hydra_error(Exception(
+        "In 'hydra/launcher/ray_local': Could not load 'hydra/launcher/ray'."))
+    assert isinstance(err, UsageError) and '".[ray]"' in str(err) and "\n" not in str(err)
 
 
 def test_malformed_override_and_unknown_key():

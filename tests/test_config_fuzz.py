@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from admitsim.cli import UsageError, check_command_line
-from admitsim.config import TrialConf, PyBulletConf
+from admitsim.config import ConfigError, PyBulletConf, TrialConf
 
 
 def _keys(cls, prefix="") -> list[str]:
@@ -68,7 +68,7 @@ def test_any_value_at_any_key_is_accepted_or_one_line(key, value):
     override = f"{key}={_fmt(value)}"
     try:
         jobs = check_command_line([override])
-    except (ValueError, UsageError) as err:  # ConfigError is a ValueError
+    except (ConfigError, UsageError) as err:  # what the entry point turns into one line
         msg = str(err)
         assert msg and "\n" not in msg, override
         assert "Traceback" not in msg
@@ -84,5 +84,5 @@ def test_malformed_override_syntax_is_one_line(text):
     of one line, or a valid override."""
     try:
         check_command_line([text])
-    except (ValueError, UsageError) as err:
+    except (ConfigError, UsageError) as err:
         assert "\n" not in str(err) and str(err)
