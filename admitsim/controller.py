@@ -104,12 +104,15 @@ class MassAdaptiveController:
     def from_conf(cls, conf, dt: float, wrench_includes_gripper: bool = True):
         """Build from a validated :class:`admitsim.config.TrialConf`."""
         e, t, b = conf.estimator, conf.task, conf.backend
+        # A dry run does not move the arm: feedback on the TCP would only wind up to the speed
+        # cap. Its log shows the feed-forward p_a' that a tracking arm would be sent.
+        dry = bool(getattr(b, "dry_run", False))
         params = ControllerParams(
             admittance=AdmittanceParams.uniform(conf.m, conf.k, conf.damping_ratio, conf.b),
             compensation=conf.compensation,
             gripper_mass_kg=b.gripper_mass,
-            tracking_gain=conf.tracking_gain,
-            orientation_gain=conf.orientation_gain,
+            tracking_gain=0.0 if dry else conf.tracking_gain,
+            orientation_gain=0.0 if dry else conf.orientation_gain,
             speed_cap=b.speed_cap,
             estimator=dict(
                 mode=e.mode, force_window=e.force_window, accel_window=e.accel_window,

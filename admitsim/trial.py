@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import logging
 import math
 import signal
 import sys
@@ -31,6 +32,8 @@ from admitsim.controller import MassAdaptiveController
 from admitsim.core.metrics import METRIC_COLUMNS, trial_metrics
 from admitsim.frames import G
 from admitsim.recorder import Recorder, read_timeseries, write_json_atomic
+
+log = logging.getLogger(__name__)
 
 __all__ = ["COLUMNS", "METRICS", "run_trial", "summary_line"]
 
@@ -78,28 +81,32 @@ METRICS = ["exp", "k", "compensation", "payload_mass_kg", "completed", "failure_
 
 class _Interrupt:
     """SIGINT/SIGTERM set a flag that ends the trial at the next tick (only in the main
-    thread, where Python allows handlers)."""
+    thread, where Python allows handlers). A second Ctrl-C stops the loop at once, unless the
+    trial is already stopping (``hold``): the stop command, the data and metrics.json must
+    not be cut short."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
+        self.hold = False
         self._old: dict[int, object] = {}
 
-    def __enter__(self) -> "_Interrupt":
+    def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
                 self._old[sig] = signal.signal(sig, self._handle)
             except ValueError:  # not the main thread
                 pass
-        return self
 
     def _handle(self, signum, _frame) -> None:
-        if self.signal is not None and signum == signal.SIGINT:
+        if self.signal is not None and signum == signal.SIGINT and not self.hold:
             raise KeyboardInterrupt  # a second Ctrl-C: stop now
-        self.signal = signum
+        if self.signal is None:
+            self.signal = signum
 
-    def __exit__(self, *exc) -> None:
+    def restore(self) -> None:
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        self._old.clear()
 
 
 def _progress(total_s: float):
@@ -146,84 +153,85 @@ def run_trial(
     bar = None
     backend: Backend | None = None
     gc_was_enabled = gc.isenabled()
+    interrupt = _Interrupt()
+    interrupt.install()
     try:
-        with _Interrupt() as interrupt:
-            backend = backend_factory(conf)
-            extra["backend"] = backend.info()
-            dt = backend.dt
-            obs = backend.reset(conf.seed)
-            ctrl = MassAdaptiveController.from_conf(conf, dt, backend.wrench_includes_gripper)
-            ctrl.reset(obs)
-            seq = ctrl.sequencer
-            sim_t0 = sim_t = obs.t
-            t_end = obs.t + conf.max_duration_s
-            bar = None if quiet else _progress(conf.max_duration_s)
-            monitor = _FailureMonitor(conf.backend.speed_cap)
-            s = _ROW  # where each value goes in a row
-            # The loop makes no reference cycles (its per-tick objects die by reference
-            # counting), so the cyclic collector only adds pauses of up to milliseconds at
-            # random ticks: a real 2 ms loop cannot afford them. Off during the loop.
-            gc.disable()
-            tick_prev = time.perf_counter()
-            n = 0
-            while True:
-                failure = monitor.check_inputs(obs)
-                if failure is not None:
-                    seq.fail(failure)
-                    break
-                tick = ctrl.step(obs)
-                ref = tick.ref
-                rule_s = ctrl.rule.state
-                est = ctrl.estimator.out
-                grip = obs.gripper
-                now = time.perf_counter()
+        backend = backend_factory(conf)
+        extra["backend"] = backend.info()
+        dt = backend.dt
+        obs = backend.reset(conf.seed)
+        ctrl = MassAdaptiveController.from_conf(conf, dt, backend.wrench_includes_gripper)
+        ctrl.reset(obs)
+        seq = ctrl.sequencer
+        sim_t0 = sim_t = obs.t
+        t_end = obs.t + conf.max_duration_s
+        bar = None if quiet else _progress(conf.max_duration_s)
+        monitor = _FailureMonitor(conf.backend.speed_cap)
+        s = _ROW  # where each value goes in a row
+        # The loop makes no reference cycles (its per-tick objects die by reference
+        # counting), so the cyclic collector only adds pauses of up to milliseconds at
+        # random ticks: a real 2 ms loop cannot afford them. Off during the loop.
+        gc.disable()
+        tick_prev = time.perf_counter()
+        n = 0
+        while True:
+            failure = monitor.check_inputs(obs)
+            if failure is not None:
+                seq.fail(failure)
+                break
+            tick = ctrl.step(obs)
+            ref = tick.ref
+            rule_s = ctrl.rule.state
+            est = ctrl.estimator.out
+            grip = obs.gripper
+            now = time.perf_counter()
 
-                row = recorder.row()
-                row[s.t] = obs.t
-                row[s.waypoint] = ref.index + 1
-                row[s.phase] = ref.phase
-                row[s.p0] = ref.p0
-                row[s.pa] = rule_s.p_a
-                row[s.va] = rule_s.v_a
-                row[s.pref] = ctrl.ideal.state.p_a[2]
-                row[s.tcp] = obs.tcp_pose[:3]
-                row[s.cmd] = tick.twist
-                row[s.wrench] = obs.wrench_base
-                row[s.acc] = obs.accel_base
-                row[s.fext] = tick.f_ext
-                row[s.ffilt] = ctrl.estimator.force_filtered[2]
-                row[s.afilt] = ctrl.estimator.specific_force_z
-                row[s.mass] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid)
-                row[s.fexc] = tick.f_exc[2]
-                row[s.gripper] = (grip.opening_m, grip.closed, grip.object_detected, ref.carrying)
-                if obs.contacts:
-                    row[s.contact] = [c in obs.contacts for c in CONTACT_NAMES]
-                else:
-                    row[s.contact] = 0.0
-                row[s.tick] = now - tick_prev
-                tick_prev = now
-                recorder.commit()
-                n += 1
-                sim_t = obs.t
-                waypoints_reached = seq.reached
+            row = recorder.row()
+            row[s.t] = obs.t
+            row[s.waypoint] = ref.index + 1
+            row[s.phase] = ref.phase
+            row[s.p0] = ref.p0
+            row[s.pa] = rule_s.p_a
+            row[s.va] = rule_s.v_a
+            row[s.pref] = ctrl.ideal.state.p_a[2]
+            row[s.tcp] = obs.tcp_pose[:3]
+            row[s.cmd] = tick.twist
+            row[s.wrench] = obs.wrench_base
+            row[s.acc] = obs.accel_base
+            row[s.fext] = tick.f_ext
+            row[s.ffilt] = ctrl.estimator.force_filtered[2]
+            row[s.afilt] = ctrl.estimator.specific_force_z
+            row[s.mass] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid)
+            row[s.fexc] = tick.f_exc[2]
+            row[s.gripper] = (grip.opening_m, grip.closed, grip.object_detected, ref.carrying)
+            if obs.contacts:
+                row[s.contact] = [c in obs.contacts for c in CONTACT_NAMES]
+            else:
+                row[s.contact] = 0.0
+            row[s.tick] = now - tick_prev
+            tick_prev = now
+            recorder.commit()
+            n += 1
+            sim_t = obs.t
+            waypoints_reached = seq.reached
 
-                failure = monitor.check(tick, obs)
-                if failure is not None:
-                    seq.fail(failure)
-                    break
-                if seq.finished:
-                    failure = seq.failure
-                    break
-                if interrupt.signal is not None:
-                    failure = "interrupted"
-                    break
-                if obs.t >= t_end:
-                    failure = "max_duration"
-                    break
-                backend.command(tick.twist, tick.gripper)
-                obs = backend.read()
-                if bar is not None and n % 250 == 0:
-                    bar.update(round(obs.t - sim_t0, 1) - bar.n)
+            failure = monitor.check(tick, obs)
+            if failure is not None:
+                seq.fail(failure)
+                break
+            if seq.finished:
+                failure = seq.failure
+                break
+            if interrupt.signal is not None:
+                failure = "interrupted"
+                break
+            if obs.t >= t_end:
+                failure = "max_duration"
+                break
+            backend.command(tick.twist, tick.gripper)
+            obs = backend.read()
+            if bar is not None and n % 250 == 0:
+                bar.update(round(obs.t - sim_t0, 1) - bar.n)
     except SafetyStop as err:
         failure = err.reason
         extra["error"] = str(err)
@@ -237,6 +245,7 @@ def run_trial(
         extra["error"] = str(err).splitlines()[0] if str(err) else type(err).__name__
         (out / "error.txt").write_text(traceback.format_exc())
     finally:
+        interrupt.hold = True  # a second Ctrl-C during the stop and the writing is noted only
         if gc_was_enabled:
             gc.enable()
         if bar is not None:
@@ -247,12 +256,23 @@ def run_trial(
             with contextlib.suppress(Exception):
                 if hasattr(backend, "run_stats"):
                     extra.update(backend.run_stats())
-            backend.close()
-        recorder.close()
+            try:
+                backend.close()
+            except Exception as err:  # noqa: BLE001 - the data and reason are still written
+                log.error("backend close failed: %s", err)
+                extra.setdefault("error", f"close: {err}")
+        try:
+            recorder.close()
+        except OSError as err:  # disk full, folder gone: say so in metrics.json if it can be
+            failure = failure or f"error:{type(err).__name__}"
+            extra.setdefault("error", f"writing the time series: {err}")
 
-    metrics = _metrics(conf, out, failure, waypoints_reached, sim_t - sim_t0,
-                       time.perf_counter() - wall0, extra)
-    write_json_atomic(out / "metrics.json", metrics)
+    try:
+        metrics = _metrics(conf, out, failure, waypoints_reached, sim_t - sim_t0,
+                           time.perf_counter() - wall0, extra)
+        write_json_atomic(out / "metrics.json", metrics)
+    finally:
+        interrupt.restore()
     if not quiet:
         print(summary_line(metrics, out), flush=True)
     return metrics
@@ -330,7 +350,10 @@ def summary_line(m: dict, out: Path | str) -> str:
 
     status = "SUCCESS" if m["completed"] else f"FAIL ({m['failure_reason']})"
     if m.get("error"):
-        status = f"FAIL ({m['failure_reason']}: {m['error']})"
+        reason, err = m["failure_reason"], m["error"]
+        if err.startswith(f"{reason}:"):  # a SafetyStop's message begins with its reason
+            err = err[len(reason) + 1:].lstrip()
+        status = f"FAIL ({reason}: {err})"
     mass = ("n/a" if m.get("mass_estimate_kg") is None
             else f"{m['mass_estimate_kg']:.3f}±{m['mass_estimate_std_kg']:.3f} kg")
     return (f"exp {m['exp']} k={m['k']:g} N/m comp={'on' if m['compensation'] else 'off'} "
