@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from admitsim.core.estimator import MassEstimator, excitation_force
+from admitsim.frames import G
 from admitsim.core.admittance import AdmittanceParams, AdmittanceRule, critical_damping
 
 DT = 0.002
@@ -77,6 +79,28 @@ def test_excitation_force_cancels_weight():
         sag[name] = -simulate(rule, weight, np.zeros(3), 2.0, f_exc)[-1, 2]
     assert sag["off"] == pytest.approx(m_u * 9.81 / k, rel=5e-3)  # 49.0 mm at K = 300
     assert abs(sag["on"]) < 1e-9
+
+
+def test_estimated_excitation_force_cancels_the_sag(rng):
+    """The loop of the paper on a synthetic still arm holding 1.5 kg under a 1 kg gripper: the
+    estimator (Eq. 12) reads noisy force (1.2 N) and specific force (0.05 m/s²), Eq. 13 turns
+    its estimate into F_exc, and the rule gets the measured force with the gripper removed.
+    With the loop's 100-sample filters one estimate scatters by 1.2 N / (g sqrt(100)) =
+    12 g, so it is held to 3 sigma, 2.5 %. Without F_exc the spring sags m g / K = 49 mm;
+    with it, what the estimate's error leaves, (m - m_u) g / K: 3 sigma gives 1.2 mm, and the
+    spring averages the scatter over its 0.1 s time constant, so under 1 mm."""
+    k, m_g, m_u = 300.0, 1.0, 1.5
+    est = MassEstimator(m_g, DT, force_window=100, accel_window=100)
+    rule = AdmittanceRule(AdmittanceParams.uniform(M, k))
+    rule.reset(np.zeros(3))
+    for _ in range(int(4.0 / DT)):
+        f = np.array([0.0, 0.0, -(m_g + m_u) * G]) + rng.normal(0.0, 1.2, 3)
+        a = np.array([0.0, 0.0, G]) + rng.normal(0.0, 0.05, 3)
+        out = est.update(f, a, True)
+        f_exc = excitation_force(out.mass_kg, est.specific_force_z)
+        rule.step(DT, f + np.array([0.0, 0.0, m_g * G]), np.zeros(3), f_exc)
+    assert out.mass_kg == pytest.approx(m_u, rel=0.025)
+    assert abs(rule.state.p_a[2]) < 1e-3
 
 
 def test_higher_virtual_mass_moves_less_under_impulse():

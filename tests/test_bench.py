@@ -19,9 +19,11 @@ def test_bench_smoke_runs_every_benchmark(tmp_path, capsys):
     assert main(["--smoke", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert text.startswith("machine: ")
+    lines = text.splitlines()
     for name in BENCHES:
-        assert any(line.startswith(name) and "target" in line for line in text.splitlines()) \
-            or f"{name}" in text and "skipped" in text, name
+        own = [line for line in lines if line.split(" ", 1)[0] == name]
+        assert len(own) == 1, f"{name}: {own}"
+        assert "target" in own[0] or "skipped" in own[0], own[0]
     data = json.loads(out.read_text())
     assert data["tick"]["tick_p99_us"] > 0
     assert data["trial"]["physics_steps"] > 0 and data["trial"]["ratio"] > 0

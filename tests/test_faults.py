@@ -39,19 +39,31 @@ def latched_value(df: pd.DataFrame) -> float:
     return float(carried["mass_est_kg"].iloc[-1])
 
 
+# What each fault does to a latched-mode experiment 3 (the README's fault table): every one is
+# survived but the bias step, which the arm yields to as to a push (3 N / K = 10 mm up), so that
+# waypoint 5 is never reached within epsilon.
+EXPECTED_FAILURE = {kind: None for kind in FAULTS} | {"ft_bias_step": "waypoint_timeout:5"}
+# The tick counts that show the fault was really applied (counted by the fault wrapper).
+INJECTED = {"ft_dropout": 100, "ft_spikes": 10, "ft_bias_step": 100, "ft_drift": 1000,
+            "accel_burst": 250, "command_latency": 1000, "command_drop": 100}
+INJECTED_KEY = {"ft_spikes": "ft_spike"}
+DT = 0.002
+
+
 @pytest.mark.parametrize("kind", list(FAULTS))
 def test_fault_is_survived_or_reported(tmp_path, kind):
-    """Each fault: the trial completes or names why not, every command respects the speed cap,
-    and the fault was really injected."""
+    """Each fault was really injected, the trial ends as the fault table says, and the arm's
+    measured TCP speed never exceeds the speed cap (5 % allowed for the joint velocity loop's
+    overshoot: speedL limits the command, physics moves the arm)."""
     m, df = run(tmp_path, *FAULTS[kind])
-    assert m["completed"] or m["failure_reason"]
-    speed = np.linalg.norm(df[["vcmd_x_mps", "vcmd_y_mps", "vcmd_z_mps"]].to_numpy(), axis=1)
-    assert speed.max() <= CAP + 1e-9
-    injected = m["faults_injected"]
-    if kind in ("ft_dropout", "accel_burst", "command_drop"):
-        assert injected.get(kind, 0) > 0
-    if kind == "ft_spikes":
-        assert injected.get("ft_spike", 0) > 10
+    assert m["failure_reason"] == EXPECTED_FAILURE[kind], m["failure_reason"]
+    assert m["completed"] == (EXPECTED_FAILURE[kind] is None)
+    assert m["faults_injected"].get(INJECTED_KEY.get(kind, kind), 0) >= INJECTED[kind]
+    cmd = np.linalg.norm(df[["vcmd_x_mps", "vcmd_y_mps", "vcmd_z_mps"]].to_numpy(), axis=1)
+    assert cmd.max() <= CAP + 1e-9
+    tcp = df[["tcp_x_m", "tcp_y_m", "tcp_z_m"]].to_numpy()
+    moved = np.linalg.norm(np.diff(tcp, axis=0), axis=1) / DT
+    assert moved.max() <= 1.05 * CAP, f"TCP moved at {moved.max():.3f} m/s"
 
 
 @pytest.mark.parametrize("kind", ["ft_dropout", "ft_spikes", "accel_burst", "command_latency",
@@ -70,6 +82,6 @@ def test_bias_step_after_latch_is_felt_as_force(tmp_path):
     m, df = run(tmp_path, *FAULTS["ft_bias_step"])
     assert latched_value(df) == pytest.approx(MASS, rel=0.05)
     late = df[(df["t_s"] > 3.4) & df["carrying"]]
-    if len(late):
-        rise = (late["pa_z_m"] - late["pref_z_m"]).mean()
-        assert rise == pytest.approx(3.0 / 300.0, rel=0.25)
+    assert len(late) > 500, "the arm carries the payload after the step"
+    rise = (late["pa_z_m"] - late["pref_z_m"]).mean()
+    assert rise == pytest.approx(3.0 / 300.0, rel=0.25)

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 
 import numpy as np
+import pybullet as pb
 import pytest
 
-pb = pytest.importorskip("pybullet")
-
-from admitsim.backends.check import check_backend  # noqa: E402
-from admitsim.backends.pybullet_backend import PyBulletBackend  # noqa: E402
-from admitsim.config import PayloadConf, PyBulletConf, SensorConf, TaskConf  # noqa: E402
-from admitsim.frames import G, quat_to_matrix  # noqa: E402
-from admitsim.robots import ur5e  # noqa: E402
+from admitsim.backends.check import check_backend
+from admitsim.backends.pybullet_backend import PyBulletBackend
+from admitsim.config import PayloadConf, PyBulletConf, SensorConf, TaskConf
+from admitsim.frames import G, quat_to_matrix
+from admitsim.robots import ur5e
 
 pytestmark = pytest.mark.sim
 

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import ur_analytic_ik as ur_ik  # the test extra: pip install -e ".[test]"
 
 from admitsim.frames import matrix_to_rotvec, quat_to_matrix
 from admitsim.robots import ur5e
-
-ur_ik = pytest.importorskip("ur_analytic_ik")
 
 
 def _angle(r1: np.ndarray, r2: np.ndarray) -> float:

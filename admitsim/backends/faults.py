@@ -70,9 +70,11 @@ class FaultyBackend(Backend):
         if any(f.ft_bias_step_N) and t >= f.ft_bias_step_start_s:
             wrench[:3] += f.ft_bias_step_N
             changed = True
+            self._count("ft_bias_step")
         if any(f.ft_drift_N_per_s):
             wrench[:3] += np.asarray(f.ft_drift_N_per_s) * t
             changed = True
+            self._count("ft_drift")
         if f.ft_spike_rate_hz and self.rng.random() < f.ft_spike_rate_hz * self.dt:
             d = self.rng.normal(size=3)
             wrench[:3] += f.ft_spike_N * d / np.linalg.norm(d)
@@ -108,6 +110,7 @@ class FaultyBackend(Backend):
                 cmd = (self._last_cmd[0], None)  # nothing has arrived yet: the old twist holds
             else:
                 cmd = self._queue.popleft()
+            self._count("command_latency")
         if f.command_drop_rate and self.rng.random() < f.command_drop_rate:
             self._count("command_drop")
             cmd = (self._last_cmd[0], cmd[1])  # the twist is lost; gripper events are kept
