@@ -45,13 +45,13 @@ class SensorModel:
             [c.force_noise_std] * 3 + [c.torque_noise_std] * 3 + [c.accel_noise_std] * 3
         )
         self._bias = np.concatenate(
-            [c.force_bias, getattr(c, "torque_bias", [0.0, 0.0, 0.0]), c.accel_bias]
+            [c.force_bias, c.torque_bias, c.accel_bias]
         ).astype(float)
         sq = math.sqrt(dt)
         self._walk = sq * np.array(
             [c.force_drift_per_s] * 3
-            + [getattr(c, "torque_drift_per_s", 0.0)] * 3
-            + [getattr(c, "accel_drift_per_s", 0.0)] * 3
+            + [c.torque_drift_per_s] * 3
+            + [c.accel_drift_per_s] * 3
         )
         self._has_walk = bool(np.any(self._walk > 0))
         self._drift = np.zeros(9)

@@ -6,7 +6,7 @@ defaults:
   - trial_schema
   - backend: pybullet
   # -m sweeps run in parallel on this machine's cores (hydra-joblib-launcher, n_jobs=-1).
-  # Presets in conf/hydra/launcher/: ray_local, ray_cluster, slurm (see docs/results.md).
+  # Presets in conf/hydra/launcher/: ray_local, ray_cluster, slurm (README: Sweeps and launchers).
   - override hydra/launcher: joblib
   - _self_
 

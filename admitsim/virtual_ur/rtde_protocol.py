@@ -179,12 +179,6 @@ def pack_message(msg_type: int, payload: bytes = b"") -> bytes:
     return HEADER.pack(HEADER.size + len(payload), msg_type) + payload
 
 
-def text_message(text: str, source: str = "virtual_ur", level: int = 2) -> bytes:
-    """An ``M`` message (protocol v2: length-prefixed message and source, warning level)."""
-    m, s = text.encode()[:255], source.encode()[:255]
-    return pack_message(TEXT, bytes([len(m)]) + m + bytes([len(s)]) + s + bytes([level]))
-
-
 def _recv_exact(sock: socket.socket, n: int) -> bytes:
     buf = bytearray()
     while len(buf) < n:
