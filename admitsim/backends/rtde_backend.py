@@ -238,6 +238,9 @@ class RtdeBackend(Backend):
                     f"TCP is {d * 1000:.0f} mm from waypoint 1 {self._start.tolist()} "
                     f"(> backend.start_tolerance = {self.conf.start_tolerance * 1000:.0f} mm): "
                     "jog the arm there first")
+        if self._gripper is not None:
+            # Only now that the arm is where it should be: activation may move the fingers.
+            self._gripper.activate(wait=self._pause)
         self._t_period_start = None
         self._watchdog_pending = self.rtde_c is not None and self.conf.watchdog_hz > 0
         return obs
@@ -467,8 +470,7 @@ class _GripperPoller:
         self._g = RobotiqGripper(host, port).connect()
         self._dry = dry
         self.speed, self.force = speed, force
-        if not dry:
-            self._g.activate()
+        self._activated = threading.Event()
         self._lock = threading.Lock()
         self._pending: str | None = None
         self._last_cmd: str | None = None
@@ -491,7 +493,10 @@ class _GripperPoller:
             try:
                 with self._lock:
                     cmd, self._pending = self._pending, None
-                if cmd is not None:
+                if cmd == "activate":
+                    self._g.activate()  # the fingers may move to calibrate
+                    self._activated.set()
+                elif cmd is not None:
                     if self._dry:
                         log.info("dry run: would %s the gripper", cmd)
                     else:
@@ -503,6 +508,20 @@ class _GripperPoller:
             except GripperError as err:
                 self._error = str(err)
                 return
+
+    def activate(self, timeout_s: float = 6.0, wait=time.sleep) -> None:
+        """Activate the gripper (its socket is the poller thread's) and wait until it is."""
+        if self._dry or self._activated.is_set():
+            return
+        with self._lock:
+            self._pending = "activate"
+        deadline = time.monotonic() + timeout_s
+        while not self._activated.is_set():
+            if self._error is not None:
+                raise BackendError(f"gripper: {self._error}")
+            if time.monotonic() > deadline:
+                raise BackendError(f"gripper not activated within {timeout_s:g} s")
+            wait(0.02)
 
     def request(self, cmd: str) -> None:
         if cmd not in ("open", "close"):
