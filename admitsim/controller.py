@@ -32,7 +32,6 @@ orientation is held at the start orientation with a proportional angular velocit
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,7 +40,7 @@ from admitsim.backends.base import GripperCommand, Observation
 from admitsim.core.admittance import AdmittanceParams, AdmittanceRule
 from admitsim.core.estimator import MassEstimator, excitation_force_z
 from admitsim.core.sequencer import Reference, WaypointSequencer
-from admitsim.frames import gripper_weight_base, orientation_error, rotvec_to_quat
+from admitsim.frames import cap_norm, gripper_weight_base, orientation_error, rotvec_to_quat
 
 __all__ = ["ControllerParams", "MassAdaptiveController", "TickOutput"]
 
@@ -172,10 +171,7 @@ class MassAdaptiveController:
         vx = v_a[0] + kt * (pa[0] - pose[0])
         vy = v_a[1] + kt * (pa[1] - pose[1])
         vz = v_a[2] + kt * (pa[2] - pose[2])
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if speed > prm.speed_cap:
-            scale = prm.speed_cap / speed
-            vx, vy, vz = vx * scale, vy * scale, vz * scale
+        vx, vy, vz = cap_norm(vx, vy, vz, prm.speed_cap)
         ex, ey, ez = orientation_error(self._q_ref, rotvec_to_quat(pose[3], pose[4], pose[5]))
         kr = prm.orientation_gain
         tw = out.twist

@@ -14,6 +14,7 @@ __all__ = [
     "G",
     "GRAVITY_BASE",
     "Z_HAT",
+    "cap_norm",
     "gripper_weight_base",
     "matrix_to_rotvec",
     "orientation_error",
@@ -28,6 +29,16 @@ G = 9.81
 GRAVITY_BASE = np.array([0.0, 0.0, -G])
 #: Vertical unit vector of the base frame.
 Z_HAT = np.array([0.0, 0.0, 1.0])
+
+
+def cap_norm(x: float, y: float, z: float, cap: float) -> tuple[float, float, float]:
+    """The 3-vector scaled down to length ``cap`` if it is longer (direction kept). Plain
+    floats: the controller and the simulated speedL call it every tick."""
+    n = math.sqrt(x * x + y * y + z * z)
+    if n > cap:
+        k = cap / n
+        return x * k, y * k, z * k
+    return x, y, z
 
 
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:

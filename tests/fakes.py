@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from admitsim.backends.base import Backend, GripperState, Observation
-from admitsim.frames import G, GRAVITY_BASE
+from admitsim.frames import GRAVITY_BASE, G
 
 
 class FakeBackend(Backend):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from admitsim.core.admittance import AdmittanceParams, AdmittanceRule, critical_damping
 from admitsim.core.estimator import MassEstimator, excitation_force
 from admitsim.frames import G
-from admitsim.core.admittance import AdmittanceParams, AdmittanceRule, critical_damping
 
 DT = 0.002
 M = 4.0
@@ -133,8 +133,12 @@ def test_zero_stiffness_axis_integrates_force():
 
 def test_orientation_error_matches_rotation_matrices(rng):
     """The float quaternion path gives the rotation vector of R_ref R^T, as matrices do."""
-    from admitsim.frames import (matrix_to_rotvec, orientation_error, rotvec_to_matrix,
-                                 rotvec_to_quat)
+    from admitsim.frames import (
+        matrix_to_rotvec,
+        orientation_error,
+        rotvec_to_matrix,
+        rotvec_to_quat,
+    )
 
     for _ in range(50):
         r_ref, r = rng.normal(size=3), rng.normal(size=3)

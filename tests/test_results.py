@@ -299,11 +299,10 @@ def test_fig45_shades_the_discrepancy(sweep_dir):
 def test_a_corrupt_chunk_is_skipped_not_a_crash(tmp_path):
     """A killed run whose only chunk is not Parquet (a broken disk, a foreign file) is listed
     as skipped with the reason; it never raises out of the aggregator."""
-    from admitsim.results import collect
-
     from omegaconf import OmegaConf
 
     from admitsim.cli import compose
+    from admitsim.results import collect
 
     bad = tmp_path / "run"
     (bad / "timeseries.chunks").mkdir(parents=True)

@@ -59,7 +59,7 @@ import pybullet as p
 
 from admitsim.backends.base import Backend, GripperCommand, GripperState, Observation
 from admitsim.config import PayloadConf, PyBulletConf, TaskConf
-from admitsim.frames import G, quat_to_matrix
+from admitsim.frames import G, cap_norm, quat_to_matrix
 from admitsim.robots import ur5e
 from admitsim.sensors import SensorModel
 
@@ -365,22 +365,11 @@ class PyBulletBackend(Backend):
             raise ValueError(f"tcp_velocity must be finite, got {v!r}")
         # speedL: speed cap, then acceleration limit on the commanded twist (plain floats: this
         # runs every tick).
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if speed > self.conf.speed_cap:
-            k = self.conf.speed_cap / speed
-            vx, vy, vz = vx * k, vy * k, vz * k
+        vx, vy, vz = cap_norm(vx, vy, vz, self.conf.speed_cap)
         step = self.conf.acceleration * self.dt
         cx, cy, cz, cwx, cwy, cwz = self._v_cmd
-        dx, dy, dz = vx - cx, vy - cy, vz - cz
-        n = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if n > step:
-            k = step / n
-            dx, dy, dz = dx * k, dy * k, dz * k
-        ex, ey, ez = wx - cwx, wy - cwy, wz - cwz
-        n = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if n > step:
-            k = step / n
-            ex, ey, ez = ex * k, ey * k, ez * k
+        dx, dy, dz = cap_norm(vx - cx, vy - cy, vz - cz, step)
+        ex, ey, ez = cap_norm(wx - cwx, wy - cwy, wz - cwz, step)
         self._v_cmd = (cx + dx, cy + dy, cz + dz, cwx + ex, cwy + ey, cwz + ez)
 
         lin_j, ang_j = p.calculateJacobian(
