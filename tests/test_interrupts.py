@@ -65,3 +65,22 @@ def test_sigkill_leaves_the_finished_chunks(tmp_path):
     df, partial = read_timeseries(run_dir)
     assert partial and len(df) >= 5000 and len(df) % 5000 == 0
     assert df["t_s"].iloc[0] == 0.0 and df["t_s"].is_monotonic_increasing
+
+
+def test_a_second_ctrl_c_does_not_cut_the_cleanup_short(tmp_path):
+    """An impatient user presses Ctrl-C twice: the second lands while the trial is stopping
+    (the arm stopped, the chunks joined). It is noted, not raised: metrics.json says
+    'interrupted' and the joined time series holds every tick."""
+    run_dir = tmp_path / "run"
+    proc = start(run_dir)
+    wait_for_chunk(run_dir, proc)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.002)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["failure_reason"] == "interrupted"
+    df, partial = read_timeseries(run_dir)
+    assert not partial and len(df) == m["ticks"] and m["ticks"] > 5000
+    assert "Traceback" not in err
