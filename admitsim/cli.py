@@ -9,6 +9,7 @@ validates it with :func:`admitsim.config.validate`; only then does it hand over 
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import re
 import sys
@@ -71,7 +72,7 @@ def _translate_hydra_error(err: Exception, override: str | None = None) -> Confi
 
         avail = _AVAILABLE.search(msg)
         extra = _LAUNCHER_EXTRAS.get(option.split("_")[0]) if "launcher" in group else None
-        if extra is not None:
+        if extra is not None and not _has_launcher_plugin(extra):
             return UsageError(f"hydra/launcher={option} needs its Hydra plugin: "
                               f'pip install -e ".[{extra}]"')
         if group == "backend":
@@ -102,6 +103,27 @@ def _translate_hydra_error(err: Exception, override: str | None = None) -> Confi
     return UsageError(f"invalid config: {first[:160]}")
 
 
+def _with_given_value(err: ConfigError | UsageError, overrides: Sequence[str]):
+    """An error whose value OmegaConf did not report shows the text the user gave."""
+    if isinstance(err, ConfigError) and err.value == "?":
+        for o in overrides:
+            key, sep, value = o.lstrip("+~").partition("=")
+            if sep and key == err.key:
+                return ConfigError(err.key, value, err.allowed)
+    return err
+
+
+def _has_launcher_plugin(extra: str) -> bool:
+    import importlib.util
+
+    module = {"ray": "hydra_plugins.hydra_ray_launcher",
+              "slurm": "hydra_plugins.hydra_submitit_launcher"}[extra]
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def _expected(msg: str) -> str:
     """What a type error of OmegaConf's allows, in words."""
     if "to Float" in msg or "type hint 'float'" in msg:
@@ -122,7 +144,10 @@ def compose(overrides: Sequence[str] = (), with_hydra: bool = False) -> "DictCon
     With ``with_hydra`` the ``hydra`` node is composed too (so ``hydra/...`` overrides are
     checked) and then removed, leaving the trial's config.
     """
-    return next(compose_many([overrides], with_hydra))
+    # Closed at once: a suspended generator would leave Hydra initialised, and clear it
+    # whenever the collector finalises it, under another composition.
+    with contextlib.closing(compose_many([overrides], with_hydra)) as configs:
+        return next(configs)
 
 
 def compose_many(jobs: Sequence[Sequence[str]], with_hydra: bool = False,
@@ -188,9 +213,14 @@ def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
     overrides, multirun, runs = _split(argv)
     if not runs:
         return []
-    checked = []
     dirs: list = []
-    configs = compose_many(_jobs(overrides, multirun), with_hydra=True, output_dirs=dirs)
+    jobs = _jobs(overrides, multirun)
+    with contextlib.closing(compose_many(jobs, with_hydra=True, output_dirs=dirs)) as configs:
+        return _check_jobs(configs, jobs, dirs, multirun)
+
+
+def _check_jobs(configs, jobs, dirs, multirun: bool) -> list[TrialConf]:
+    checked: list[TrialConf] = []
     while True:
         try:
             cfg = next(configs)
@@ -199,7 +229,7 @@ def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
         except ConfigError:
             raise
         except Exception as err:  # noqa: BLE001 - Hydra's and OmegaConf's many error types
-            raise _translate_hydra_error(err) from None
+            raise _with_given_value(_translate_hydra_error(err), jobs[len(checked)]) from None
         checked.append(validate(cfg))
         if len(checked) == 1:
             _check_backend_installed(checked[0])
@@ -231,18 +261,20 @@ def _check_output_dir(key: str, value) -> None:
         return  # an interpolation only Hydra's runtime resolves: Hydra checks it
     if not str(value).strip():
         raise ConfigError(key, value, "expected a folder for the run data, not empty")
-    path = Path(str(value)).expanduser().absolute()
-    parent = path
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ConfigError(key, str(value), f"expected a folder path, but {parent} is a file")
     try:
+        path = Path(str(value)).absolute()  # as Hydra takes it: no ~ expansion
+        parent = path
+        while not parent.exists():
+            parent = parent.parent
+        if not parent.is_dir():
+            raise ConfigError(key, str(value), f"expected a folder path, but {parent} is a file")
         tempfile.TemporaryDirectory(dir=parent).cleanup()
-    except OSError as err:
-        raise ConfigError(key, str(value),
-                          f"expected a folder that can be written ({parent}: "
-                          f"{err.strerror or type(err).__name__})") from None
+    except ConfigError:
+        raise
+    except (OSError, ValueError) as err:  # a name too long, no permission, a NUL byte
+        why = getattr(err, "strerror", None) or str(err).splitlines()[0] or type(err).__name__
+        raise ConfigError(key, str(value)[:120],
+                          f"expected a folder that can be written ({why})") from None
     if not os.access(parent, os.W_OK):
         raise ConfigError(key, str(value), f"expected a folder that can be written ({parent})")
 

@@ -111,12 +111,13 @@ class EstimatorConf:
 
 @dataclass
 class SensorConf:
-    """Sensor model of a simulated backend. Defaults from the UR5e datasheet (see README)."""
+    """Sensor model of a simulated backend. Defaults from the UR5e datasheet (the reasoning
+    is in admitsim/sensors.py)."""
 
     force_noise_std: float = 1.0  # N per axis, white
     torque_noise_std: float = 0.05  # N·m per axis, white
     force_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # N, tool frame
-    force_drift_per_s: float = 0.0  # N/s random-walk intensity
+    force_drift_per_s: float = 0.0  # N/sqrt(s) random-walk intensity
     accel_noise_std: float = 0.05  # m/s² per axis, white
     accel_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s²
     torque_bias: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # N·m, tool frame
@@ -367,22 +368,27 @@ def _check_trial(tc: TrialConf) -> None:
     _finite("k", tc.k, positive=True)
     _range("k", tc.k, 1e-6, 1e5)
     _finite("m", tc.m, positive=True)
+    _range("m", tc.m, 0.01, 1000.0)  # virtual mass, kg
     _finite("damping_ratio", tc.damping_ratio, positive=True)
     if tc.b is not None:
         _finite("b", tc.b, positive=True)
     _finite("tracking_gain", tc.tracking_gain, nonneg=True)
+    _range("tracking_gain", tc.tracking_gain, 0.0, 100.0)  # 1/s, below speedL's bandwidth
     _finite("orientation_gain", tc.orientation_gain, nonneg=True)
+    _range("orientation_gain", tc.orientation_gain, 0.0, 100.0)
     if isinstance(tc.seed, bool) or not isinstance(tc.seed, int) or not 0 <= tc.seed < 2**32:
         raise ConfigError("seed", tc.seed, "expected an integer 0..2^32-1")
     _finite("max_duration_s", tc.max_duration_s, positive=True)
     _finite("settle_s", tc.settle_s, positive=True)
-    if tc.rmse_steps < 1:
-        raise ConfigError("rmse_steps", tc.rmse_steps, "expected an integer >= 1")
+    if not 1 <= tc.rmse_steps <= 10**6:
+        raise ConfigError("rmse_steps", tc.rmse_steps, "expected an integer 1..1000000")
 
     p = tc.payload
     _finite("payload.mass", p.mass, positive=True)
     _range("payload.mass", p.mass, 0.01, 5.0)  # UR5e rated payload 5 kg
-    _vector("payload.size", p.size, 3, positive=True)
+    for i, side in enumerate(_vector("payload.size", p.size, 3, positive=True)):
+        if side < 0.005:
+            raise ConfigError(f"payload.size[{i}]", side, "expected >= 0.005 m")
     _finite("payload.friction", p.friction, positive=True)
 
     t = tc.task
@@ -448,6 +454,7 @@ def _check_trial(tc: TrialConf) -> None:
     _finite("backend.speed_cap", b.speed_cap, positive=True)
     _range("backend.speed_cap", b.speed_cap, 1e-3, 1.0)  # UR5e TCP speed limit 1 m/s
     _finite("backend.acceleration", b.acceleration, positive=True)
+    _range("backend.acceleration", b.acceleration, 0.01, 20.0)  # speedL's useful range, m/s²
     if isinstance(b, PyBulletConf):
         if not 1 <= b.physics_substeps <= 100:
             raise ConfigError("backend.physics_substeps", b.physics_substeps, "expected 1..100")
@@ -489,6 +496,7 @@ def _check_trial(tc: TrialConf) -> None:
                               "expected every coordinate > workspace_min's")
         _vector("backend.gripper_cog", b.gripper_cog, 3)
         _finite("backend.tcp_speed_limit", b.tcp_speed_limit, positive=True)
+        _range("backend.tcp_speed_limit", b.tcp_speed_limit, 1e-3, 1.0)  # UR5e: 1 m/s
         if b.tcp_speed_limit < b.speed_cap:
             raise ConfigError("backend.tcp_speed_limit", b.tcp_speed_limit,
                               f"expected >= backend.speed_cap = {b.speed_cap:g}")
@@ -508,6 +516,7 @@ def _check_trial(tc: TrialConf) -> None:
         _finite("backend.connect_timeout_s", b.connect_timeout_s, positive=True)
         _range("backend.connect_timeout_s", b.connect_timeout_s, 0.1, 30.0)
         _finite("backend.stop_deceleration", b.stop_deceleration, positive=True)
+        _range("backend.stop_deceleration", b.stop_deceleration, 0.1, 20.0)
         _finite("backend.start_tolerance", b.start_tolerance, positive=True)
         if not 1 <= b.gripper_port <= 65535:
             raise ConfigError("backend.gripper_port", b.gripper_port, "expected a TCP port")

@@ -124,21 +124,32 @@ class Recorder:
         # The table is built here (under a millisecond: the float columns are views of the
         # buffer) so that the writer thread only encodes and writes, with the GIL released.
         table = pa.table({name: self._column(i, name) for i, name in enumerate(self.columns)})
-        self._parts += 1
-        self._n = 0
         if not background:
-            _write_parquet(table, path)
+            _write_parquet(table, path)  # raises with the rows still in the buffer
+            self._parts += 1
+            self._n = 0
             return
         if self._writer is None:
             self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recorder")
+        self._pending = (self._writer.submit(_write_parquet, table, path), table, path)
         # The table holds views of this buffer: fill the other one until it is written.
         self._buf, self._spare = self._spare, self._buf
-        self._pending = self._writer.submit(_write_parquet, table, path)
+        self._parts += 1
+        self._n = 0
 
     def _wait(self) -> None:
-        if self._pending is not None:
-            pending, self._pending = self._pending, None
-            pending.result()  # re-raises a write error (disk full, ...) in the trial's thread
+        """Wait for the chunk being written. A failed write (a full disk, a lost folder) is
+        tried once more here, from the table that still holds its rows; if that fails too,
+        the error is raised in the trial's thread."""
+        if self._pending is None:
+            return
+        future, table, path = self._pending
+        try:
+            future.result()
+        except OSError:
+            self._chunks.mkdir(parents=True, exist_ok=True)
+            _write_parquet(table, path)
+        self._pending = None
 
     def _column(self, i: int, name: str) -> np.ndarray:
         col = self._buf[i, : self._n]
@@ -154,7 +165,11 @@ class Recorder:
             return self.out_dir / TIMESERIES if self.rows else None
         self._closed = True
         try:
-            self.flush()
+            try:
+                self._wait()
+            finally:
+                self._pending = None
+                self.flush()  # the rows in memory, even if the chunk before them was lost
         finally:
             if self._writer is not None:
                 self._writer.shutdown(wait=True)

@@ -65,11 +65,13 @@ class RobotiqGripper:
         return self
 
     def close(self) -> None:
-        if self._sock is not None:
+        sock, self._sock = self._sock, None
+        if sock is not None:
             try:
-                self._sock.close()
-            finally:
-                self._sock = None
+                sock.shutdown(socket.SHUT_RDWR)  # wakes a recv() blocked in another thread
+            except OSError:
+                pass
+            sock.close()
 
     def __enter__(self) -> "RobotiqGripper":
         return self.connect() if self._sock is None else self
@@ -78,12 +80,13 @@ class RobotiqGripper:
         self.close()
 
     def _request(self, line: str) -> str:
-        if self._sock is None:
+        sock = self._sock  # one reference: close() from another thread may clear the attribute
+        if sock is None:
             raise GripperError("gripper not connected")
         try:
-            self._sock.sendall((line + "\n").encode())
+            sock.sendall((line + "\n").encode())
             while b"\n" not in self._buf:
-                chunk = self._sock.recv(1024)
+                chunk = sock.recv(1024)
                 if not chunk:
                     raise GripperError(f"gripper socket closed after {line!r}")
                 self._buf += chunk

@@ -53,7 +53,7 @@ _LAYOUT: list[tuple[str, list[str]]] = [
     ("fext", ["fext_x_N", "fext_y_N", "fext_z_N"]),  # filtered, gripper removed
     ("ffilt", ["ftotal_filt_z_N"]),  # estimator's filtered total force
     ("afilt", ["acc_filt_z_mps2"]),  # estimator's filtered specific force
-    ("mass", ["mass_est_kg", "mass_raw_kg", "mass_std_kg", "mass_valid"]),
+    ("mass", ["mass_est_kg", "mass_raw_kg", "mass_std_kg", "mass_valid", "mass_latched"]),
     ("fexc", ["f_exc_z_N"]),
     ("gripper", ["gripper_opening_m", "gripper_closed", "object_detected", "carrying"]),
     ("contact", ["contact_table", "contact_bin", "contact_shelf", "contact_crossbar"]),
@@ -68,7 +68,7 @@ for _name, _cols in _LAYOUT:
     _offset += len(_cols)
 _ROW = SimpleNamespace(**_SLOTS)
 INT_COLUMNS = ["waypoint", "phase"]
-BOOL_COLUMNS = ["mass_valid", "gripper_closed", "object_detected", "carrying", "contact_table",
+BOOL_COLUMNS = ["mass_valid", "mass_latched", "gripper_closed", "object_detected", "carrying", "contact_table",
                 "contact_bin", "contact_shelf", "contact_crossbar"]
 CONTACT_NAMES = ("table", "bin", "shelf", "crossbar")
 
@@ -141,7 +141,16 @@ def run_trial(
     dict
         The metrics, as written to ``metrics.json``.
     """
-    out = Path(out_dir)
+    interrupt = _Interrupt()
+    interrupt.install()
+    try:
+        return _run_trial(conf, Path(out_dir), backend_factory, quiet, interrupt)
+    finally:
+        interrupt.restore()
+
+
+def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
+               interrupt: "_Interrupt") -> dict:
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
     failure: str | None = None
@@ -152,8 +161,6 @@ def run_trial(
     bar = None
     backend: Backend | None = None
     gc_was_enabled = gc.isenabled()
-    interrupt = _Interrupt()
-    interrupt.install()
     try:
         backend = backend_factory(conf)
         extra["backend"] = backend.info()
@@ -200,7 +207,7 @@ def run_trial(
             row[s.fext] = tick.f_ext
             row[s.ffilt] = ctrl.estimator.force_filtered[2]
             row[s.afilt] = ctrl.estimator.specific_force_z
-            row[s.mass] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid)
+            row[s.mass] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid, est.latched)
             row[s.fexc] = tick.f_exc[2]
             row[s.gripper] = (grip.opening_m, grip.closed, grip.object_detected, ref.carrying)
             if obs.contacts:
@@ -231,20 +238,22 @@ def run_trial(
             obs = backend.read()
             if bar is not None and n % 250 == 0:
                 bar.update(round(obs.t - sim_t0, 1) - bar.n)
-    except SafetyStop as err:
-        failure = err.reason
-        extra["error"] = str(err)
-    except BackendError as err:
-        failure = "backend_error"
-        extra["error"] = str(err)
-    except KeyboardInterrupt:
-        failure = "interrupted"
-    except Exception as err:  # noqa: BLE001 - a crash still leaves its data and reason
-        failure = f"error:{type(err).__name__}"
-        extra["error"] = str(err).splitlines()[0] if str(err) else type(err).__name__
-        (out / "error.txt").write_text(traceback.format_exc())
+    except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every end keeps its data
+        interrupt.hold = True  # from here on, a second Ctrl-C cannot cut the ending short
+        if isinstance(err, SafetyStop):
+            failure = err.reason
+            extra["error"] = str(err)
+        elif isinstance(err, BackendError):
+            failure = "backend_error"
+            extra["error"] = str(err)
+        elif isinstance(err, KeyboardInterrupt):
+            failure = "interrupted"
+        else:  # a crash still leaves its data, its reason and its traceback
+            failure = f"error:{type(err).__name__}"
+            extra["error"] = str(err).splitlines()[0] if str(err) else type(err).__name__
+            (out / "error.txt").write_text(traceback.format_exc())
     finally:
-        interrupt.hold = True  # a second Ctrl-C during the stop and the writing is noted only
+        interrupt.hold = True
         if gc_was_enabled:
             gc.enable()
         if bar is not None:
@@ -255,23 +264,23 @@ def run_trial(
             with contextlib.suppress(Exception):
                 if hasattr(backend, "run_stats"):
                     extra.update(backend.run_stats())
-            try:
-                backend.close()
-            except Exception as err:  # noqa: BLE001 - the data and reason are still written
-                log.error("backend close failed: %s", err)
-                extra.setdefault("error", f"close: {err}")
+        # The data goes to disk before the backend closes: a real robot's close can wait on
+        # a dead link, and a kill during that wait must not cost the data before the fault.
         try:
             recorder.close()
         except OSError as err:  # disk full, folder gone: say so in metrics.json if it can be
             failure = failure or f"error:{type(err).__name__}"
             extra.setdefault("error", f"writing the time series: {err}")
+        if backend is not None:
+            try:
+                backend.close()
+            except Exception as err:  # noqa: BLE001 - the data and reason are still written
+                log.error("backend close failed: %s", err)
+                extra.setdefault("error", f"close: {err}")
 
-    try:
-        metrics = _metrics(conf, out, failure, waypoints_reached, sim_t - sim_t0,
-                           time.perf_counter() - wall0, extra)
-        write_json_atomic(out / "metrics.json", metrics)
-    finally:
-        interrupt.restore()
+    metrics = _metrics(conf, out, failure, waypoints_reached, sim_t - sim_t0,
+                       time.perf_counter() - wall0, extra)
+    write_json_atomic(out / "metrics.json", metrics)
     if not quiet:
         print(summary_line(metrics, out), flush=True)
     return metrics

@@ -69,6 +69,13 @@ BAD = [
     (["hydra/launcher=nope"], "hydra/launcher='nope'", "joblib"),
     (["task.waypoints.4=[1.2,0,0.2]"], "task.waypoints[4]=[1.2, 0, 0.2]", "outside the UR5e's reach"),
     (["seed=-1"], "seed=-1", "0..2^32-1"),
+    (["m=1e-300"], "m=1e-300", "0.01 <= m"),
+    (["payload.size=abc"], "payload.size='abc'", "list"),
+    (["-m", "payload.size=[0.05,0.05,0.1],abc"], "payload.size='abc'", "list"),
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.acceleration=1e9"],
+     "backend.acceleration=1000000000.0", "<= 20"),
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.tcp_speed_limit=5"],
+     "backend.tcp_speed_limit=5.0", "<= 1"),
     (["hydra.run.dir="], "hydra.run.dir=''", "not empty"),
     (["hydra.run.dir=/proc/admitsim"], "hydra.run.dir='/proc/admitsim'", "can be written"),
     (["-m", "exp=1,2", "hydra.sweep.dir=/proc/admitsim"], "hydra.sweep.dir='/proc/admitsim'",
@@ -112,9 +119,18 @@ def test_missing_extras_say_what_to_install(monkeypatch):
                         lambda name, *a: None if name == "rtde_control" else real(name, *a))
     with pytest.raises(UsageError, match=r'pip install -e "\.\[rtde\]"'):
         check_command_line(["backend=rtde", "backend.host=127.0.0.1"])
+    monkeypatch.setattr("admitsim.cli._has_launcher_plugin", lambda extra: False)
     err = _translate_hydra_error(Exception(
         "In 'hydra/launcher/ray_local': Could not load 'hydra/launcher/ray'."))
     assert isinstance(err, UsageError) and '".[ray]"' in str(err) and "\n" not in str(err)
+
+
+def test_a_launcher_typo_lists_the_launchers_not_an_install_hint():
+    """With the plugins installed, a mistyped launcher is an unknown option, not a missing
+    extra."""
+    with pytest.raises(ConfigError) as info:
+        check_command_line(["hydra/launcher=ray_typo"])
+    assert "ray_local" in str(info.value) and "pip install" not in str(info.value)
 
 
 def test_malformed_override_and_unknown_key():

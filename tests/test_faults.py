@@ -35,7 +35,9 @@ def run(tmp_path, *overrides):
 
 
 def latched_value(df: pd.DataFrame) -> float:
+    """The estimate in force at the last carried tick; it must be a latched one."""
     carried = df[df["carrying"]]
+    assert bool(carried["mass_latched"].iloc[-1]), "the estimate never latched"
     return float(carried["mass_est_kg"].iloc[-1])
 
 
@@ -66,8 +68,8 @@ def test_fault_is_survived_or_reported(tmp_path, kind):
     assert moved.max() <= 1.05 * CAP, f"TCP moved at {moved.max():.3f} m/s"
 
 
-@pytest.mark.parametrize("kind", ["ft_dropout", "ft_spikes", "accel_burst", "command_latency",
-                                  "command_drop"])
+@pytest.mark.parametrize("kind", ["ft_dropout", "ft_spikes", "ft_drift", "accel_burst",
+                                  "command_latency", "command_drop"])
 def test_latched_estimate_holds_within_5_percent(tmp_path, kind):
     """Spikes are gated out, stale samples skipped, noise bursts averaged: the latched estimate
     stays within 5 % of the true 1.5 kg and the task still completes."""

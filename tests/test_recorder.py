@@ -46,3 +46,25 @@ def test_a_failed_chunk_write_is_raised_in_the_trials_thread(tmp_path):
     with pytest.raises(OSError):
         _record(rec, range(25))
         rec.close()
+
+
+def test_a_chunk_whose_write_failed_once_is_written_again(tmp_path, monkeypatch):
+    """A write that fails once (a full disk that a cleanup frees) loses no row: the chunk is
+    written again from the rows it still holds, and the rows after it follow."""
+    import admitsim.recorder as recorder
+
+    real, calls = recorder._write_parquet, []
+
+    def flaky(table, path):
+        calls.append(path.name)
+        if len(calls) == 1:
+            raise OSError(28, "No space left on device")
+        real(table, path)
+
+    monkeypatch.setattr(recorder, "_write_parquet", flaky)
+    rec = Recorder(tmp_path, COLUMNS, chunk_rows=10)
+    _record(rec, range(25))
+    rec.close()
+    df, partial = read_timeseries(tmp_path)
+    assert not partial and np.array_equal(df["t_s"].to_numpy(), np.arange(25) * 0.002)
+    assert calls[:2] == ["part-00000.parquet", "part-00000.parquet"]

@@ -175,6 +175,12 @@ def check_backend(
     finally:
         b1.close()
     b1.close()  # twice is fine
+    try:
+        b1.command(np.zeros(6))
+    except Exception:  # noqa: BLE001 - each backend has its own error type
+        pass
+    else:
+        raise AssertionError("command() after close() must raise, not move a closed robot")
 
     with make_backend() as b3:
         b3.reset(seed)

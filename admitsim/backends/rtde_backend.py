@@ -142,7 +142,8 @@ class RtdeBackend(Backend):
                            workspace_max=tuple(conf.workspace_max)),
             enabled=conf.safety)
         self._closed = False
-        self._stopped_link = False  # the link is dead: stop commands cannot get through
+        self._stopped_link = False  # the receive stream went stale (connection_lost)
+        self._hung: threading.Thread | None = None  # a control call that has not returned
         self._periods: list[float] = []
         self._overruns = 0
         self._t_last_tick: float | None = None
@@ -268,10 +269,11 @@ class RtdeBackend(Backend):
         if self._gripper is not None:
             self._gripper.close()
         # Even on a lost link: the receive stream may be stale while the control socket still
-        # works, and each call is bounded in time, so trying costs at most seconds.
+        # works. Each call is bounded in time, and none is made while an earlier one hangs
+        # (the interface is not thread-safe): a dead link costs about a second, not more.
         if self.rtde_c is not None:
-            _bounded(self.rtde_c.stopScript, 2.0)
-            _bounded(self.rtde_c.disconnect, 3.0)
+            self._control_call(self.rtde_c.stopScript, 2.0, "stopScript")
+            self._control_call(self.rtde_c.disconnect, 3.0, "disconnect")
         if self.rtde_r is not None:
             _bounded(self.rtde_r.disconnect, 3.0)
         if self._dry_log is not None:
@@ -409,10 +411,22 @@ class RtdeBackend(Backend):
             return
         if self.rtde_c is None:
             return
-        ok = _bounded(lambda: self.rtde_c.speedStop(self.conf.stop_deceleration), 1.0)
-        if ok is None:
-            log.warning("speedStop did not return within 1 s%s; the controller's watchdog "
-                        "stops the arm", " (link lost)" if self._stopped_link else "")
+        self._control_call(lambda: self.rtde_c.speedStop(self.conf.stop_deceleration), 1.0,
+                           "speedStop")
+
+    def _control_call(self, fn, timeout_s: float, what: str):
+        """``fn()`` on the control interface, bounded in time; skipped while an earlier call
+        still hangs in it. Returns its result, or None."""
+        if self._hung is not None and self._hung.is_alive():
+            log.warning("%s not sent: an earlier call to the robot has not returned (the "
+                        "controller's watchdog stops the arm)", what)
+            return None
+        out, th = _bounded(fn, timeout_s, return_thread=True)
+        if th.is_alive():
+            self._hung = th
+            log.warning("%s did not return within %g s%s; the controller's watchdog stops the "
+                        "arm", what, timeout_s, " (link lost)" if self._stopped_link else "")
+        return out
 
     def _refused(self, what: str) -> None:
         """A command the robot refused: its state says why (a protective or emergency stop
@@ -443,9 +457,10 @@ class RtdeBackend(Backend):
         return stats
 
 
-def _bounded(fn, timeout_s: float):
+def _bounded(fn, timeout_s: float, return_thread: bool = False):
     """Call ``fn`` in a helper thread and wait at most ``timeout_s``; None if it did not return
-    (ur_rtde releases the GIL in its calls, so a stuck call blocks only its thread)."""
+    or raised (ur_rtde releases the GIL in its calls, so a stuck call blocks only its thread).
+    With ``return_thread``, ``(result, thread)``: a live thread is a call still hanging."""
     out: list = []
 
     def run() -> None:
@@ -457,9 +472,8 @@ def _bounded(fn, timeout_s: float):
     th = threading.Thread(target=run, daemon=True, name="rtde-bounded")
     th.start()
     th.join(timeout_s)
-    if not out or isinstance(out[0], Exception):
-        return None
-    return out[0]
+    result = None if not out or isinstance(out[0], Exception) else out[0]
+    return (result, th) if return_thread else result
 
 
 class _GripperPoller:
@@ -505,11 +519,13 @@ class _GripperPoller:
                 state = self._poll_once()
                 with self._lock:
                     self._state = state
-            except GripperError as err:
-                self._error = str(err)
+            except Exception as err:  # noqa: BLE001 - the trial must hear of any of them
+                if not self._stop.is_set():
+                    self._error = str(err) if isinstance(err, GripperError) \
+                        else f"{type(err).__name__}: {err}"
                 return
 
-    def activate(self, timeout_s: float = 6.0, wait=time.sleep) -> None:
+    def activate(self, timeout_s: float = 10.0, wait=time.sleep) -> None:
         """Activate the gripper (its socket is the poller thread's) and wait until it is."""
         if self._dry or self._activated.is_set():
             return
@@ -538,7 +554,8 @@ class _GripperPoller:
     def close(self) -> None:
         self._stop.set()
         self._th.join(timeout=1.0)
-        self._g.close()
+        self._g.close()  # shuts the socket down: a poll still waiting on it ends at once
+        self._th.join(timeout=1.0)
 
 
 def from_trial_conf(conf: TrialConf) -> RtdeBackend:

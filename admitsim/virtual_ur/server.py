@@ -864,12 +864,16 @@ class VirtualUR:
             if parts[0] == "GET":
                 var = parts[1]
                 g = self.obs.gripper
+                pos = round((1.0 - g.opening_m / ROBOTIQ_STROKE_M) * 255)
                 if var == "POS":
-                    return f"POS {round((1.0 - g.opening_m / ROBOTIQ_STROKE_M) * 255)}"
+                    return f"POS {pos}"
                 if var == "OBJ":
                     if g.object_detected:
                         return "OBJ 2" if self.gripper_target >= 128 else "OBJ 1"
-                    return "OBJ 0" if self._gripper_moving else "OBJ 3"
+                    # As the URCap: at the requested position (within a few counts) is OBJ 3,
+                    # even while the fingers still creep the last fraction of a millimetre.
+                    arrived = abs(pos - self.gripper_target) <= 5
+                    return "OBJ 0" if self._gripper_moving and not arrived else "OBJ 3"
                 if var == "STA":
                     return "STA 3" if self.gripper_active else "STA 0"
                 if var == "ACT":
