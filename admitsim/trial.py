@@ -291,9 +291,11 @@ class _FailureMonitor:
 
     def __init__(self, speed_cap: float) -> None:
         self.held = False  # the payload has been held since the lift began
-        # The TCP moving much faster than it may ever be commanded means the robot (or the
-        # simulation) is out of control.
-        self.max_speed = 1.5 * speed_cap + 0.05
+        # The TCP moving faster than it may ever be commanded means the robot (or the
+        # simulation) is out of control. 10 % over the cap: the arm follows the capped
+        # command within 0.1 % (at most 0.5002 m/s measured at a 0.5 m/s cap over a
+        # 30-trial sweep), so only a runaway reaches it.
+        self.max_speed = 1.1 * speed_cap
 
     def check_inputs(self, obs) -> str | None:
         """Before the controller sees them: a non-finite sample would poison every filter."""

@@ -16,7 +16,9 @@ from admitsim.frames import GRAVITY_BASE, G
 
 class FakeBackend(Backend):
     def __init__(self, conf, lag_s: float = 0.01, fail_at_tick: int | None = None,
-                 nan_at_tick: int | None = None):
+                 nan_at_tick: int | None = None, poison: tuple | None = None):
+        """``poison = (tick, field, index, value)`` sets ``obs.<field>[index] = value`` in
+        every observation from that tick on (``nan_at_tick`` is a NaN in f_z)."""
         self.conf = conf
         self.dt = conf.backend.control_period_s
         self.gripper_mass_kg = conf.backend.gripper_mass
@@ -24,6 +26,7 @@ class FakeBackend(Backend):
         self.lag_s = lag_s
         self.fail_at_tick = fail_at_tick
         self.nan_at_tick = nan_at_tick
+        self.poison = poison
         self.commands: list[np.ndarray] = []
         self.closed = False
 
@@ -53,13 +56,17 @@ class FakeBackend(Backend):
         if self.nan_at_tick is not None and self.ticks >= self.nan_at_tick:
             wrench[2] = np.nan
         acc = self.a - GRAVITY_BASE
-        return Observation(
+        obs = Observation(
             t=self.t, tcp_pose=np.concatenate([self.p, [np.pi, 0.0, 0.0]]),
             tcp_twist=np.concatenate([self.v, np.zeros(3)]), wrench_base=wrench,
             wrench_tool=wrench.copy(), accel_base=acc, accel_tool=acc.copy(),
             gripper=GripperState(0.0 if self.gripper_closed else 0.14, self.gripper_closed,
                                  self.attached),
             q=np.zeros(6), contacts=contacts)
+        if self.poison is not None and self.ticks >= self.poison[0]:
+            _, field, index, value = self.poison
+            getattr(obs, field)[index] = value
+        return obs
 
     def command(self, tcp_velocity, gripper=None):
         if self.fail_at_tick is not None and self.ticks >= self.fail_at_tick:

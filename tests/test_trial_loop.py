@@ -68,6 +68,30 @@ def test_non_finite_sensor_value_is_divergence(tmp_path):
     assert m["failure_reason"] == "diverged:wrench"
 
 
+@pytest.mark.parametrize("field,index,value,reason", [
+    ("wrench_base", 4, np.inf, "diverged:wrench"),
+    ("accel_base", 2, np.nan, "diverged:accel"),
+    ("tcp_pose", 0, -np.inf, "diverged:pose"),
+    ("tcp_twist", 5, np.nan, "diverged:pose"),
+    ("tcp_twist", 2, 0.56, "diverged:tcp_speed"),  # 12 % over the 0.5 m/s cap
+])
+def test_every_signal_is_guarded(tmp_path, field, index, value, reason):
+    """inf or NaN in any signal, or the TCP moving faster than the cap allows (10 % margin),
+    stops the trial at that tick with diverged:<signal>, and nothing non-finite is ever
+    commanded."""
+    fake = []
+
+    def make(c):
+        fake.append(FakeBackend(c, poison=(300, field, index, value)))
+        return fake[0]
+
+    m = run_trial(conf("exp=3"), tmp_path, backend_factory=make, quiet=True)
+    assert m["failure_reason"] == reason
+    assert m["ticks"] == 300  # the ticks before it; the poisoned one reaches no filter
+    assert len(fake[0].commands) == 300 + 1  # 300 commands, then the stop
+    assert np.all(np.isfinite(np.array(fake[0].commands)))
+
+
 def test_same_seed_same_metrics(tmp_path):
     """Determinism: the same seed gives identical metrics (wall-clock figures aside)."""
     runs = [run_trial(conf("exp=4", "max_duration_s=3"), tmp_path / str(i),
