@@ -212,13 +212,14 @@ class FaultsConf:
     command_latency_ticks: int = 0  # commands reach the robot this many ticks late
     command_drop_rate: float = 0.0  # probability that a command is lost (the last one holds)
     ft_nan_start_s: Optional[float] = None  # the FT sensor fails: NaN from this time on
+    backend_error_s: Optional[float] = None  # the backend fails (raises) at this time
 
     def active(self) -> bool:
         return bool(
             self.ft_dropout_ticks or self.ft_spike_rate_hz or any(self.ft_bias_step_N)
             or any(self.ft_drift_N_per_s) or self.accel_burst_duration_s
             or self.command_latency_ticks or self.command_drop_rate
-            or self.ft_nan_start_s is not None
+            or self.ft_nan_start_s is not None or self.backend_error_s is not None
         )
 
 
@@ -445,6 +446,8 @@ def _check_trial(tc: TrialConf) -> None:
     _finite("faults.command_drop_rate", fc.command_drop_rate, nonneg=True)
     if fc.ft_nan_start_s is not None:
         _finite("faults.ft_nan_start_s", fc.ft_nan_start_s, nonneg=True)
+    if fc.backend_error_s is not None:
+        _finite("faults.backend_error_s", fc.backend_error_s, nonneg=True)
     _range("faults.command_drop_rate", fc.command_drop_rate, 0.0, 1.0)
 
     b = tc.backend

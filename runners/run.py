@@ -41,6 +41,8 @@ def main() -> None:
     robot that cannot be reached, a crash), 0 for any outcome of the task itself."""
     exit_on_user_error(sys.argv[1:])
     app()
+    if {"-m", "--multirun"} & set(sys.argv[1:]):
+        return  # a sweep's outcome is its run folders: one failed job does not fail it
     reason = (_last.get("metrics") or {}).get("failure_reason") or ""
     if reason.startswith(_ERRORS):
         raise SystemExit(1)

@@ -199,3 +199,22 @@ def test_a_diverging_job_does_not_spoil_the_others(tmp_path, launcher):
 
     coll = collect([sweep])
     assert len(coll.runs) == 4 and not coll.skipped
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_job_whose_backend_fails_does_not_spoil_the_others(tmp_path):
+    """Sweep isolation against a crash: the third job's backend raises 1 s into the trial.
+    That job ends backend_error with its data and the error's text; the other three complete,
+    and the sweep itself exits 0."""
+    sweep = tmp_path / "sweep"
+    cmd = [sys.executable, "run.py", "-m", "exp=3", "faults.backend_error_s=100,101,1.0,102",
+           "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"]
+    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
+                          timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = [json.loads((sweep / str(i) / "metrics.json").read_text()) for i in range(4)]
+    assert [m["completed"] for m in metrics] == [True, True, False, True]
+    assert metrics[2]["failure_reason"] == "backend_error"
+    assert "injected backend failure" in metrics[2]["error"]
+    assert metrics[2]["ticks"] >= 500 and (sweep / "2" / "timeseries.parquet").exists()

@@ -21,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from admitsim.backends.base import Backend, GripperCommand, Observation
+from admitsim.backends.base import Backend, BackendError, GripperCommand, Observation
 from admitsim.config import FaultsConf
 from admitsim.frames import rotvec_to_matrix
 
@@ -99,7 +99,13 @@ class FaultyBackend(Backend):
                        accel_tool=r.T @ accel)
 
     def read(self) -> Observation:
-        return self._corrupt(self.inner.read())
+        obs = self.inner.read()
+        at = self.faults.backend_error_s
+        if at is not None and obs.t - self.t0 >= at:
+            self._count("backend_error")
+            raise BackendError(f"injected backend failure at t = {obs.t - self.t0:.3f} s "
+                               "(faults.backend_error_s)")
+        return self._corrupt(obs)
 
     def command(self, tcp_velocity: np.ndarray, gripper: GripperCommand = None) -> None:
         f = self.faults
