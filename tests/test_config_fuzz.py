@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from admitsim.cli import UsageError, check_command_line
-from admitsim.config import ConfigError, PyBulletConf, TrialConf
+from admitsim.config import ConfigError, PyBulletConf, RtdeConf, TrialConf
 
 
 def _keys(cls, prefix="") -> list[str]:
@@ -31,7 +31,11 @@ def _keys(cls, prefix="") -> list[str]:
 
 
 KEYS = [k for k in _keys(TrialConf) if not k.startswith("backend.")]
-KEYS += ["backend." + k for k in _keys(PyBulletConf)] + ["exp", "backend", "task.waypoints.0"]
+KEYS += ["backend." + k for k in _keys(PyBulletConf)] + ["exp", "backend", "task.waypoints.0",
+                                                         "hydra.run.dir"]
+#: The real-robot backend's keys, tried on a config that selects it (a loopback host).
+RTDE_KEYS = ["backend." + k for k in _keys(RtdeConf)]
+RTDE_BASE = ["backend=rtde", "backend.host=127.0.0.1"]
 
 numbers = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=32),
@@ -74,6 +78,48 @@ def test_any_value_at_any_key_is_accepted_or_one_line(key, value):
         assert "Traceback" not in msg
     else:
         assert len(jobs) == 1 and isinstance(jobs[0], TrialConf)
+
+
+@pytest.mark.slow
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(key=st.sampled_from(RTDE_KEYS), value=values)
+def test_any_value_at_any_rtde_key_is_accepted_or_one_line(key, value):
+    """The same for the real-robot backend's keys (nothing connects: only the check runs)."""
+    override = f"{key}={_fmt(value)}"
+    try:
+        jobs = check_command_line([*RTDE_BASE, override])
+    except (ConfigError, UsageError) as err:
+        assert str(err) and "\n" not in str(err), override
+    else:
+        assert len(jobs) == 1 and isinstance(jobs[0].backend, RtdeConf)
+
+
+@pytest.mark.slow
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(key=st.sampled_from(KEYS), value=values)
+def test_the_entry_point_runs_or_exits_2_with_one_line(tmp_path_factory, key, value):
+    """The real command (a subprocess, as a user types it): exit 0 with a short trial, or
+    exit 2 with one line on stderr, no traceback, and no run folder."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    base = tmp_path_factory.mktemp("entry")
+    override = f"{key}={_fmt(value)}"
+    args = [override] if key == "hydra.run.dir" else [override, f"hydra.run.dir={base / 'run'}"]
+    proc = subprocess.run([sys.executable, str(root / "run.py"), *args, "max_duration_s=0.05"],
+                          cwd=base, capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "PYTHONPATH": str(root)})
+    assert "Traceback" not in proc.stderr + proc.stdout, (override, proc.stderr[-2000:])
+    if proc.returncode == 2:
+        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("admitsim: "), (override, proc.stderr)
+        assert not (base / "run").exists() and not (base / "outputs").exists(), override
+    else:
+        # An accepted config must run: exit 1 would be a trial that crashed on it.
+        assert proc.returncode == 0, (override, proc.returncode, proc.stderr[-2000:])
 
 
 @pytest.mark.slow
