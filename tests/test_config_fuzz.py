@@ -132,3 +132,17 @@ def test_malformed_override_syntax_is_one_line(text):
         check_command_line([text])
     except (ConfigError, UsageError) as err:
         assert "\n" not in str(err) and str(err)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("value", ["abc", "-1e9"])
+def test_every_key_takes_a_bad_value_in_one_line(value):
+    """Every key, each sure to be tried (random sampling may skip some): a word and a huge
+    negative number are accepted or refused in one line."""
+    for base, keys in (([], KEYS), (RTDE_BASE, RTDE_KEYS)):
+        for key in keys:
+            override = f"{key}={value}"
+            try:
+                check_command_line([*base, override])
+            except (ConfigError, UsageError) as err:
+                assert str(err) and "\n" not in str(err), override
