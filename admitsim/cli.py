@@ -169,8 +169,7 @@ def compose_many(jobs: Sequence[Sequence[str]], with_hydra: bool = False,
             if with_hydra:
                 if output_dirs is not None:
                     output_dirs.append(tuple(
-                        OmegaConf.select(cfg, key, throw_on_resolution_failure=False)
-                        for key in ("hydra.run.dir", "hydra.sweep.dir")))
+                        _output_dir(cfg, key) for key in ("hydra.run.dir", "hydra.sweep.dir")))
                 OmegaConf.set_struct(cfg, False)
                 cfg.pop("hydra", None)
                 OmegaConf.set_struct(cfg, True)
@@ -219,6 +218,23 @@ def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
         return _check_jobs(configs, jobs, dirs, multirun)
 
 
+def _output_dir(cfg, key: str):
+    """The resolved folder, or None where only Hydra's runtime can resolve it (``${hydra:...}``
+    is set when a job starts). Any other interpolation that fails is the user's mistake."""
+    from omegaconf import OmegaConf
+
+    try:
+        return OmegaConf.select(cfg, key)
+    except Exception as err:  # noqa: BLE001 - OmegaConf's interpolation errors
+        raw = OmegaConf.to_container(cfg, resolve=False)
+        for part in key.split("."):
+            raw = raw.get(part) if isinstance(raw, dict) else None
+        if "${hydra:" in str(raw):
+            return None
+        raise ConfigError(key, raw, f"cannot be resolved ({str(err).splitlines()[0][:80]})") \
+            from None
+
+
 def _check_jobs(configs, jobs, dirs, multirun: bool) -> list[TrialConf]:
     checked: list[TrialConf] = []
     while True:
@@ -231,8 +247,7 @@ def _check_jobs(configs, jobs, dirs, multirun: bool) -> list[TrialConf]:
         except Exception as err:  # noqa: BLE001 - Hydra's and OmegaConf's many error types
             raise _with_given_value(_translate_hydra_error(err), jobs[len(checked)]) from None
         checked.append(validate(cfg))
-        if len(checked) == 1:
-            _check_backend_installed(checked[0])
+        _check_backend_installed(checked[-1])
         if len(dirs) == 1:
             run_dir, sweep_dir = dirs[0]
             _check_output_dir("hydra.sweep.dir" if multirun else "hydra.run.dir",

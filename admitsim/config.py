@@ -174,7 +174,7 @@ class RtdeConf(BackendConf):
     gripper_cog: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.1])  # m, flange frame
     # Safety envelope (admitsim/safety.py); `safety: false` keeps only the command speed cap.
     safety: bool = True
-    force_cap: float = 45.0  # N, measured |F| that stops the arm (<= the FT sensor's 50 N range)
+    force_cap: float = 50.0  # N, measured |F| that stops the arm (the FT sensor's 50 N range)
     tcp_speed_limit: float = 0.75  # m/s, measured TCP speed that stops the arm
     angular_speed_cap: float = 1.0  # rad/s, commanded angular speed cap
     workspace_min: list[float] = field(default_factory=lambda: [-0.9, -0.9, -0.05])  # m, base
@@ -491,7 +491,7 @@ def _check_trial(tc: TrialConf) -> None:
         if not b.host or not isinstance(b.host, str):
             raise ConfigError("backend.host", b.host, "required: the robot's IP address")
         _finite("backend.force_cap", b.force_cap, positive=True)
-        _range("backend.force_cap", b.force_cap, 1.0, 50.0)  # above 50 N the UR5e FT saturates
+        _range("backend.force_cap", b.force_cap, 1.0, 50.0)  # the UR5e FT range: 50 N
         lo = _vector("backend.workspace_min", b.workspace_min, 3)
         hi = _vector("backend.workspace_max", b.workspace_max, 3)
         if any(a >= c for a, c in zip(lo, hi)):

@@ -131,11 +131,12 @@ class Recorder:
             return
         if self._writer is None:
             self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="recorder")
-        self._pending = (self._writer.submit(_write_parquet, table, path), table, path)
-        # The table holds views of this buffer: fill the other one until it is written.
-        self._buf, self._spare = self._spare, self._buf
-        self._parts += 1
-        self._n = 0
+        future = self._writer.submit(_write_parquet, table, path)
+        # The table holds views of this buffer: fill the other one until it is written. One
+        # assignment (no signal handler runs inside it), so that a Ctrl-C cannot leave the
+        # counters and the buffers out of step.
+        self._pending, self._buf, self._spare, self._parts, self._n = (
+            (future, table, path), self._spare, self._buf, self._parts + 1, 0)
 
     def _wait(self) -> None:
         """Wait for the chunk being written. A failed write (a full disk, a lost folder) is

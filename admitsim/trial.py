@@ -172,7 +172,8 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
         sim_t0 = sim_t = obs.t
         t_end = obs.t + conf.max_duration_s
         bar = None if quiet else _progress(conf.max_duration_s)
-        monitor = _FailureMonitor(conf.backend.speed_cap)
+        monitor = _FailureMonitor(conf.backend.speed_cap,
+                                  getattr(conf.backend, "tcp_speed_limit", 0.0))
         s = _ROW  # where each value goes in a row
         # The loop makes no reference cycles (its per-tick objects die by reference
         # counting), so the cyclic collector only adds pauses of up to milliseconds at
@@ -264,11 +265,13 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
             with contextlib.suppress(Exception):
                 if hasattr(backend, "run_stats"):
                     extra.update(backend.run_stats())
-        # The data goes to disk before the backend closes: a real robot's close can wait on
-        # a dead link, and a kill during that wait must not cost the data before the fault.
+        # The last rows go to disk (one atomic chunk) before the backend closes: a real
+        # robot's close can wait on a dead link, and a kill during that wait must not cost
+        # the data before the fault. Joining the chunks waits until after the close, so that
+        # no armed watchdog sees the pause.
         try:
-            recorder.close()
-        except OSError as err:  # disk full, folder gone: say so in metrics.json if it can be
+            recorder.flush()
+        except Exception as err:  # noqa: BLE001 - disk full, folder gone: the close goes on
             failure = failure or f"error:{type(err).__name__}"
             extra.setdefault("error", f"writing the time series: {err}")
         if backend is not None:
@@ -277,6 +280,11 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
             except Exception as err:  # noqa: BLE001 - the data and reason are still written
                 log.error("backend close failed: %s", err)
                 extra.setdefault("error", f"close: {err}")
+        try:
+            recorder.close()
+        except Exception as err:  # noqa: BLE001 - say so in metrics.json if it can be
+            failure = failure or f"error:{type(err).__name__}"
+            extra.setdefault("error", f"writing the time series: {err}")
 
     metrics = _metrics(conf, out, failure, waypoints_reached, sim_t - sim_t0,
                        time.perf_counter() - wall0, extra)
@@ -289,13 +297,16 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
 class _FailureMonitor:
     """Failures the task itself cannot see: divergence, collisions, a lost payload."""
 
-    def __init__(self, speed_cap: float) -> None:
+    def __init__(self, speed_cap: float, speed_limit: float = 0.0) -> None:
         self.held = False  # the payload has been held since the lift began
         # The TCP moving faster than it may ever be commanded means the robot (or the
         # simulation) is out of control. 10 % over the cap: the arm follows the capped
         # command within 0.1 % (at most 0.5002 m/s measured at a 0.5 m/s cap over a
         # 30-trial sweep), so only a runaway reaches it.
         self.max_speed = 1.1 * speed_cap
+        # A backend with a measured-speed limit of its own (the real robot's safety envelope,
+        # backend.tcp_speed_limit) stops on it first, with its own reason.
+        self.max_speed = max(self.max_speed, speed_limit)
 
     def check_inputs(self, obs) -> str | None:
         """Before the controller sees them: a non-finite sample would poison every filter."""

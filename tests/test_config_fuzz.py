@@ -8,6 +8,7 @@ exception, which would reach the user as a traceback.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 
 import pytest
@@ -81,6 +82,8 @@ def test_any_value_at_any_key_is_accepted_or_one_line(key, value):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("rtde_control") is None,
+                    reason="needs the rtde extra (the check refuses backend=rtde without it)")
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(key=st.sampled_from(RTDE_KEYS), value=values)
 def test_any_value_at_any_rtde_key_is_accepted_or_one_line(key, value):
@@ -108,7 +111,11 @@ def test_the_entry_point_runs_or_exits_2_with_one_line(tmp_path_factory, key, va
     root = Path(__file__).resolve().parent.parent
     base = tmp_path_factory.mktemp("entry")
     override = f"{key}={_fmt(value)}"
-    args = [override] if key == "hydra.run.dir" else [override, f"hydra.run.dir={base / 'run'}"]
+    if key == "hydra.run.dir":  # kept inside the test's folder, whatever the value
+        override = f"{key}={base / 'run'}/{_fmt(value).lstrip('/').replace('..', '__')}"
+        args = [override]
+    else:
+        args = [override, f"hydra.run.dir={base / 'run'}"]
     proc = subprocess.run([sys.executable, str(root / "run.py"), *args, "max_duration_s=0.05"],
                           cwd=base, capture_output=True, text=True, timeout=120,
                           env={**os.environ, "PYTHONPATH": str(root)})

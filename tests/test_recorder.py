@@ -38,14 +38,29 @@ def test_chunks_written_in_the_background_hold_every_row_in_order(tmp_path):
     assert df["held"].dtype == bool and np.array_equal(df["held"], i % 2 == 1)
 
 
-def test_a_failed_chunk_write_is_raised_in_the_trials_thread(tmp_path):
-    """A chunk that cannot be written (here its folder is a file) raises at the next hand-over
-    or at close, never silently in the writer thread."""
+def test_a_failed_chunk_write_is_raised_in_the_trials_thread(tmp_path, monkeypatch):
+    """A chunk that cannot be written, even the second time, raises in the trial's thread at
+    the next hand-over, never silently in the writer thread. Once the disk works again,
+    close() writes the failed chunk (its table is kept) and the rows still in memory: all 20
+    rows."""
+    import admitsim.recorder as recorder
+
+    real, calls = recorder._write_parquet, []
+
+    def broken(table, path):
+        calls.append(path.name)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(recorder, "_write_parquet", broken)
     rec = Recorder(tmp_path, COLUMNS, chunk_rows=10)
-    (tmp_path / CHUNKS_DIR).write_text("not a folder")
-    with pytest.raises(OSError):
-        _record(rec, range(25))
-        rec.close()
+    _record(rec, range(19))  # the first chunk went to the writer thread, and failed there
+    with pytest.raises(OSError, match="No space"):
+        _record(rec, range(19, 20))  # the second hand-over waits for the first: it raises
+    assert calls == ["part-00000.parquet", "part-00000.parquet"]  # tried twice
+    monkeypatch.setattr(recorder, "_write_parquet", real)
+    rec.close()
+    df, _ = read_timeseries(tmp_path)
+    assert np.array_equal(df["t_s"].to_numpy(), np.arange(20) * 0.002)
 
 
 def test_a_chunk_whose_write_failed_once_is_written_again(tmp_path, monkeypatch):

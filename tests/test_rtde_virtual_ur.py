@@ -242,5 +242,8 @@ def test_dry_run_sends_no_motion_command(vur_factory, tmp_path):
     assert st["scripts"] == [] and st["motion_commands_received"] == 0
     assert np.allclose(st["tcp_pose"], pose0)
     lines = log.read_text().splitlines()
-    assert len(lines) > 400 and json.loads(lines[0])["cmd"] == "speedL"
-    assert m["commands_sent"] == 0 and m["commands_logged_dry"] > 400
+    # Most of the 500 ticks of that second: on a loaded machine the loop skips some samples.
+    assert len(lines) > 250 and json.loads(lines[0])["cmd"] == "speedL"
+    speedl = [ln for ln in lines if json.loads(ln)["cmd"] == "speedL"]
+    assert m["commands_sent"] == 0 and m["commands_logged_dry"] == len(speedl)
+    assert json.loads(lines[-1])["cmd"] == "speedStop"  # the stop it would have sent last

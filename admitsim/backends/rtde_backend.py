@@ -131,8 +131,10 @@ class RtdeBackend(Backend):
         self.conf = conf
         self.dt = float(conf.control_period_s)
         self.gripper_mass_kg = float(conf.gripper_mass)
+        # A dry run sets no payload and zeroes nothing: its reading holds the gripper.
         self.wrench_includes_gripper = bool(
-            conf.use_raw_wrench or (not conf.gripper_is_payload and not conf.zero_ft_sensor))
+            conf.dry_run or conf.use_raw_wrench
+            or (not conf.gripper_is_payload and not conf.zero_ft_sensor))
         self._start = None if task_start is None else np.asarray(task_start, dtype=float)
         self._dry = bool(conf.dry_run)
         self.envelope = SafetyEnvelope(
@@ -269,8 +271,8 @@ class RtdeBackend(Backend):
         if self._gripper is not None:
             self._gripper.close()
         # Even on a lost link: the receive stream may be stale while the control socket still
-        # works. Each call is bounded in time, and none is made while an earlier one hangs
-        # (the interface is not thread-safe): a dead link costs about a second, not more.
+        # works. Each stop call is bounded in time, and none is made while an earlier one
+        # hangs (the interface is not thread-safe): a dead link costs seconds, not minutes.
         if self.rtde_c is not None:
             self._control_call(self.rtde_c.stopScript, 2.0, "stopScript")
             self._control_call(self.rtde_c.disconnect, 3.0, "disconnect")

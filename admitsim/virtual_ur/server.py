@@ -629,12 +629,27 @@ class VirtualUR:
             return
         silent = time.monotonic() - self.last_register_input
         if silent > 1.0 / self.watchdog_hz:
+            if self._inputs_waiting():
+                # The client did send: this process (Python, on a shared machine) has not
+                # read it yet. A real controller would have; no stop for our own lag.
+                return
             # rtde_set_watchdog(..., "stop"): the program stops, and with it the arm.
             self.runtime_state = RUNTIME_STOPPED
             self.script = None
             self.watchdog_hz = 0.0
             self.last_command_executed = "watchdog_stop"
             self._halt(f"RTDE watchdog: no input for {silent * 1000:.0f} ms")
+
+    def _inputs_waiting(self) -> bool:
+        """Bytes from an RTDE client that the receiving thread has not read yet."""
+        import select
+
+        socks = [c.sock for c in list(self._conns) if c.kind == "rtde"]
+        try:
+            readable, _, _ = select.select(socks, [], [], 0) if socks else ([], [], [])
+        except (OSError, ValueError):  # a socket closed meanwhile
+            return False
+        return bool(readable)
 
     def _protective_stop(self, why: str) -> None:
         self.safety_mode = SAFETY_PROTECTIVE_STOP
