@@ -68,8 +68,8 @@ for _name, _cols in _LAYOUT:
     _offset += len(_cols)
 _ROW = SimpleNamespace(**_SLOTS)
 INT_COLUMNS = ["waypoint", "phase"]
-BOOL_COLUMNS = ["mass_valid", "mass_latched", "gripper_closed", "object_detected", "carrying", "contact_table",
-                "contact_bin", "contact_shelf", "contact_crossbar"]
+BOOL_COLUMNS = ["mass_valid", "mass_latched", "gripper_closed", "object_detected", "carrying",
+                "contact_table", "contact_bin", "contact_shelf", "contact_crossbar"]
 CONTACT_NAMES = ("table", "bin", "shelf", "crossbar")
 
 #: Keys every metrics.json has.

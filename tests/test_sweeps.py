@@ -177,6 +177,16 @@ def test_submitit_local_sweep_gives_both_tables(tmp_path):
     assert_complete_sweep_and_tables(tmp_path / "sweep")
 
 
+def _sweep_of_four(sweep: Path, fault: str, *extra: str) -> list[dict]:
+    """``python run.py -m exp=3 <fault sweep of 4 values> <extra>``: exits 0; the four jobs'
+    metrics."""
+    cmd = [sys.executable, "run.py", "-m", "exp=3", fault, *extra, f"hydra.sweep.dir={sweep}"]
+    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
+                          timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return [json.loads((sweep / str(i) / "metrics.json").read_text()) for i in range(4)]
+
+
 @pytest.mark.sim
 @pytest.mark.slow
 @pytest.mark.parametrize("launcher", ["joblib", pytest.param("ray_local", marks=needs_ray)])
@@ -186,12 +196,7 @@ def test_a_diverging_job_does_not_spoil_the_others(tmp_path, launcher):
     sweep = tmp_path / "sweep"
     extra = ["hydra.launcher.n_jobs=2"] if launcher == "joblib" else [
         "hydra/launcher=ray_local", "hydra.launcher.ray.init.num_cpus=2"]
-    cmd = [sys.executable, "run.py", "-m", "exp=3", "faults.ft_nan_start_s=100,101,102,1.0",
-           *extra, f"hydra.sweep.dir={sweep}"]
-    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
-                          timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    metrics = [json.loads((sweep / str(i) / "metrics.json").read_text()) for i in range(4)]
+    metrics = _sweep_of_four(sweep, "faults.ft_nan_start_s=100,101,102,1.0", *extra)
     assert [m["completed"] for m in metrics] == [True, True, True, False]
     assert metrics[3]["failure_reason"] == "diverged:wrench"
     assert metrics[3]["ticks"] >= 500 and (sweep / "3" / "timeseries.parquet").exists()
@@ -208,12 +213,8 @@ def test_a_job_whose_backend_fails_does_not_spoil_the_others(tmp_path):
     That job ends backend_error with its data and the error's text; the other three complete,
     and the sweep itself exits 0."""
     sweep = tmp_path / "sweep"
-    cmd = [sys.executable, "run.py", "-m", "exp=3", "faults.backend_error_s=100,101,1.0,102",
-           "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"]
-    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
-                          timeout=600, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    metrics = [json.loads((sweep / str(i) / "metrics.json").read_text()) for i in range(4)]
+    metrics = _sweep_of_four(sweep, "faults.backend_error_s=100,101,1.0,102",
+                             "hydra.launcher.n_jobs=2")
     assert [m["completed"] for m in metrics] == [True, True, False, True]
     assert metrics[2]["failure_reason"] == "backend_error"
     assert "injected backend failure" in metrics[2]["error"]
