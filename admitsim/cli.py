@@ -18,7 +18,7 @@ from typing import Sequence
 from admitsim import CONF_DIR
 from admitsim.config import ConfigError, TrialConf, register_configs, validate
 
-__all__ = ["UsageError", "check_command_line", "compose"]
+__all__ = ["UsageError", "check_command_line", "compose", "is_multirun"]
 
 #: Flags after which Hydra does not run a trial (help and information only).
 _NO_RUN_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--version", "--cfg", "-c",
@@ -113,15 +113,19 @@ def _with_given_value(err: ConfigError | UsageError, overrides: Sequence[str]):
     return err
 
 
-def _has_launcher_plugin(extra: str) -> bool:
+def _installed(module: str) -> bool:
+    """The module can be imported (without importing it)."""
     import importlib.util
 
-    module = {"ray": "hydra_plugins.hydra_ray_launcher",
-              "slurm": "hydra_plugins.hydra_submitit_launcher"}[extra]
     try:
         return importlib.util.find_spec(module) is not None
     except (ImportError, ValueError):
         return False
+
+
+def _has_launcher_plugin(extra: str) -> bool:
+    return _installed({"ray": "hydra_plugins.hydra_ray_launcher",
+                       "slurm": "hydra_plugins.hydra_submitit_launcher"}[extra])
 
 
 def _expected(msg: str) -> str:
@@ -257,11 +261,9 @@ def _check_jobs(configs, jobs, dirs, multirun: bool) -> list[TrialConf]:
 
 def _check_backend_installed(tc: TrialConf) -> None:
     """A backend whose client library is an extra that is not installed: say which."""
-    import importlib.util
-
     from admitsim.config import RtdeConf
 
-    if isinstance(tc.backend, RtdeConf) and importlib.util.find_spec("rtde_control") is None:
+    if isinstance(tc.backend, RtdeConf) and not _installed("rtde_control"):
         raise UsageError('backend=rtde needs ur_rtde: pip install -e ".[rtde]"')
 
 
@@ -292,6 +294,11 @@ def _check_output_dir(key: str, value) -> None:
                           f"expected a folder that can be written ({why})") from None
     if not os.access(parent, os.W_OK):
         raise ConfigError(key, str(value), f"expected a folder that can be written ({parent})")
+
+
+def is_multirun(argv: Sequence[str]) -> bool:
+    """The command line asks for a sweep (``-m`` / ``--multirun``)."""
+    return _split(argv)[1]
 
 
 def exit_on_user_error(argv: Sequence[str]) -> None:

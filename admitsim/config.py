@@ -179,7 +179,7 @@ class RtdeConf(BackendConf):
     angular_speed_cap: float = 1.0  # rad/s, commanded angular speed cap
     workspace_min: list[float] = field(default_factory=lambda: [-0.9, -0.9, -0.05])  # m, base
     workspace_max: list[float] = field(default_factory=lambda: [0.9, 0.9, 0.9])  # m, base
-    watchdog_hz: float = 10.0  # RTDE watchdog: program stops if inputs come slower (0: dry run only)
+    watchdog_hz: float = 10.0  # RTDE watchdog: program stops if inputs come slower (0: dry run)
     connection_timeout_s: float = 0.1  # s without a new RTDE sample -> connection_lost
     connect_timeout_s: float = 3.0  # s to reach the robot before a one-line error
     stop_deceleration: float = 10.0  # m/s², speedStop's deceleration
@@ -509,8 +509,8 @@ def _check_trial(tc: TrialConf) -> None:
         if 0 < b.watchdog_hz < 2:
             raise ConfigError("backend.watchdog_hz", b.watchdog_hz, "expected 0 (off) or >= 2")
         if b.watchdog_hz == 0 and not b.dry_run:
-            raise ConfigError("backend.watchdog_hz", b.watchdog_hz,
-                              "expected >= 2 on a moving arm (0 is allowed with backend.dry_run=true)")
+            raise ConfigError("backend.watchdog_hz", b.watchdog_hz, "expected >= 2 on a "
+                              "moving arm (0 is allowed with backend.dry_run=true)")
         if tc.faults.active() and not _is_loopback(b.host):
             raise ConfigError("faults", "active", f"injected faults are for simulation and the "
                               f"virtual UR (127.x.x.x), not a real robot at {b.host}")

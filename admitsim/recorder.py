@@ -5,9 +5,10 @@ one Parquet file ``timeseries.chunks/part-NNNNN.parquet`` (to a temporary name, 
 so memory stays flat however long the trial runs and a process killed even with SIGKILL leaves
 every chunk it finished. Chunks are written by a background thread while the next one fills
 (two buffers, swapped): a 5000-row write takes ~20-30 ms, which the 2 ms loop of a real arm
-must never wait for (pyarrow releases the GIL while it encodes and writes). When the trial ends the chunks are joined into ``timeseries.parquet``
-(again temporary file, then rename) and the chunk folder is removed. :func:`read_timeseries`
-reads either form, so a killed run's data can still be read.
+must never wait for (pyarrow releases the GIL while it encodes and writes). When the trial
+ends the chunks are joined into ``timeseries.parquet`` (again temporary file, then rename)
+and the chunk folder is removed. :func:`read_timeseries` reads either form, so a killed run's
+data can still be read.
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ class Recorder:
         self._chunks = self.out_dir / CHUNKS_DIR
         self._closed = False
         self._writer: ThreadPoolExecutor | None = None
-        self._pending: Future | None = None
+        self._pending: tuple[Future, Any, Path] | None = None  # (write, its table, its path)
 
     def row(self) -> np.ndarray:
         """The next row to fill in place (a view into the chunk). Call :meth:`commit` after."""

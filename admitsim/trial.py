@@ -303,10 +303,9 @@ class _FailureMonitor:
         # simulation) is out of control. 10 % over the cap: the arm follows the capped
         # command within 0.1 % (at most 0.5002 m/s measured at a 0.5 m/s cap over a
         # 30-trial sweep), so only a runaway reaches it.
-        self.max_speed = 1.1 * speed_cap
         # A backend with a measured-speed limit of its own (the real robot's safety envelope,
         # backend.tcp_speed_limit) stops on it first, with its own reason.
-        self.max_speed = max(self.max_speed, speed_limit)
+        self.max_speed = max(1.1 * speed_cap, speed_limit)
 
     def check_inputs(self, obs) -> str | None:
         """Before the controller sees them: a non-finite sample would poison every filter."""

@@ -13,7 +13,7 @@ import hydra
 from omegaconf import DictConfig
 
 from admitsim import CONF_DIR
-from admitsim.cli import exit_on_user_error
+from admitsim.cli import exit_on_user_error, is_multirun
 from admitsim.config import register_configs, validate
 
 register_configs()
@@ -41,7 +41,7 @@ def main() -> None:
     robot that cannot be reached, a crash), 0 for any outcome of the task itself."""
     exit_on_user_error(sys.argv[1:])
     app()
-    if {"-m", "--multirun"} & set(sys.argv[1:]):
+    if is_multirun(sys.argv[1:]):
         return  # a sweep's outcome is its run folders: one failed job does not fail it
     reason = (_last.get("metrics") or {}).get("failure_reason") or ""
     if reason.startswith(_ERRORS):

@@ -10,18 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from admitsim.cli import UsageError, check_command_line, compose
+from admitsim.cli import UsageError, _installed, check_command_line, compose
 from admitsim.config import ConfigError, PyBulletConf, RtdeConf, validate
-
-
-def _has_module(name: str) -> bool:
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec(name) is not None
-    except ImportError:
-        return False
-
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -135,7 +125,7 @@ def test_missing_extras_say_what_to_install(monkeypatch):
     assert isinstance(err, UsageError) and '".[ray]"' in str(err) and "\n" not in str(err)
 
 
-@pytest.mark.skipif(not _has_module("hydra_plugins.hydra_ray_launcher"),
+@pytest.mark.skipif(not _installed("hydra_plugins.hydra_ray_launcher"),
                     reason="needs the ray extra (its launcher plugin)")
 def test_a_launcher_typo_lists_the_launchers_not_an_install_hint():
     """With the plugins installed, a mistyped launcher is an unknown option, not a missing

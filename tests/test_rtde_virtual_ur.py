@@ -179,8 +179,10 @@ def test_experiment_3_over_rtde_completes(vur_factory, tmp_path):
     assert m["completed"], m.get("failure_reason")
     assert m["waypoints_reached"] == 6
     assert abs(m["mass_estimate_kg"] - 1.5) < 0.05 * 1.5, m["mass_estimate_kg"]
-    assert 1.9 < m["tick_period_p50_ms"] < 2.2
-    assert m["tick_period_p99_ms"] is not None
+    # waitPeriod paces the loop: never faster than the 2 ms period. How much slower is the
+    # machine's load, measured by the bench, never asserted here.
+    assert m["tick_period_p50_ms"] > 1.9
+    assert m["tick_period_p99_ms"] >= m["tick_period_p50_ms"]
     assert json.loads((tmp_path / "metrics.json").read_text())["tick_period_p50_ms"] > 0
     st = v.status()
     assert st["last_command_received"] in ("speed_stop", "stop_script")

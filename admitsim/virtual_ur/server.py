@@ -682,15 +682,11 @@ class VirtualUR:
             self.spike = np.array([0.0, 0.0, f.magnitude, 0.0, 0.0, 0.0])
             self.spike_until = self.t + f.duration_s
         elif f.kind == "drop_connection":
-            # A dead link: RTDE traffic stops both ways (the watchdog sees no inputs), then the
-            # sockets are closed so that the clients notice and can give up cleanly.
+            # A dead link: RTDE traffic stops both ways (the watchdog sees no inputs) for the
+            # duration, then the link comes back, as a cable plugged in again. (Closing the
+            # sockets instead made ur_rtde's own reader threads abort the client process
+            # now and then, with "read: End of file", while a call was still pending.)
             self.link_down_until = self.t + f.duration_s
-            threading.Timer(f.duration_s, self._close_rtde_conns).start()
-
-    def _close_rtde_conns(self) -> None:
-        for c in list(self._conns):
-            if c.kind in ("rtde", "script", "dashboard"):
-                self._drop(c)
 
     def _arm_faults(self) -> None:
         for f in self._armed:
