@@ -103,6 +103,11 @@ class Recorder:
         """The next row to fill in place (a view into the chunk). Call :meth:`commit` after."""
         return self._buf[:, self._n]
 
+    def append(self, values: Sequence[float]) -> None:
+        """Record one row: ``values`` in column order (bools and ints as numbers)."""
+        self._buf[:, self._n] = values
+        self.commit()
+
     def commit(self) -> None:
         """Keep the row just filled; hand the chunk to the writer thread when it is full."""
         self._n += 1

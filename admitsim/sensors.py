@@ -24,7 +24,10 @@ import numpy as np
 
 from admitsim.config import SensorConf
 
-__all__ = ["SensorModel"]
+__all__ = ["BLOCK", "SensorModel"]
+
+#: Ticks of errors drawn at once.
+BLOCK = 500
 
 
 class SensorModel:
@@ -54,21 +57,35 @@ class SensorModel:
             + [c.accel_drift_per_s] * 3
         )
         self._has_walk = bool(np.any(self._walk > 0))
-        self._drift = np.zeros(9)
         self._rng = np.random.default_rng(0)
+        self.reset(self._rng)
 
     def reset(self, rng: np.random.Generator) -> None:
         """Start over with this generator (drift back to zero)."""
         self._rng = rng
         self._drift = np.zeros(9)
+        self._block: list[list[float]] = []  # errors drawn ahead, next one last
 
-    def apply(self, wrench_tool: np.ndarray, accel_tool: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Measured ``(wrench (6,), accel (3,))`` from the true ones, tool frame.
+    def errors(self) -> list[float]:
+        """This tick's errors ``[force (3), torque (3), accelerometer (3)]``, sensor frame, as
+        plain floats (the backend adds them to the true values one by one).
 
-        Draws the same number of random numbers every call, so a seed fixes the whole sequence.
+        The errors are drawn :data:`BLOCK` ticks at a time (a NumPy call per tick costs more
+        than the arithmetic it does), in the generator's order: the sequence is the same as
+        one draw of 9 (18 with drift) numbers per tick, so a seed fixes it.
         """
-        n = self._rng.standard_normal(18 if self._has_walk else 9)
+        if not self._block:
+            self._draw_block()
+        return self._block.pop()
+
+    def _draw_block(self) -> None:
+        n = self._rng.standard_normal((BLOCK, 18 if self._has_walk else 9))
         if self._has_walk:
-            self._drift += self._walk * n[9:]
-        err = self._bias + self._drift + self._white * n[:9]
-        return wrench_tool + err[:6], accel_tool + err[6:]
+            # drift_t = drift_(t-1) + walk n_t, summed in the same order as tick by tick
+            steps = np.vstack([self._drift, self._walk * n[:, 9:]])
+            drift = np.cumsum(steps, axis=0)[1:]
+            self._drift = drift[-1].copy()
+        else:
+            drift = self._drift
+        err = self._bias + drift + self._white * n[:, :9]
+        self._block = err.tolist()[::-1]

@@ -21,7 +21,6 @@ import sys
 import time
 import traceback
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Callable
 
 from admitsim.backends import make_backend
@@ -60,17 +59,34 @@ _LAYOUT: list[tuple[str, list[str]]] = [
     ("tick", ["tick_wall_s"]),  # wall time between ticks, s
 ]
 COLUMNS: list[str] = [c for _, cols in _LAYOUT for c in cols]
-#: Where each group of _LAYOUT sits in a row: a slice, or an index for a single column.
-_SLOTS: dict[str, slice | int] = {}
-_offset = 0
-for _name, _cols in _LAYOUT:
-    _SLOTS[_name] = _offset if len(_cols) == 1 else slice(_offset, _offset + len(_cols))
-    _offset += len(_cols)
-_ROW = SimpleNamespace(**_SLOTS)
 INT_COLUMNS = ["waypoint", "phase"]
 BOOL_COLUMNS = ["mass_valid", "mass_latched", "gripper_closed", "object_detected", "carrying",
                 "contact_table", "contact_bin", "contact_shelf", "contact_crossbar"]
 CONTACT_NAMES = ("table", "bin", "shelf", "crossbar")
+
+def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
+    """One time-series row: the values of :data:`_LAYOUT`'s groups, in its order (a test
+    checks that every column gets its own value). One list, written into the chunk in one
+    assignment: per-group writes into a strided view cost twice as much per tick."""
+    ref = tick.ref
+    rule_s = ctrl.rule.state
+    est_filters = ctrl.estimator
+    est = est_filters.out
+    grip = obs.gripper
+    c = obs.contacts
+    return [
+        obs.t, ref.index + 1, ref.phase, *ref.p0, *rule_s.p_a, *rule_s.v_a,
+        ctrl.ideal.state.p_a[2],  # pref
+        *obs.tcp_pose[:3].tolist(), *tick.twist.tolist(), *obs.wrench_base.tolist(),
+        *obs.accel_base.tolist(), *tick.f_ext,
+        est_filters.force_filtered[2], est_filters.specific_force_z,  # ffilt, afilt
+        est.mass_kg, est.raw_kg, est.std_kg, est.valid, est.latched,
+        tick.f_exc[2],
+        grip.opening_m, grip.closed, grip.object_detected, ref.carrying,
+        *[name in c for name in CONTACT_NAMES],
+        tick_wall_s,
+    ]
+
 
 #: Keys every metrics.json has.
 METRICS = ["exp", "k", "compensation", "payload_mass_kg", "completed", "failure_reason",
@@ -174,7 +190,6 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
         bar = None if quiet else _progress(conf.max_duration_s)
         monitor = _FailureMonitor(conf.backend.speed_cap,
                                   getattr(conf.backend, "tcp_speed_limit", 0.0))
-        s = _ROW  # where each value goes in a row
         # The loop makes no reference cycles (its per-tick objects die by reference
         # counting), so the cyclic collector only adds pauses of up to milliseconds at
         # random ticks: a real 2 ms loop cannot afford them. Off during the loop.
@@ -187,37 +202,9 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
                 seq.fail(failure)
                 break
             tick = ctrl.step(obs)
-            ref = tick.ref
-            rule_s = ctrl.rule.state
-            est = ctrl.estimator.out
-            grip = obs.gripper
             now = time.perf_counter()
-
-            row = recorder.row()
-            row[s.t] = obs.t
-            row[s.waypoint] = ref.index + 1
-            row[s.phase] = ref.phase
-            row[s.p0] = ref.p0
-            row[s.pa] = rule_s.p_a
-            row[s.va] = rule_s.v_a
-            row[s.pref] = ctrl.ideal.state.p_a[2]
-            row[s.tcp] = obs.tcp_pose[:3]
-            row[s.cmd] = tick.twist
-            row[s.wrench] = obs.wrench_base
-            row[s.acc] = obs.accel_base
-            row[s.fext] = tick.f_ext
-            row[s.ffilt] = ctrl.estimator.force_filtered[2]
-            row[s.afilt] = ctrl.estimator.specific_force_z
-            row[s.mass] = (est.mass_kg, est.raw_kg, est.std_kg, est.valid, est.latched)
-            row[s.fexc] = tick.f_exc[2]
-            row[s.gripper] = (grip.opening_m, grip.closed, grip.object_detected, ref.carrying)
-            if obs.contacts:
-                row[s.contact] = [c in obs.contacts for c in CONTACT_NAMES]
-            else:
-                row[s.contact] = 0.0
-            row[s.tick] = now - tick_prev
+            recorder.append(_row(obs, tick, ctrl, now - tick_prev))
             tick_prev = now
-            recorder.commit()
             n += 1
             sim_t = obs.t
             waypoints_reached = seq.reached
@@ -310,19 +297,21 @@ class _FailureMonitor:
     def check_inputs(self, obs) -> str | None:
         """Before the controller sees them: a non-finite sample would poison every filter."""
         # One sum per signal: it is finite exactly when every element is (inf - inf is nan).
-        if not math.isfinite(obs.wrench_base.sum()):
+        # In plain floats: ndarray.sum() costs microseconds on a 6-vector.
+        if not math.isfinite(sum(obs.wrench_base.tolist())):
             return "diverged:wrench"
-        if not math.isfinite(obs.accel_base.sum()):
+        if not math.isfinite(sum(obs.accel_base.tolist())):
             return "diverged:accel"
-        if not math.isfinite(obs.tcp_pose.sum() + obs.tcp_twist.sum()):
+        twist = obs.tcp_twist.tolist()
+        if not math.isfinite(sum(obs.tcp_pose.tolist()) + sum(twist)):
             return "diverged:pose"
-        vx, vy, vz = obs.tcp_twist[:3].tolist()
+        vx, vy, vz = twist[:3]
         if vx * vx + vy * vy + vz * vz > self.max_speed * self.max_speed:
             return "diverged:tcp_speed"
         return None
 
     def check(self, tick, obs) -> str | None:
-        if not math.isfinite(tick.twist.sum()):
+        if not math.isfinite(sum(tick.twist.tolist())):
             return "diverged:command"
         if not tick.ref.carrying:
             return None

@@ -6,8 +6,8 @@ are taken within one run (the machines are shared and noisy), and no test assert
 1. ``tick``: the control core (sequencer, estimator, filters, admittance rule) per tick, no
    backend: p50 and p99 in µs. Target p99 <= 20 µs (1 % of the real robot's 2 ms).
 2. ``trial``: wall time of a full experiment-3 trial against bare ``stepSimulation`` of the
-   same scene for the same number of physics steps, as a ratio; and the real-time factor.
-   Target <= 1.5x.
+   same scene for the same number of physics steps (the time inside the trial's own steps),
+   as a ratio; and the real-time factor. Target <= 1.5x.
 3. ``tables``: ``python run.py -m exp=1,2,3,4`` plus the tables command, wall time.
    Target <= 20 s.
 4. ``scaling``: 16 trials with the joblib launcher on 1 worker against 2. Target >= 1.8x.
@@ -102,7 +102,15 @@ def bench_tick(smoke: bool) -> dict:
 
 
 def bench_trial(smoke: bool) -> dict:
-    """A full exp-3 trial (run_trial: controller, recorder, metrics) against bare stepping."""
+    """A full exp-3 trial (run_trial: scene, controller, recorder, metrics) against bare
+    ``stepSimulation`` of the same scene for the same physics steps.
+
+    The floor is the time spent inside the trial's own ``stepSimulation`` calls (the backend
+    times them: ``physics_wall_s`` in metrics.json), so that it is the same scene in the same
+    states: the arm moving, the payload in contact or held. For comparison, the same number
+    of steps of the scene left at rest after reset (``idle_*``) costs about half as much per
+    step, because nothing moves and fewer contacts are solved.
+    """
     import pybullet as p
 
     from admitsim.backends.pybullet_backend import from_trial_conf
@@ -111,16 +119,16 @@ def bench_trial(smoke: bool) -> dict:
     overrides = ["exp=3"] + (["max_duration_s=0.5"] if smoke else [])
     conf = _conf(*overrides)
     reps = 1 if smoke else 3
-    trial_s, ticks = [], 0
+    runs = []
     for _ in range(reps):
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             m = run_trial(conf, d, quiet=True)
-            trial_s.append(time.perf_counter() - t0)
-            ticks = m["ticks"]
-            sim_s = m["sim_time_s"]
-    steps = ticks * conf.backend.physics_substeps
-    bare_s = []
+            runs.append((time.perf_counter() - t0, m))
+    # The fastest rep (the first one also pays for imports), and its own physics time.
+    trial, m = min(runs, key=lambda r: r[0])
+    steps, physics = m["physics_steps"], m["physics_wall_s"]
+    idle_s = []
     for _ in range(reps):
         backend = from_trial_conf(conf)
         backend.reset(conf.seed)
@@ -128,12 +136,14 @@ def bench_trial(smoke: bool) -> dict:
         t0 = time.perf_counter()
         for _ in range(steps):
             p.stepSimulation(physicsClientId=cid)
-        bare_s.append(time.perf_counter() - t0)
+        idle_s.append(time.perf_counter() - t0)
         backend.close()
-    trial, bare = min(trial_s), min(bare_s)
-    return {"trial_wall_s": trial, "bare_step_s": bare, "ratio": trial / bare,
-            "physics_steps": steps, "real_time_factor": sim_s / trial,
-            "us_per_tick": 1e6 * trial / ticks, "us_per_bare_step": 1e6 * bare / steps}
+    idle = min(idle_s)
+    return {"trial_wall_s": trial, "bare_step_s": physics, "ratio": trial / physics,
+            "physics_steps": steps, "ticks": m["ticks"],
+            "real_time_factor": m["sim_time_s"] / trial,
+            "us_per_tick": 1e6 * trial / m["ticks"], "us_per_bare_step": 1e6 * physics / steps,
+            "us_per_idle_step": 1e6 * idle / steps, "ratio_vs_idle_scene": trial / idle}
 
 
 # --------------------------------------------------------------------------- 3, 4 and 6 sweeps

@@ -238,3 +238,22 @@ def test_two_backends_coexist():
             c.command(np.zeros(6))
         assert a.read().tcp_pose[2] - z_c > 1e-4
         assert abs(c.read().tcp_pose[2] - z_c) < 1e-5
+
+
+def test_dls_solves_the_damped_normal_equations():
+    """_dls (one LAPACK Cholesky solve) equals J^T (J J^T + lambda^2 I)^-1 v on random arm
+    Jacobians; PyBullet's extra (finger) columns are ignored."""
+    from admitsim.backends.pybullet_backend import _DLS_DAMPING, _dls
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        rows = rng.standard_normal((6, 8))
+        v = rng.standard_normal(6)
+        j = rows[:, :6]
+        want = j.T @ np.linalg.solve(j @ j.T + _DLS_DAMPING**2 * np.eye(6), v)
+        got = _dls(tuple(map(tuple, rows)), tuple(v))
+        assert np.allclose(got, want, rtol=1e-9, atol=1e-12)
+    # At a singularity (two equal rows) the damping keeps the answer finite and bounded.
+    rows[1] = rows[0]
+    qd = _dls(tuple(map(tuple, rows)), tuple(v))
+    assert np.all(np.isfinite(qd)) and np.abs(qd).max() < 1e4

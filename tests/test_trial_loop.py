@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace as NS
 
 import numpy as np
 import pandas as pd
@@ -12,7 +13,7 @@ from fakes import FakeBackend
 from admitsim.cli import compose
 from admitsim.config import validate
 from admitsim.frames import G
-from admitsim.trial import COLUMNS, METRICS, run_trial
+from admitsim.trial import _LAYOUT, COLUMNS, METRICS, _row, run_trial
 
 
 def conf(*overrides):
@@ -96,7 +97,7 @@ def test_same_seed_same_metrics(tmp_path):
     """Determinism: the same seed gives identical metrics (wall-clock figures aside)."""
     runs = [run_trial(conf("exp=4", "max_duration_s=3"), tmp_path / str(i),
                       backend_factory=FakeBackend, quiet=True) for i in range(2)]
-    clock = {"wall_time_s", "real_time_factor"}
+    clock = {"wall_time_s", "real_time_factor", "physics_wall_s"}
     assert {k: v for k, v in runs[0].items() if k not in clock} == \
            {k: v for k, v in runs[1].items() if k not in clock}
 
@@ -106,3 +107,30 @@ def test_summary_line_is_printed(tmp_path, capsys):
     run_trial(conf("exp=4", "max_duration_s=2"), tmp_path, backend_factory=FakeBackend)
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 1 and "exp 4" in lines[0] and "FAIL (max_duration)" in lines[0]
+
+
+def test_every_column_of_a_row_gets_its_own_value():
+    """_row lists the values in _LAYOUT's order: fed a distinct number per source value, each
+    column holds the one its name says (a swapped pair of groups would fail here)."""
+    arr = lambda *v: np.array(v, dtype=float)  # noqa: E731
+    obs = NS(t=1.0, tcp_pose=arr(11, 12, 13, 0, 0, 0), wrench_base=arr(21, 22, 23, 24, 25, 26),
+             accel_base=arr(31, 32, 33), contacts=frozenset({"bin", "crossbar"}),
+             gripper=NS(opening_m=0.07, closed=True, object_detected=False))
+    ref = NS(index=2, phase=4, p0=[41, 42, 43], carrying=True)
+    tick = NS(ref=ref, twist=arr(51, 52, 53, 54, 55, 56), f_ext=[61, 62, 63], f_exc=[0, 0, 64])
+    est = NS(mass_kg=1.5, raw_kg=1.6, std_kg=0.01, valid=True, latched=False)
+    ctrl = NS(rule=NS(state=NS(p_a=[71, 72, 73], v_a=[81, 82, 83])),
+              ideal=NS(state=NS(p_a=[0, 0, 91])),
+              estimator=NS(out=est, force_filtered=[0, 0, -14.7], specific_force_z=9.9))
+    row = dict(zip(COLUMNS, _row(obs, tick, ctrl, 0.002), strict=True))
+    expect = {"t_s": 1.0, "waypoint": 3, "phase": 4, "p0_x_m": 41, "p0_z_m": 43, "pa_y_m": 72,
+              "va_z_mps": 83, "pref_z_m": 91, "tcp_x_m": 11, "tcp_z_m": 13, "vcmd_x_mps": 51,
+              "wcmd_z_radps": 56, "f_x_N": 21, "tau_z_Nm": 26, "acc_x_mps2": 31,
+              "acc_z_mps2": 33, "fext_x_N": 61, "fext_z_N": 63, "ftotal_filt_z_N": -14.7,
+              "acc_filt_z_mps2": 9.9, "mass_est_kg": 1.5, "mass_raw_kg": 1.6,
+              "mass_std_kg": 0.01, "mass_valid": True, "mass_latched": False, "f_exc_z_N": 64,
+              "gripper_opening_m": 0.07, "gripper_closed": True, "object_detected": False,
+              "carrying": True, "contact_table": False, "contact_bin": True,
+              "contact_shelf": False, "contact_crossbar": True, "tick_wall_s": 0.002}
+    assert {k: row[k] for k in expect} == expect
+    assert len(COLUMNS) == sum(len(cols) for _, cols in _LAYOUT)

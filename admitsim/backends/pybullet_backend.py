@@ -52,14 +52,17 @@ Several backends can live in one process: each has its own physics client.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
+import time
 
 import numpy as np
 import pybullet as p
+from scipy.linalg import lapack as _lapack
 
 from admitsim.backends.base import Backend, GripperCommand, GripperState, Observation
 from admitsim.config import PayloadConf, PyBulletConf, TaskConf
-from admitsim.frames import G, cap_norm, quat_to_matrix
+from admitsim.frames import G, cap_norm
 from admitsim.robots import ur5e
 from admitsim.sensors import SensorModel
 
@@ -70,11 +73,43 @@ _FT = 6  # ft_sensor_joint: its child link is the gripper (flange frame)
 _FINGERS = [7, 8]
 _ALL_JOINTS = list(range(9))
 _DLS_DAMPING = 2e-3  # damped least squares: negligible away from singularities
+_DLS_EYE = _DLS_DAMPING**2 * np.eye(6)
 _SETTLE_STEPS = 100  # physics steps before t = 0 so the payload rests and the sensor is still
 _CROSSBAR_DEPTH = 0.03  # m along x, from the board's front edge inward
 _WALL = 0.01  # m, bin wall thickness
 _BOARD_THICKNESS = 0.02
 _SHELF_WIDTH = 0.8  # m along y
+
+
+def _dls(jacobian_rows, twist) -> np.ndarray:
+    """Joint velocities of the six arm joints for a TCP twist, by damped least squares:
+    ``qd = J^T (J J^T + lambda^2 I)^-1 v``.
+
+    ``jacobian_rows`` are PyBullet's six rows (linear, then angular) over all of the robot's
+    joints; the arm's are the first six columns. ``J J^T + lambda^2 I`` is symmetric positive
+    definite, so one LAPACK Cholesky solve (``dposv``) does it: ``np.linalg.solve`` costs
+    four times as much per tick, in its checks rather than its arithmetic.
+    """
+    jac = np.fromiter(itertools.chain.from_iterable(jacobian_rows), float, 6 * len(jacobian_rows[0]))
+    jac = jac.reshape(6, -1)[:, :6]
+    a = jac @ jac.T
+    a += _DLS_EYE
+    _, y, info = _lapack.dposv(a, twist)
+    if info != 0:  # not positive definite: only a non-finite Jacobian gets here
+        raise FloatingPointError(f"damped least squares failed (LAPACK dposv info={info})")
+    return jac.T @ y
+
+
+def _rotate(m, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``M v`` for a row-major 3x3 ``m`` (9 floats, as ``getMatrixFromQuaternion`` gives)."""
+    return (m[0] * x + m[1] * y + m[2] * z, m[3] * x + m[4] * y + m[5] * z,
+            m[6] * x + m[7] * y + m[8] * z)
+
+
+def _rotate_t(m, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``M^T v`` for a row-major 3x3 ``m``: base frame -> tool frame for a rotation."""
+    return (m[0] * x + m[3] * y + m[6] * z, m[1] * x + m[4] * y + m[7] * z,
+            m[2] * x + m[5] * y + m[8] * z)
 
 
 def crossbar_underside_z(conf: PyBulletConf, payload: PayloadConf, task: TaskConf) -> float:
@@ -171,6 +206,7 @@ class PyBulletBackend(Backend):
         self._tcp_z = ur5e.GRIPPER.tcp_z
         self._torque_limits = list(ur5e.TORQUE_LIMITS)
         self._obs: Observation | None = None
+        self._physics_steps, self._physics_s = 0, 0.0
         self._grip_mu = float(payload.friction)  # pads have friction 1: combined = payload's
 
     # ------------------------------------------------------------------ lifecycle
@@ -199,8 +235,8 @@ class PyBulletBackend(Backend):
         self._grasp: int | None = None
         self._contacts: frozenset[str] = frozenset()
         self._touch = (False, False)
-        for _ in range(_SETTLE_STEPS):
-            p.stepSimulation(physicsClientId=cid)
+        self._physics_steps, self._physics_s = 0, 0.0
+        self._step(_SETTLE_STEPS)
         self._update_state(first=True)
         return self._obs
 
@@ -375,20 +411,32 @@ class PyBulletBackend(Backend):
         lin_j, ang_j = p.calculateJacobian(
             rob, _FT, self._jac_point, self._q_all, self._zeros8, self._zeros8, physicsClientId=cid
         )
-        jac = np.array(lin_j + ang_j)[:, :6]
-        qd = jac.T @ np.linalg.solve(jac @ jac.T + self._dls_eye, np.array(self._v_cmd))
-        peak = np.abs(qd).max()
+        qd = _dls(lin_j + ang_j, self._v_cmd).tolist()
+        peak = max(map(abs, qd))
         if peak > ur5e.JOINT_SPEED_LIMIT:
-            qd *= ur5e.JOINT_SPEED_LIMIT / peak
+            qd = [x * (ur5e.JOINT_SPEED_LIMIT / peak) for x in qd]
         p.setJointMotorControlArray(
             rob, _ARM, p.VELOCITY_CONTROL, targetVelocities=qd, forces=self._torque_limits,
             physicsClientId=cid,
         )
-        for _ in range(self._substeps):
-            p.stepSimulation(physicsClientId=cid)
+        self._step(self._substeps)
         self._t_ticks += 1
         self._grip_ticks += 1
         self._update_state()
+
+    def _step(self, n: int) -> None:
+        """``n`` physics steps, timed: the engine's own share of a run (see run_stats)."""
+        cid = self._cid
+        t0 = time.perf_counter()
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=cid)
+        self._physics_s += time.perf_counter() - t0
+        self._physics_steps += n
+
+    def run_stats(self) -> dict:
+        """Physics steps of this run and the wall time spent inside ``stepSimulation`` (the
+        floor under a simulated tick: the rest of a trial's wall time is the framework's)."""
+        return {"physics_steps": self._physics_steps, "physics_wall_s": self._physics_s}
 
     def _set_gripper(self, cmd: GripperCommand) -> None:
         if cmd not in ("open", "close"):
@@ -439,7 +487,6 @@ class PyBulletBackend(Backend):
                             physicsClientId=cid)
         if first:
             self._zeros8 = [0.0] * 8
-            self._dls_eye = _DLS_DAMPING**2 * np.eye(6)
         q = [s[0] for s in js]
         self._q_all = q[:6] + q[7:]
 
@@ -463,11 +510,12 @@ class PyBulletBackend(Backend):
         if self._grip_cmd == "close" and self._grasp is None and touch_l and touch_r:
             self._make_grasp()
 
-        # Pose and velocity of the flange (= gripper link frame) and the TCP. Plain floats:
-        # np.cross on 3-vectors costs ~40 us, which is most of the budget of a tick.
+        # Pose and velocity of the flange (= gripper link frame) and the TCP. Plain floats
+        # throughout: a NumPy call on a 3-vector costs a microsecond or more, about what the
+        # arithmetic of a whole 3x3 rotation costs in floats.
         (cx, cy, cz), _, _, _, (ox, oy, oz), quat, (vx, vy, vz), (wx, wy, wz) = ls
-        rot = quat_to_matrix(quat)
-        zx, zy, zz = rot[0, 2], rot[1, 2], rot[2, 2]
+        rot = p.getMatrixFromQuaternion(quat)  # row-major 3x3: tool frame -> base frame
+        zx, zy, zz = rot[2], rot[5], rot[8]  # tool z axis
         h = self._tcp_z
         tx, ty, tz = ox + h * zx, oy + h * zy, oz + h * zz
         # v_point = v_com + w x (point - com)
@@ -476,12 +524,12 @@ class PyBulletBackend(Backend):
         ax, ay, az = tx - cx, ty - cy, tz - cz
         v_tcp = (vx + wy * az - wz * ay, vy + wz * ax - wx * az, vz + wx * ay - wy * ax)
 
-        # Accelerometer: finite difference of the flange velocity, minus gravity.
+        # Accelerometer: finite difference of the flange velocity, minus gravity (base frame).
         if first:
             self._v_flange_prev = (vfx, vfy, vfz)
         px, py, pz = self._v_flange_prev
         inv_dt = 1.0 / self.dt
-        acc_base = np.array([(vfx - px) * inv_dt, (vfy - py) * inv_dt, (vfz - pz) * inv_dt + G])
+        acc_base = ((vfx - px) * inv_dt, (vfy - py) * inv_dt, (vfz - pz) * inv_dt + G)
         self._v_flange_prev = (vfx, vfy, vfz)
 
         # FT sensor: PyBullet's reaction -> wrench the gripper side exerts on the flange:
@@ -489,17 +537,17 @@ class PyBulletBackend(Backend):
         r = js[_FT][2]
         fx, fy, fz = -r[0], -r[1], -r[2]
         gx, gy, gz = self._c_grip_t
-        true_tool = np.array(
-            [fx, fy, fz, gy * fz - gz * fy - r[3], gz * fx - gx * fz - r[4], gx * fy - gy * fx - r[5]]
-        )
-        wrench_tool, accel_tool = self._sensor.apply(true_tool, acc_base @ rot)
-        f_base = rot @ wrench_tool[:3]
-        tau_base = rot @ wrench_tool[3:]
+        # What the sensor reports, in its own (tool) frame: the true values plus its errors.
+        e = self._sensor.errors()
+        wrench_tool = (fx + e[0], fy + e[1], fz + e[2], gy * fz - gz * fy - r[3] + e[3],
+                       gz * fx - gx * fz - r[4] + e[4], gx * fy - gy * fx - r[5] + e[5])
+        atx, aty, atz = _rotate_t(rot, *acc_base)
+        accel_tool = (atx + e[6], aty + e[7], atz + e[8])
+        bx, by, bz = _rotate(rot, *wrench_tool[:3])
+        mx, my, mz = _rotate(rot, *wrench_tool[3:])
         # Torque about the TCP: tau_tcp = tau_flange - (p_tcp - o) x f, with p_tcp - o = h z.
-        bx, by, bz = f_base
-        tau_base[0] -= h * (zy * bz - zz * by)
-        tau_base[1] -= h * (zz * bx - zx * bz)
-        tau_base[2] -= h * (zx * by - zy * bx)
+        wrench_base = (bx, by, bz, mx - h * (zy * bz - zz * by), my - h * (zz * bx - zx * bz),
+                       mz - h * (zx * by - zy * bx))
 
         opening = js[_FINGERS[0]][0] + js[_FINGERS[1]][0]
         held = self._grasp is not None
@@ -512,10 +560,10 @@ class PyBulletBackend(Backend):
             t=self._t_ticks * self.dt,
             tcp_pose=np.array((tx, ty, tz) + _quat_to_rotvec(quat)),
             tcp_twist=np.array(v_tcp + (wx, wy, wz)),
-            wrench_base=np.concatenate([f_base, tau_base]),
-            wrench_tool=wrench_tool,
-            accel_base=rot @ accel_tool,
-            accel_tool=accel_tool,
+            wrench_base=np.array(wrench_base),
+            wrench_tool=np.array(wrench_tool),
+            accel_base=np.array(_rotate(rot, *accel_tool)),
+            accel_tool=np.array(accel_tool),
             gripper=GripperState(opening_m=float(opening), closed=closed, object_detected=held),
             q=np.array(q[:6]),
             contacts=self._contacts,
