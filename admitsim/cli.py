@@ -5,12 +5,15 @@ lines with exit code 1, and creates the run folder before the task can look at t
 give a user's mistake one line, exit code 2 and no run data, the entry point first composes the
 config from the same ``conf/`` tree with the same overrides (every job of a sweep) and
 validates it with :func:`admitsim.config.validate`; only then does it hand over to Hydra.
+
+A sweep's checked jobs are recorded (:func:`was_checked`), so that admitsim's sweeper does not
+compose them all once more, one after another, before the first job starts
+(hydra_plugins/admitsim_sweeper).
 """
 
 from __future__ import annotations
 
 import contextlib
-import itertools
 import re
 import sys
 from typing import Sequence
@@ -18,7 +21,7 @@ from typing import Sequence
 from admitsim import CONF_DIR
 from admitsim.config import ConfigError, TrialConf, register_configs, validate
 
-__all__ = ["UsageError", "check_command_line", "compose", "is_multirun"]
+__all__ = ["UsageError", "check_command_line", "compose", "is_multirun", "was_checked"]
 
 #: Flags after which Hydra does not run a trial (help and information only).
 _NO_RUN_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--version", "--cfg", "-c",
@@ -26,6 +29,9 @@ _NO_RUN_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--version", "-
 #: Flags of Hydra's own that take a value.
 _VALUE_FLAGS = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd",
                 "--experimental-rerun", "--package", "-p", "--info", "-i", "--cfg", "-c"}
+#: Flags that make Hydra compose from another config than the one checked here.
+_SOURCE_FLAGS = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd",
+                 "--experimental-rerun"}
 MAX_CHECKED_JOBS = 1024
 
 
@@ -181,7 +187,15 @@ def compose_many(jobs: Sequence[Sequence[str]], with_hydra: bool = False,
 
 
 def _jobs(overrides: list[str], multirun: bool) -> list[list[str]]:
-    """Expand a sweep into the override lists of its jobs, as Hydra's basic sweeper does."""
+    """The override lists of the jobs a command line runs, each as Hydra composes that job.
+
+    A sweep is expanded by Hydra's basic sweeper itself (``BasicSweeper.split_arguments``:
+    a key given twice keeps its last value, values come back normalised, ``~key`` becomes
+    ``~key=null``), and each job is the command line's Hydra overrides followed by its own
+    overrides, as ``load_sweep_config`` composes it. That is what lets admitsim's sweeper
+    (hydra_plugins/admitsim_sweeper) skip the jobs checked here.
+    """
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     parser = OverridesParser.create()
@@ -196,17 +210,22 @@ def _jobs(overrides: list[str], multirun: bool) -> list[list[str]]:
             if p.is_sweep_override():
                 raise UsageError(f"override {p.input_line!r} is a sweep: add -m (--multirun)")
         return [list(overrides)]
-    axes = []
     for p in parsed:
-        if p.is_sweep_override():
-            axes.append([f"{p.get_key_element()}={v}" for v in p.sweep_string_iterator()])
-        else:
-            axes.append([p.input_line])
-    return [list(c) for c in itertools.islice(itertools.product(*axes), MAX_CHECKED_JOBS)]
+        if p.is_sweep_override() and p.is_hydra_override():
+            raise UsageError(f"override {p.input_line!r}: Hydra's own settings cannot be swept")
+        if p.is_sweep_override() and not p.is_discrete_sweep():
+            raise UsageError(f"override {p.input_line!r}: a sweep lists its values (a,b,c) "
+                             "or is a range(start,stop,step)")
+    # Hydra's own order: the Hydra overrides as given, then the one it adds for a sweep.
+    hydra = [p.input_line for p in parsed if p.is_hydra_override()] + ["hydra.mode=MULTIRUN"]
+    task = [p for p in parsed if not p.is_hydra_override()]
+    (batch,) = BasicSweeper.split_arguments(task, max_batch_size=None)
+    return [[*hydra, *job] for job in batch[:MAX_CHECKED_JOBS]]
 
 
 def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
-    """Compose and validate every job a command line would run.
+    """Compose and validate every job a command line would run (a sweep's are then recorded
+    for admitsim's sweeper: :func:`was_checked`).
 
     Raises
     ------
@@ -216,10 +235,30 @@ def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
     overrides, multirun, runs = _split(argv)
     if not runs:
         return []
-    dirs: list = []
+    global _checked_jobs
+    _checked_jobs = frozenset()
     jobs = _jobs(overrides, multirun)
+    dirs: list = []
     with contextlib.closing(compose_many(jobs, with_hydra=True, output_dirs=dirs)) as configs:
-        return _check_jobs(configs, jobs, dirs, multirun)
+        checked = _check_jobs(configs, jobs, dirs, multirun)
+    if multirun and not any(a.split("=")[0] in _SOURCE_FLAGS for a in argv):
+        _checked_jobs = frozenset((str(CONF_DIR), "config", tuple(job)) for job in jobs)
+    return checked
+
+
+#: The jobs of the sweep the last :func:`check_command_line` of this process composed and
+#: validated, each as ``(config folder, config name, overrides)``. Hydra's basic sweeper would
+#: compose every job once more, serially, before it launches any; admitsim's sweeper
+#: (hydra_plugins/admitsim_sweeper) asks :func:`was_checked` and skips these. Nothing is
+#: recorded when a flag points Hydra at other configs (``--config-dir`` adds a folder the
+#: check here does not search): Hydra checks those jobs itself.
+_checked_jobs: frozenset[tuple[str, str, tuple[str, ...]]] = frozenset()
+
+
+def was_checked(config_dir: str, config_name: str, overrides: Sequence[str]) -> bool:
+    """:func:`check_command_line` composed and validated this job, with these overrides in
+    this order, from this config folder and name, in this process."""
+    return (str(config_dir), config_name, tuple(overrides)) in _checked_jobs
 
 
 def _output_dir(cfg, key: str):

@@ -250,14 +250,37 @@ class TrialConf:
 BACKEND_SCHEMAS: dict[str, type[BackendConf]] = {"pybullet": PyBulletConf, "rtde": RtdeConf}
 
 
+#: The entries :func:`register_configs` put in the ConfigStore, by (group, name).
+_registered: dict[tuple[str | None, str], Any] = {}
+
+
 def register_configs() -> None:
-    """Register the schemas in Hydra's ConfigStore (``conf/`` YAML files extend them)."""
+    """Register the schemas in Hydra's ConfigStore (``conf/`` YAML files extend them).
+
+    Once per process: turning the dataclasses into configs takes about 0.15 s, and every
+    composition calls this (each check of the entry point, each ``compose`` of the tests). A
+    schema is stored again whenever the entry there is not the one stored here: the store was
+    cleared or replaced (``Singleton.set_state`` in a launcher's worker) or something else was
+    stored under the name.
+    """
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
-    cs.store(name="trial_schema", node=TrialConf)
-    for name, schema in BACKEND_SCHEMAS.items():
-        cs.store(group="backend", name=f"{name}_schema", node=schema)
+    schemas = [(None, "trial_schema", TrialConf)]
+    schemas += [("backend", f"{name}_schema", schema) for name, schema in BACKEND_SCHEMAS.items()]
+    for group, name, schema in schemas:
+        entry = _stored_entry(cs, group, name)
+        if entry is None or entry is not _registered.get((group, name)):
+            cs.store(group=group, name=name, node=schema)
+            _registered[(group, name)] = _stored_entry(cs, group, name)
+
+
+def _stored_entry(cs, group: str | None, name: str):
+    """The ConfigStore's entry ``group/name``, or None (without copying it, as ``load`` does)."""
+    entries = cs.repo
+    for part in group.split("/") if group else ():
+        entries = entries.get(part) if isinstance(entries, dict) else None
+    return entries.get(f"{name}.yaml") if isinstance(entries, dict) else None
 
 
 # --------------------------------------------------------------------------------------------

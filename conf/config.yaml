@@ -8,6 +8,9 @@ defaults:
   # -m sweeps run in parallel on this machine's cores (hydra-joblib-launcher, n_jobs=-1).
   # Presets in conf/hydra/launcher/: ray_local, ray_cluster, slurm (README: Sweeps and launchers).
   - override hydra/launcher: joblib
+  # Hydra's basic sweeper, minus its serial second composition of every job before the first
+  # one starts: the entry point has composed and validated them (hydra_plugins/admitsim_sweeper).
+  - override hydra/sweeper: admitsim
   - _self_
 
 # The paper's experiments (Table 1). `exp` picks one; k and compensation follow it (the

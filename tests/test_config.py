@@ -172,3 +172,43 @@ def test_validate_rejects_nan_anywhere():
     with pytest.raises(ConfigError, match="slot_clearance"):
         validate(cfg)
     assert math.isfinite(validate(compose([])).backend.scene.slot_clearance)
+
+
+def test_register_configs_stores_once_and_again_when_the_store_lost_it(monkeypatch):
+    """register_configs stores the schemas once per process (a second call stores nothing),
+    and again when its entry is gone or something else was stored under the name."""
+    from hydra.core.config_store import ConfigStore
+
+    from admitsim.config import register_configs
+
+    cs = ConfigStore.instance()
+    register_configs()
+    stored = []
+    real_store = cs.store
+    monkeypatch.setattr(cs, "store", lambda **kw: (stored.append(kw["name"]), real_store(**kw)))
+    register_configs()
+    assert stored == []
+    try:
+        del cs.repo["trial_schema.yaml"]
+        cs.repo["backend"].pop("rtde_schema.yaml")
+        register_configs()
+        assert sorted(stored) == ["rtde_schema", "trial_schema"]
+        real_store(group="backend", name="pybullet_schema", node={"name": "other"})
+        register_configs()
+        assert stored[-1] == "pybullet_schema"
+    finally:
+        register_configs()
+    assert isinstance(validate(compose(["backend=rtde", "backend.host=127.0.0.1"])).backend,
+                      RtdeConf)
+    assert isinstance(validate(compose([])).backend, PyBulletConf)
+
+
+def test_a_sweep_is_expanded_as_hydras_sweeper_expands_it():
+    """The jobs checked are the jobs Hydra runs: a key given twice keeps its last value, and
+    sweeps Hydra's basic sweeper refuses are one line before anything runs."""
+    assert [j.exp for j in check_command_line(["-m", "exp=1,2", "exp=4"])] == [4]
+    assert [j.k for j in check_command_line(["-m", "k=range(100,300,100)"])] == [100.0, 200.0]
+    for argv in (["-m", "k=interval(1,2)"], ["-m", "exp=1,2", "hydra.job.chdir=true,false"]):
+        with pytest.raises(UsageError) as info:
+            check_command_line(argv)
+        assert argv[-1] in str(info.value) and "\n" not in str(info.value)
