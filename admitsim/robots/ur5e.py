@@ -336,6 +336,7 @@ def gripper_corners(q: np.ndarray, gripper: GripperModel = GRIPPER) -> np.ndarra
     return local @ f[:3, :3].T + f[:3, 3]
 
 
+@functools.lru_cache(maxsize=8)  # 9 ms of NumPy per call, and every trial loads the arm
 def urdf(gripper: GripperModel = GRIPPER) -> str:
     """The URDF text of the UR5e with the gripper (see the module docstring for the frames)."""
     shapes = ARM_SHAPES

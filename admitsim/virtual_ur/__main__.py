@@ -12,6 +12,7 @@ Then, in another shell: ``python run.py exp=3 backend=rtde backend.host=127.0.0.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import sys
@@ -58,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     seed = args.seed if args.seed is not None else conf.seed
     vur = VirtualUR(backend, args.host, seed=seed, remote_control=not args.local_control,
                     faults=faults, log_dir=args.log_dir)
+    # Everything loaded so far (PyBullet, NumPy, Hydra, the scene: 67 000 objects) lives as
+    # long as the process. Out of the collector's sight, a full collection takes microseconds
+    # instead of the 31-55 ms measured without this, 15-25 missed 2 ms cycles.
+    gc.freeze()
     try:
         vur.start()
     except OSError as err:
