@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -50,7 +51,22 @@ def machine() -> str:
         load = "load %.2f" % os.getloadavg()[0]
     except OSError:
         load = ""
-    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, {load}"
+    return (f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, {load}, "
+            f"reference loop {reference_loop_ns():.0f} ns/iteration")
+
+
+def reference_loop_ns(n: int = 1_000_000) -> float:
+    """The machine's speed at plain Python, for comparing the absolute figures of two runs
+    (shared machines of one kind differ by 2x from day to day): ns per iteration of a fixed
+    float loop, the best of three."""
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        s = 0.0
+        for i in range(n):
+            s += i * 0.5
+        best = min(best, time.perf_counter() - t0)
+    return 1e9 * best / n
 
 
 def _conf(*overrides: str):
