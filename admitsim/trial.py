@@ -64,6 +64,7 @@ BOOL_COLUMNS = ["mass_valid", "mass_latched", "gripper_closed", "object_detected
                 "contact_table", "contact_bin", "contact_shelf", "contact_crossbar"]
 CONTACT_NAMES = ("table", "bin", "shelf", "crossbar")
 
+
 def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
     """One time-series row: the values of :data:`_LAYOUT`'s groups, in its order (a test
     checks that every column gets its own value). One list, written into the chunk in one

@@ -112,7 +112,9 @@ def test_summary_line_is_printed(tmp_path, capsys):
 def test_every_column_of_a_row_gets_its_own_value():
     """_row lists the values in _LAYOUT's order: fed a distinct number per source value, each
     column holds the one its name says (a swapped pair of groups would fail here)."""
-    arr = lambda *v: np.array(v, dtype=float)  # noqa: E731
+    def arr(*v):
+        return np.array(v, dtype=float)
+
     obs = NS(t=1.0, tcp_pose=arr(11, 12, 13, 0, 0, 0), wrench_base=arr(21, 22, 23, 24, 25, 26),
              accel_base=arr(31, 32, 33), contacts=frozenset({"bin", "crossbar"}),
              gripper=NS(opening_m=0.07, closed=True, object_detected=False))
