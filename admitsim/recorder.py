@@ -99,17 +99,10 @@ class Recorder:
         self._writer: ThreadPoolExecutor | None = None
         self._pending: tuple[Future, Any, Path] | None = None  # (write, its table, its path)
 
-    def row(self) -> np.ndarray:
-        """The next row to fill in place (a view into the chunk). Call :meth:`commit` after."""
-        return self._buf[:, self._n]
-
     def append(self, values: Sequence[float]) -> None:
-        """Record one row: ``values`` in column order (bools and ints as numbers)."""
+        """Record one row: ``values`` in column order (bools and ints as numbers). A full
+        chunk goes to the writer thread."""
         self._buf[:, self._n] = values
-        self.commit()
-
-    def commit(self) -> None:
-        """Keep the row just filled; hand the chunk to the writer thread when it is full."""
         self._n += 1
         self.rows += 1
         if self._n == self.chunk_rows:

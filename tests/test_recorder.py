@@ -12,9 +12,7 @@ COLUMNS = ["t_s", "waypoint", "held", "x_m"]
 
 def _record(rec: Recorder, rows: range) -> None:
     for i in rows:
-        r = rec.row()
-        r[:] = (i * 0.002, i % 7, i % 2, np.sin(i))
-        rec.commit()
+        rec.append((i * 0.002, i % 7, i % 2, np.sin(i)))
 
 
 def test_chunks_written_in_the_background_hold_every_row_in_order(tmp_path):
