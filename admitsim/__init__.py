@@ -9,5 +9,14 @@ from pathlib import Path
 
 __version__ = "0.1.0"
 
+
+def _conf_dir() -> Path:
+    """The Hydra config tree: inside the package when installed from a wheel (package data),
+    the repository's top-level ``conf/`` in a checkout or an editable install."""
+    here = Path(__file__).resolve().parent
+    packaged = here / "conf"
+    return packaged if (packaged / "config.yaml").is_file() else here.parent / "conf"
+
+
 #: The Hydra config tree shipped with the project.
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+CONF_DIR = _conf_dir()

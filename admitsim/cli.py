@@ -1,271 +1,277 @@
-"""Checking a command line before Hydra runs anything.
+"""admitsim's command line: Hydra's app, checked through Hydra's own hooks.
 
-Hydra reports its own errors (a malformed override, an unknown key or group option) in several
-lines with exit code 1, and creates the run folder before the task can look at the values. To
-give a user's mistake one line, exit code 2 and no run data, the entry point first composes the
-config from the same ``conf/`` tree with the same overrides (every job of a sweep) and
-validates it with :func:`admitsim.config.validate`; only then does it hand over to Hydra.
+A user's mistake is one line on stderr and exit code 2, and nothing is written. Where the
+check happens:
 
-A sweep's checked jobs are recorded (:func:`was_checked`), so that admitsim's sweeper does not
-compose them all once more, one after another, before the first job starts
-(hydra_plugins/admitsim_sweeper).
+* **one run**: :class:`CheckConfig`, a Hydra callback (``hydra.callbacks`` in
+  ``conf/config.yaml``). Its ``on_run_start`` sees the composed config before Hydra makes the
+  run folder, and validates it (:func:`admitsim.config.validate`) and the folder's path.
+* **a sweep**: admitsim's sweeper (``hydra_plugins/admitsim_sweeper``) checks every job with
+  :func:`check_sweep` before the basic sweeper makes the sweep folder or launches anything.
+* **Hydra's own errors** (a malformed override, an unknown group option or key, a value of
+  the wrong type) are raised by Hydra before any hook runs. :func:`main` asks Hydra for the
+  exception itself (``HYDRA_FULL_ERROR``, unless the user set it) and prints one line made
+  from the exception's fields (:func:`one_line`), not from its English text.
+* ``--cfg`` prints a config without running anything, and Hydra has no hook there: that one
+  command is composed and validated here first (:func:`_check_cfg_command`).
+
+The help page is a Hydra help template (``conf/hydra/help/admitsim.yaml``) whose key table is
+generated from the schema's declarations (:func:`key_table`).
 """
 
 from __future__ import annotations
 
 import contextlib
-import re
+import functools
+import os
 import sys
-from typing import Sequence
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
 
-from admitsim import CONF_DIR
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+from admitsim import CONF_DIR, __version__
 from admitsim.config import ConfigError, TrialConf, register_configs, validate
 
-__all__ = ["UsageError", "check_command_line", "compose", "is_multirun", "was_checked"]
+__all__ = ["CheckConfig", "Refusal", "SweepCheck", "UsageError", "check_job", "check_sweep",
+           "compose", "key_table", "one_line", "run_hydra_app"]
 
-#: Flags after which Hydra does not run a trial (help and information only).
-_NO_RUN_FLAGS = {"--help", "-h", "--hydra-help", "--info", "-i", "--version", "--cfg", "-c",
-                 "--shell-completion", "-sc"}
-#: Flags of Hydra's own that take a value.
-_VALUE_FLAGS = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd",
-                "--experimental-rerun", "--package", "-p", "--info", "-i", "--cfg", "-c"}
-#: Flags that make Hydra compose from another config than the one checked here.
-_SOURCE_FLAGS = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd",
-                 "--experimental-rerun"}
-MAX_CHECKED_JOBS = 1024
+#: Launchers whose Hydra plugin comes with an extra of admitsim's: option prefix ->
+#: (the plugin's module, the extra).
+LAUNCHER_EXTRAS = {"ray": ("hydra_plugins.hydra_ray_launcher", "ray"),
+                   "submitit": ("hydra_plugins.hydra_submitit_launcher", "slurm")}
 
 
 class UsageError(ValueError):
     """A malformed command line. ``str(err)`` is the one line shown."""
 
 
-def _split(argv: Sequence[str]) -> tuple[list[str], bool, bool]:
-    """Return (overrides, multirun, runs_a_trial)."""
-    overrides: list[str] = []
-    multirun = False
-    runs = True
-    it = iter(argv)
-    for a in it:
-        if a in ("-m", "--multirun"):
-            multirun = True
-        elif a in _NO_RUN_FLAGS:
-            runs = False
-            if a in _VALUE_FLAGS:
-                next(it, None)
-        elif a in _VALUE_FLAGS:
-            next(it, None)
-        elif a.startswith("-"):
-            runs = runs and not a.startswith("--cfg")
-        else:
-            overrides.append(a)
-    return overrides, multirun, runs
+class Refusal(BaseException):
+    """Raised by a hook to refuse a command line. A BaseException, because Hydra turns an
+    Exception raised in a callback into a warning and runs the job anyway; the entry point
+    prints ``line`` and exits 2."""
+
+    def __init__(self, line: str) -> None:
+        super().__init__(line)
+        self.line = line
 
 
-_MISSING_GROUP = re.compile(r"Could not (?:find|load) '([^']+)/([^'/]+)'")
-#: Launchers whose Hydra plugin comes with an extra of admitsim's.
-_LAUNCHER_EXTRAS = {"ray": "ray", "submitit": "slurm"}
-_AVAILABLE = re.compile(r"Available options in '[^']+':\n((?:\t.+\n?)+)")
-_KEY_NOT_IN = re.compile(r"Key '([^']+)' is not in struct")
-_COULD_NOT_OVERRIDE = re.compile(r"Could not override '([^']+)'")
+# --------------------------------------------------------------------------------------------
+# Composing, for scripts and tests
+# --------------------------------------------------------------------------------------------
 
 
-def _translate_hydra_error(err: Exception, override: str | None = None) -> ConfigError | UsageError:
-    msg = str(err)
-    m = _MISSING_GROUP.search(msg)
-    if m:
-        group, option = m.groups()
-        from admitsim.config import BACKEND_SCHEMAS
+def compose(overrides: Sequence[str] = (), *, config_dir: str | Path | None = None,
+            config_name: str = "config", with_hydra: bool = False) -> DictConfig:
+    """Compose the shipped config tree with overrides, as a run would (no run folder).
 
-        avail = _AVAILABLE.search(msg)
-        extra = _LAUNCHER_EXTRAS.get(option.split("_")[0]) if "launcher" in group else None
-        if extra is not None and not _has_launcher_plugin(extra):
-            return UsageError(f"hydra/launcher={option} needs its Hydra plugin: "
-                              f'pip install -e ".[{extra}]"')
-        if group == "backend":
-            allowed = ", ".join(BACKEND_SCHEMAS)
-        elif avail:
-            allowed = ", ".join(x.strip() for x in avail.group(1).splitlines() if x.strip())
-        else:
-            allowed = f"an option of {group}"
-        return ConfigError(group, option, f"expected one of {allowed}")
-    m = _KEY_NOT_IN.search(msg) or _COULD_NOT_OVERRIDE.search(msg)
-    if m:
-        key = m.group(1)
-        full = re.search(r"full_key: ([^\s]+)", msg)
-        key = full.group(1) if full else key
-        return UsageError(f"invalid config: unknown key '{key}' (see admitsim/config.py; "
-                          f"add new keys with +{key}=...)")
-    first = next((ln.strip() for ln in msg.splitlines() if ln.strip()), type(err).__name__)
-    if "Error parsing override" in msg or "mismatched input" in msg or "no viable" in msg:
-        return UsageError(f"invalid override {override!r}: expected key=value" if override
-                          else f"invalid override: {first}")
-    cause = err.__cause__ if err.__cause__ is not None else err
-    cmsg = str(cause)
-    full = re.search(r"full_key: ([^\s]+)", cmsg)
-    if full:
-        val = re.search(r"Value (?:'(.*?)'|(\S+)) ", cmsg)
-        value = (val.group(1) if val.group(1) is not None else val.group(2)) if val else "?"
-        return ConfigError(full.group(1), value, _expected(cmsg))
-    return UsageError(f"invalid config: {first[:160]}")
-
-
-def _with_given_value(err: ConfigError | UsageError, overrides: Sequence[str]):
-    """An error whose value OmegaConf did not report shows the text the user gave."""
-    if isinstance(err, ConfigError) and err.value == "?":
-        for o in overrides:
-            key, sep, value = o.lstrip("+~").partition("=")
-            if sep and key == err.key:
-                return ConfigError(err.key, value, err.allowed)
-    return err
-
-
-def _installed(module: str) -> bool:
-    """The module can be imported (without importing it)."""
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec(module) is not None
-    except (ImportError, ValueError):
-        return False
-
-
-def _has_launcher_plugin(extra: str) -> bool:
-    return _installed({"ray": "hydra_plugins.hydra_ray_launcher",
-                       "slurm": "hydra_plugins.hydra_submitit_launcher"}[extra])
-
-
-def _expected(msg: str) -> str:
-    """What a type error of OmegaConf's allows, in words."""
-    if "to Float" in msg or "type hint 'float'" in msg:
-        return "expected a number"
-    if "to Integer" in msg or "type hint 'int'" in msg:
-        return "expected an integer"
-    if "valid bool" in msg:
-        return "expected true or false"
-    if "to String" in msg:
-        return "expected a string"
-    first = msg.splitlines()[0] if msg else "invalid value"
-    return first[:100]
-
-
-def compose(overrides: Sequence[str] = (), with_hydra: bool = False) -> "DictConfig":  # noqa: F821
-    """Compose ``conf/config.yaml`` with overrides, as the entry point does (no run folder).
-
-    With ``with_hydra`` the ``hydra`` node is composed too (so ``hydra/...`` overrides are
-    checked) and then removed, leaving the trial's config.
+    Parameters
+    ----------
+    overrides : sequence of str
+        Hydra overrides (``k=300``, ``backend=rtde`` ...).
+    config_dir : path, optional
+        A folder of the user's own configs, searched before the shipped ones (the command
+        line's ``--config-dir``).
+    config_name : str
+        The primary config.
+    with_hydra : bool
+        Keep the ``hydra`` node.
     """
-    # Closed at once: a suspended generator would leave Hydra initialised, and clear it
-    # whenever the collector finalises it, under another composition.
-    with contextlib.closing(compose_many([overrides], with_hydra)) as configs:
-        return next(configs)
-
-
-def compose_many(jobs: Sequence[Sequence[str]], with_hydra: bool = False,
-                 output_dirs: list | None = None):
-    """Compose one config per override list, under one initialisation of Hydra (a generator:
-    the error of a job is raised when that job is reached). With ``with_hydra``, the
-    ``(hydra.run.dir, hydra.sweep.dir)`` of each job is appended to ``output_dirs``."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf
 
     register_configs()
+    overrides = list(overrides)
+    if config_dir is not None:
+        overrides.append(f"hydra.searchpath=[file://{Path(config_dir).absolute()}]")
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        for overrides in jobs:
-            cfg = hydra_compose(config_name="config", overrides=list(overrides),
-                                return_hydra_config=with_hydra)
-            if with_hydra:
-                if output_dirs is not None:
-                    output_dirs.append(tuple(
-                        _output_dir(cfg, key) for key in ("hydra.run.dir", "hydra.sweep.dir")))
-                OmegaConf.set_struct(cfg, False)
-                cfg.pop("hydra", None)
-                OmegaConf.set_struct(cfg, True)
-            yield cfg
+        return hydra_compose(config_name=config_name, overrides=overrides,
+                             return_hydra_config=with_hydra)
 
 
-def _jobs(overrides: list[str], multirun: bool) -> list[list[str]]:
-    """The override lists of the jobs a command line runs, each as Hydra composes that job.
-
-    A sweep is expanded by Hydra's basic sweeper itself (``BasicSweeper.split_arguments``:
-    a key given twice keeps its last value, values come back normalised, ``~key`` becomes
-    ``~key=null``), and each job is the command line's Hydra overrides followed by its own
-    overrides, as ``load_sweep_config`` composes it. That is what lets admitsim's sweeper
-    (hydra_plugins/admitsim_sweeper) skip the jobs checked here.
-    """
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    parser = OverridesParser.create()
-    parsed = []
-    for o in overrides:
-        try:
-            parsed.append(parser.parse_override(o))
-        except Exception as err:  # noqa: BLE001 - Hydra raises several types here
-            raise _translate_hydra_error(err, o) from None
-    if not multirun:
-        for p in parsed:
-            if p.is_sweep_override():
-                raise UsageError(f"override {p.input_line!r} is a sweep: add -m (--multirun)")
-        return [list(overrides)]
-    for p in parsed:
-        if p.is_sweep_override() and p.is_hydra_override():
-            raise UsageError(f"override {p.input_line!r}: Hydra's own settings cannot be swept")
-        if p.is_sweep_override() and not p.is_discrete_sweep():
-            raise UsageError(f"override {p.input_line!r}: a sweep lists its values (a,b,c) "
-                             "or is a range(start,stop,step)")
-    # Hydra's own order: the Hydra overrides as given, then the one it adds for a sweep.
-    hydra = [p.input_line for p in parsed if p.is_hydra_override()] + ["hydra.mode=MULTIRUN"]
-    task = [p for p in parsed if not p.is_hydra_override()]
-    (batch,) = BasicSweeper.split_arguments(task, max_batch_size=None)
-    return [[*hydra, *job] for job in batch[:MAX_CHECKED_JOBS]]
+# --------------------------------------------------------------------------------------------
+# The checks
+# --------------------------------------------------------------------------------------------
 
 
-def check_command_line(argv: Sequence[str]) -> list[TrialConf]:
-    """Compose and validate every job a command line would run (a sweep's are then recorded
-    for admitsim's sweeper: :func:`was_checked`).
+def check_job(cfg: DictConfig, dir_key: str = "hydra.run.dir") -> TrialConf:
+    """Validate a composed job (with its ``hydra`` node) and the folder it would write to.
 
     Raises
     ------
-    ConfigError, UsageError
+    ConfigError
         With the one line to show the user.
     """
-    overrides, multirun, runs = _split(argv)
-    if not runs:
-        return []
-    global _checked_jobs
-    _checked_jobs = frozenset()
-    jobs = _jobs(overrides, multirun)
-    dirs: list = []
-    with contextlib.closing(compose_many(jobs, with_hydra=True, output_dirs=dirs)) as configs:
-        checked = _check_jobs(configs, jobs, dirs, multirun)
-    if multirun and not any(a.split("=")[0] in _SOURCE_FLAGS for a in argv):
-        _checked_jobs = frozenset((str(CONF_DIR), "config", tuple(job)) for job in jobs)
-    return checked
+    if "hydra" in cfg:
+        check_output_dir(dir_key, _output_dir(cfg, dir_key))
+    return validate(cfg)
 
 
-#: The jobs of the sweep the last :func:`check_command_line` of this process composed and
-#: validated, each as ``(config folder, config name, overrides)``. Hydra's basic sweeper would
-#: compose every job once more, serially, before it launches any; admitsim's sweeper
-#: (hydra_plugins/admitsim_sweeper) asks :func:`was_checked` and skips these. Nothing is
-#: recorded when a flag points Hydra at other configs (``--config-dir`` adds a folder the
-#: check here does not search): Hydra checks those jobs itself.
-_checked_jobs: frozenset[tuple[str, str, tuple[str, ...]]] = frozenset()
+class CheckConfig(Callback):
+    """Hydra callback: validate a single run's config before Hydra makes its run folder."""
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        try:
+            check_job(config, "hydra.run.dir")
+        except ConfigError as err:
+            raise Refusal(f"admitsim: {err}") from None
 
 
-def was_checked(config_dir: str, config_name: str, overrides: Sequence[str]) -> bool:
-    """:func:`check_command_line` composed and validated this job, with these overrides in
-    this order, from this config folder and name, in this process."""
-    return (str(config_dir), config_name, tuple(overrides)) in _checked_jobs
+@dataclass
+class SweepCheck:
+    """What :func:`check_sweep` found: every job's validated config, in order, and the
+    number of compositions it took."""
+
+    jobs: list[TrialConf]
+    compositions: int
 
 
-def _output_dir(cfg, key: str):
+def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> SweepCheck:
+    """Validate every job of a sweep, composing once per distinct set of group choices.
+
+    A sweep's jobs differ mostly in values (``k=300,1000``), rarely in config groups
+    (``backend=...``). Composing each job (what Hydra's basic sweeper does before it launches,
+    about 70 ms a job) made a 1,000-job sweep wait over a minute before its first trial. Here
+    the jobs are grouped by the overrides only a composition can apply (group choices, ``+`` and
+    ``~`` edits, dicts, list elements, and any key an interpolation of the config reads, such
+    as ``exp``); each group is composed once with Hydra's loader and validated. A job's other
+    overrides (``key=value`` on a declared scalar or list field) are then applied to a copy of
+    that group's validated dataclasses, each value converted by OmegaConf exactly as in a
+    composition (a structured node of the field's dataclass), and the job is validated again
+    (:func:`admitsim.config.validate`).
+
+    Parameters
+    ----------
+    master : DictConfig
+        The sweep's composed config (with ``hydra``).
+    jobs : sequence of sequence of str
+        Each job's overrides, as the sweeper will launch them.
+    load : callable
+        ``load(overrides) -> DictConfig``: Hydra's composition of one job.
+
+    Returns
+    -------
+    SweepCheck
+
+    Raises
+    ------
+    ConfigError
+        For the first bad job, with the one line to show the user.
+    """
+    import copy
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    check_output_dir("hydra.sweep.dir", _output_dir(master, "hydra.sweep.dir"))
+    choices = set(OmegaConf.to_container(master.hydra.runtime.choices).keys())
+    referenced = _interpolated_keys(master)
+    parser = OverridesParser.create()
+    composed: dict[tuple[str, ...], TrialConf] = {}
+    checked: list[TrialConf] = []
+    for job in jobs:
+        parsed = parser.parse_overrides(list(job))
+        fast = [p for p in parsed if _is_value_override(p, choices, referenced)]
+        groups = tuple(p.input_line for p in parsed if p not in fast)
+        base = composed.get(groups)
+        if base is None:
+            try:
+                base = composed[groups] = validate(load(list(groups)))
+            except ConfigError as err:
+                raise _in_job(err, job) from None
+        tc = copy.deepcopy(base)
+        try:
+            for p in fast:
+                _assign(tc, p.key_or_group, p.value())
+            checked.append(validate(tc))
+        except ConfigError as err:
+            raise _in_job(err, job) from None
+    return SweepCheck(jobs=checked, compositions=len(composed))
+
+
+def _in_job(err: ConfigError, job: Sequence[str]) -> ConfigError:
+    """The error of one job of a sweep: the same line as for a single run (it names the key
+    and the value, which identify the job)."""
+    return err
+
+
+def _interpolated_keys(cfg: DictConfig) -> set[str]:
+    """The top-level names that an interpolation of the trial's config reads
+    (``${oc.select:'experiments.${exp}.k'}`` reads ``experiments`` and ``exp``)."""
+    import re
+
+    raw = OmegaConf.to_container(cfg, resolve=False)
+    raw.pop("hydra", None)
+    names: set[str] = set()
+
+    def walk(x):
+        if isinstance(x, dict):
+            for v in x.values():
+                walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+        elif isinstance(x, str) and "${" in x:
+            names.update(m.split(".")[0] for m in re.findall(r"[\$'{]\{?([A-Za-z_][\w.]*)", x))
+
+    walk(raw)
+    return names
+
+
+def _is_value_override(p, choices: set[str], referenced: set[str]) -> bool:
+    """A plain ``key=value`` change that needs no composition (see :func:`check_sweep`)."""
+    key = p.key_or_group
+    value = p.value()
+    return (not p.is_hydra_override() and p.package is None and not p.is_add()
+            and not p.is_force_add() and not p.is_delete() and key not in choices
+            and key.split(".")[0] not in referenced and not isinstance(value, dict)
+            and all(part.isidentifier() for part in key.split(".")))
+
+
+@functools.lru_cache(maxsize=None)
+def _typed_node(cls: type) -> DictConfig:
+    """A structured config of one dataclass: assigning to it converts and type-checks a value
+    as a composition does."""
+    return OmegaConf.structured(cls)
+
+
+def _assign(tc: TrialConf, key: str, value: Any) -> None:
+    """Set ``key`` (dotted) of a validated config to an override's value, converted by
+    OmegaConf as a composition converts it."""
+    from dataclasses import fields as dc_fields
+    from dataclasses import is_dataclass
+
+    from omegaconf.errors import OmegaConfBaseException
+
+    from admitsim.config import _omegaconf_error
+
+    parts = key.split(".")
+    obj: Any = tc
+    for i, part in enumerate(parts):
+        names = [f.name for f in dc_fields(obj)] if is_dataclass(obj) else []
+        if part not in names:
+            raise ConfigError(key, value, "unknown key; --help lists every key")
+        if i < len(parts) - 1:
+            obj = getattr(obj, part)
+    node = _typed_node(type(obj))
+    try:
+        node[parts[-1]] = value
+        converted = node[parts[-1]]
+    except OmegaConfBaseException as err:
+        e = _omegaconf_error(err)
+        raise ConfigError(key, value, e.allowed) from None
+    if OmegaConf.is_config(converted):
+        converted = OmegaConf.to_container(converted)
+    setattr(obj, parts[-1], converted)
+
+
+def _output_dir(cfg: DictConfig, key: str):
     """The resolved folder, or None where only Hydra's runtime can resolve it (``${hydra:...}``
     is set when a job starts). Any other interpolation that fails is the user's mistake."""
-    from omegaconf import OmegaConf
-
     try:
         return OmegaConf.select(cfg, key)
     except Exception as err:  # noqa: BLE001 - OmegaConf's interpolation errors
@@ -278,41 +284,9 @@ def _output_dir(cfg, key: str):
             from None
 
 
-def _check_jobs(configs, jobs, dirs, multirun: bool) -> list[TrialConf]:
-    checked: list[TrialConf] = []
-    while True:
-        try:
-            cfg = next(configs)
-        except StopIteration:
-            break
-        except ConfigError:
-            raise
-        except Exception as err:  # noqa: BLE001 - Hydra's and OmegaConf's many error types
-            raise _with_given_value(_translate_hydra_error(err), jobs[len(checked)]) from None
-        checked.append(validate(cfg))
-        _check_backend_installed(checked[-1])
-        if len(dirs) == 1:
-            run_dir, sweep_dir = dirs[0]
-            _check_output_dir("hydra.sweep.dir" if multirun else "hydra.run.dir",
-                              sweep_dir if multirun else run_dir)
-    return checked
-
-
-def _check_backend_installed(tc: TrialConf) -> None:
-    """A backend whose client library is an extra that is not installed: say which."""
-    from admitsim.config import RtdeConf
-
-    if isinstance(tc.backend, RtdeConf) and not _installed("rtde_control"):
-        raise UsageError('backend=rtde needs ur_rtde: pip install -e ".[rtde]"')
-
-
-def _check_output_dir(key: str, value) -> None:
+def check_output_dir(key: str, value) -> None:
     """The run folder can be made: not empty (Hydra would write into the current folder), and
     its nearest existing parent is a folder this user can create files in."""
-    import os
-    import tempfile
-    from pathlib import Path
-
     if value is None:
         return  # an interpolation only Hydra's runtime resolves: Hydra checks it
     if not str(value).strip():
@@ -335,15 +309,276 @@ def _check_output_dir(key: str, value) -> None:
         raise ConfigError(key, str(value), f"expected a folder that can be written ({parent})")
 
 
-def is_multirun(argv: Sequence[str]) -> bool:
-    """The command line asks for a sweep (``-m`` / ``--multirun``)."""
-    return _split(argv)[1]
+# --------------------------------------------------------------------------------------------
+# Hydra's errors in one line
+# --------------------------------------------------------------------------------------------
 
 
-def exit_on_user_error(argv: Sequence[str]) -> None:
-    """Run :func:`check_command_line`; on a mistake print one line and exit with code 2."""
+def one_line(err: BaseException, argv: Sequence[str] = ()) -> str | None:
+    """The one line that says what is wrong with the user's input, or None when ``err`` is
+    not a user's mistake (then it is shown as it is).
+
+    Made from the exceptions' fields (the override, the missing option and the options there
+    are, the key and value OmegaConf names), never from their English messages. ``argv``
+    supplies the value the user typed where the exception does not carry it.
+    """
+    from hydra.errors import (
+        ConfigCompositionException,
+        MissingConfigException,
+        OverrideParseException,
+        SearchPathException,
+    )
+    from omegaconf.errors import OmegaConfBaseException
+
+    if isinstance(err, (ConfigError, UsageError)):
+        return f"admitsim: {err}"
+    if isinstance(err, OverrideParseException):
+        return f"admitsim: invalid override {err.override!r}: expected key=value " \
+               "(a sweep a,b,c needs -m)"
+    if isinstance(err, MissingConfigException):
+        return f"admitsim: {_missing_option(err)}"
+    if isinstance(err, SearchPathException):
+        return f"admitsim: {str(err).splitlines()[0]}"
+    cause = err.__cause__
+    if isinstance(err, ConfigCompositionException) and isinstance(cause, OmegaConfBaseException):
+        return f"admitsim: {_omegaconf_line(cause, argv)}"
+    if isinstance(err, OmegaConfBaseException):
+        return f"admitsim: {_omegaconf_line(err, argv)}"
+    if isinstance(err, ConfigCompositionException) and "-m" not in argv \
+            and "--multirun" not in argv:
+        sweep = _first_sweep(argv)
+        if sweep is not None:
+            return f"admitsim: override {sweep!r} is a sweep: add -m (--multirun)"
+    if isinstance(err, (ValueError, TypeError)) and _raised_in_hydra(err):
+        # Hydra's defaults list checks a group option's type with a plain ValueError
+        # (backend=-1e9): name the override that gave a group a non-name.
+        bad = next((a for a in argv if a.lstrip("+~").split("=")[0] in _config_groups()
+                    and "=" in a), None)
+        what = f" {bad!r}" if bad else ""
+        return f"admitsim: invalid override{what}: a config group's option is a name " \
+               f"({str(err).strip().splitlines()[0][:80]})"
+    if isinstance(err, ConfigCompositionException):
+        # Hydra's own composition rules (a `+` on an existing key, a group option that is no
+        # group): their text is the only field these exceptions have; keep its first line.
+        return f"admitsim: invalid config: {str(err).strip().splitlines()[0]}"
+    return None
+
+
+def _raised_in_hydra(err: BaseException) -> bool:
+    """The exception was raised inside Hydra's own code (not by a task or a plugin)."""
+    tb = err.__traceback__
+    last = None
+    while tb is not None:
+        last = tb
+        tb = tb.tb_next
+    module = last.tb_frame.f_globals.get("__name__", "") if last is not None else ""
+    return module.startswith("hydra.")
+
+
+def _config_groups() -> set[str]:
+    """The config groups a command line can choose from: the shipped tree's folders and the
+    ConfigStore's groups (``backend``, ``hydra/launcher`` ...)."""
+    from hydra.core.config_store import ConfigStore
+
+    groups = {str(p.relative_to(CONF_DIR)) for p in CONF_DIR.rglob("*") if p.is_dir()}
+
+    def walk(node: dict, prefix: str) -> None:
+        for name, child in node.items():
+            if isinstance(child, dict):
+                groups.add(prefix + name)
+                walk(child, prefix + name + "/")
+
+    walk(ConfigStore.instance().repo, "")
+    return groups
+
+
+def _installed(module: str) -> bool:
+    """The module can be imported (without importing it)."""
+    import importlib.util
+
     try:
-        check_command_line(argv)
-    except (ConfigError, UsageError) as err:
-        print(f"admitsim: {err}", file=sys.stderr)
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _first_sweep(argv: Sequence[str]) -> str | None:
+    """The first override of ``argv`` that Hydra's parser reads as a sweep (a,b / range)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    for a in argv:
+        if a.startswith("-") or "=" not in a:
+            continue
+        try:
+            if parser.parse_override(a).is_sweep_override():
+                return a
+        except Exception:  # noqa: BLE001 - not an override Hydra can parse
+            continue
+    return None
+
+
+def _missing_option(err) -> str:
+    missing = err.missing_cfg_file or "?"
+    group, _, option = missing.rpartition("/")
+    plugin = LAUNCHER_EXTRAS.get(option.split("_")[0]) if group == "hydra/launcher" else None
+    if plugin is not None and not _installed(plugin[0]):
+        return (f"hydra/launcher={option} needs its Hydra plugin: "
+                f'pip install -e ".[{plugin[1]}]"')
+    options = ", ".join(err.options) if err.options else "none"
+    if not group:
+        return f"config {option!r} not found"
+    return f"invalid config: {group}={option!r} (expected one of {options})"
+
+
+def _given(key: str, argv: Sequence[str]):
+    """The value the command line gave ``key`` (the text after ``=``), or None."""
+    for a in argv:
+        k, sep, v = a.lstrip("+~").partition("=")
+        if sep and k == key:
+            return v
+    return None
+
+
+def _omegaconf_line(err, argv: Sequence[str] = ()) -> str:
+    key = getattr(err, "full_key", None) or "config"
+    value = getattr(err, "value", None)
+    if value is None:
+        value = _given(key, argv)
+    from omegaconf.errors import ConfigAttributeError, ConfigKeyError
+
+    from admitsim.config import expected_for
+
+    expected = expected_for(err)
+    if isinstance(err, (ConfigAttributeError, ConfigKeyError)):
+        return str(ConfigError(key, value if value is not None else "?",
+                               "unknown key; --help lists every key"))
+    return str(ConfigError(key, value, expected))
+
+
+# --------------------------------------------------------------------------------------------
+# Help
+# --------------------------------------------------------------------------------------------
+
+
+def key_table(markdown: bool = False) -> str:
+    """Every key of a trial with its type, default, unit, bounds and meaning, from the
+    declarations (the help page and the README's table are this)."""
+    from admitsim.backends import backend_schemas
+    from admitsim.params import describe_params
+
+    rows: list[tuple[str, ...]] = []
+    for d in describe_params(TrialConf):
+        if d.key.startswith("backend."):
+            continue
+        rows.append((d.key, d.type, _fmt_default(d.default), d.unit, d.bounds, d.help))
+    shared = {d.key for d in describe_params(TrialConf) if d.key.startswith("backend.")}
+    for name, schema in backend_schemas().items():
+        for d in describe_params(schema, "backend."):
+            label = d.key if d.key in shared else f"{d.key} ({name})"
+            if d.key in shared and name != next(iter(backend_schemas())):
+                continue
+            rows.append((label, d.type, _fmt_default(d.default), d.unit, d.bounds, d.help))
+    if markdown:
+        out = ["| key | type | default | unit | bounds | meaning |",
+               "|---|---|---|---|---|---|"]
+        out += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
+        return "\n".join(out)
+    width = max(len(r[0]) for r in rows)
+    lines = []
+    for key, typ, default, unit, bounds, help_ in rows:
+        facts = ", ".join(x for x in (f"default {default}", unit and f"unit {unit}", bounds)
+                          if x)
+        lines.append(f"  {key:<{width}}  {help_}" + (f" [{facts}]" if facts else ""))
+    return "\n".join(lines)
+
+
+def _fmt_default(v: Any) -> str:
+    text = "null" if v is None else str(v).lower() if isinstance(v, bool) else str(v)
+    if text.startswith("${"):
+        return "from exp"  # an interpolation: the preset exp picks
+    if len(text) > 40:
+        text = text[:37] + "..."
+    return text
+
+
+def run_dir_label(_root_: DictConfig) -> str:
+    """The part of a run folder's name that says what it ran (``exp3``, or ``k1000_comp-off``
+    for a run that is no paper experiment): :func:`admitsim.summary.run_label` of the
+    validated config, made safe for a file name. A config that does not validate gets
+    ``invalid`` (the check refuses it before any folder is made)."""
+    import re
+
+    from admitsim.summary import run_label
+
+    try:
+        label = run_label(validate(_root_))
+    except Exception:  # noqa: BLE001 - refused by the check anyway
+        return "invalid"
+    return re.sub(r"[^A-Za-z0-9._+-]+", "_", label).strip("_") or "run"
+
+
+def _register_resolvers() -> None:
+    # The help template is a string.Template: a literal $ is written $$.
+    OmegaConf.register_new_resolver("admitsim_keys", lambda: key_table().replace("$", "$$"),
+                                    replace=True)
+    OmegaConf.register_new_resolver("admitsim_version", lambda: __version__, replace=True)
+    OmegaConf.register_new_resolver("admitsim_label", run_dir_label, replace=True)
+
+
+# --------------------------------------------------------------------------------------------
+# The entry point
+# --------------------------------------------------------------------------------------------
+
+
+def _check_cfg_command(argv: Sequence[str]) -> None:
+    """``--cfg`` prints a config and runs nothing: Hydra calls no hook there, so the command is
+    composed and validated here before Hydra prints it."""
+    from hydra._internal.utils import get_args_parser
+
+    args = get_args_parser().parse_args(list(argv))
+    if not args.cfg or args.help or args.hydra_help or args.config_path:
+        return  # --config-path replaces the primary config folder: Hydra alone knows it
+    config_dir = args.config_dir
+    cfg = compose(args.overrides, config_dir=config_dir,
+                  config_name=args.config_name or "config", with_hydra=True)
+    if args.cfg in ("job", "all"):
+        validate(cfg)
+
+
+def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
+    """Run a ``@hydra.main`` app on ``argv``; a user's mistake exits 2 with one line."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv == ["--version"]:
+        import hydra
+
+        print(f"admitsim {__version__} (Hydra {hydra.__version__})")
+        raise SystemExit(0)
+    _register_resolvers()
+    register_configs()
+    user_wants_traceback = bool(os.environ.get("HYDRA_FULL_ERROR"))
+    # Hydra prints its errors itself unless this is set; then it raises them to us, and the
+    # user's mistakes among them are shown in one line.
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    old_argv = sys.argv
+    sys.argv = [old_argv[0], *argv]
+    try:
+        _check_cfg_command(argv)
+        app()
+    except Refusal as r:
+        print(r.line, file=sys.stderr)
         raise SystemExit(2) from None
+    except Exception as err:  # noqa: BLE001 - sorted into mistakes and failures below
+        line = None if user_wants_traceback else one_line(err, argv)
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        raise SystemExit(2) from None
+    finally:
+        sys.argv = old_argv
+        if not user_wants_traceback:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+
+
+with contextlib.suppress(ValueError):
+    _register_resolvers()

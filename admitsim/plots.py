@@ -5,10 +5,10 @@
   p_a,z, with the discrepancy between them shaded.
 * :func:`fig_z_error`: paper Fig. 6, the z error p_a,z − p_ref,z (or − p_0,z) over the
   500-step critical segment from the lift, one line per experiment on one axes.
-* :func:`fig_sweep`: sag and RMSE against K, with and without compensation (one line per
-  payload mass), with the spring's m g / K.
+* :func:`fig_sweep`: sag and RMSE against K, with and without compensation (one marker per
+  payload mass, the K values run as ticks), with the spring's m g / K as smooth curves.
 * :func:`fig_completion_map`: fraction of completed runs over K × payload mass, one panel per
-  compensation setting.
+  compensation setting; a setting not run is hatched "not run".
 
 Figures are :class:`matplotlib.figure.Figure` objects drawn on the Agg canvas, so nothing
 here touches pyplot's global state or needs a display. Every axis label carries its unit.
@@ -19,19 +19,26 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
 
-from admitsim.frames import G
+from admitsim.core.metrics import spring_sag_mm
 from admitsim.results import Collection, Run, runs_frame
 
-__all__ = ["fig_completion_map", "fig_mass_and_z", "fig_sweep", "fig_z_error", "save",
-           "write_figures"]
+__all__ = ["fig_completion_map", "fig_mass_and_z", "fig_sweep", "fig_z_error", "k_axis",
+           "save", "text_colour", "write_figures"]
 
 FORMATS = ("png", "pdf")
 _COLOURS = {1: "tab:orange", 2: "tab:green", 3: "tab:blue", 4: "tab:red"}
+#: Horizontal offset of the grasp and lift labels from their lines, points.
+_EVENT_GAP_PT = 3.0
+#: Points of the m g / K curve: smooth at any width the figure is printed.
+_THEORY_POINTS = 200
 
 
 def _figure(w: float, h: float) -> Figure:
@@ -93,13 +100,18 @@ def fig_mass_and_z(run: Run, df: pd.DataFrame | None = None, pad_s: float = 1.0)
     ax_z.fill_between(tw, tcp, pa, color="tab:red", alpha=0.25, lw=0, label="discrepancy")
     ax_z.plot(tw, 1000.0 * df["p0_z_m"].to_numpy()[win], color="k", ls=":", lw=0.8,
               label="reference $p_{0,z}$")
-    for ti, name, ha in ((t0, "grasp ", "right"),
-                         (t[i_lift] if i_lift is not None else None, " lift", "left")):
+    # The lift follows the grasp by 0.15-0.6 s, a few points on a window of several seconds:
+    # the labels sit above the upper axes, out of the data, each on the outer side of its
+    # line and pushed a little further out, so that they never meet.
+    for ti, name, ha, dx in ((t0, "grasp", "right", -_EVENT_GAP_PT),
+                             (t[i_lift] if i_lift is not None else None, "lift", "left",
+                              _EVENT_GAP_PT)):
         if ti is not None:
             for ax in (ax_m, ax_z):
                 ax.axvline(ti - t0, color="0.5", lw=0.6, ls="--")
-            ax_z.annotate(name, (ti - t0, 1.0), xycoords=("data", "axes fraction"),
-                          ha=ha, va="top", fontsize=7, color="0.4")
+            ax_m.annotate(name, (ti - t0, 1.0), xycoords=("data", "axes fraction"),
+                          xytext=(dx, 2.0), textcoords="offset points", ha=ha, va="bottom",
+                          fontsize=7, color="0.3", gid=f"event:{name}")
     ax_z.set_xlabel("time since grasp (s)")
     ax_z.set_ylabel("z (mm)")
     ax_z.legend(loc="best", fontsize=8)
@@ -159,11 +171,27 @@ def _grouped(frame: pd.DataFrame, value: str) -> pd.DataFrame:
     return g.agg(["mean", "std", "count"]).reset_index()
 
 
+def k_axis(ax, ks: Sequence[float]) -> None:
+    """A K axis whose ticks are the K values that were run, labelled as typed (``300``,
+    ``1000``, ``2500``), on a log scale when they span more than a factor of 5."""
+    ks = sorted(float(k) for k in ks)
+    if ks and ks[-1] / max(ks[0], 1e-9) > 5:
+        ax.set_xscale("log")
+    ax.xaxis.set_major_locator(FixedLocator(ks))
+    ax.xaxis.set_major_formatter(FixedFormatter([f"{k:g}" for k in ks]))
+    ax.xaxis.set_minor_locator(NullLocator())  # a log axis would label 4×10², 6×10², ...
+    if len(ks) > 6:
+        ax.tick_params(axis="x", labelrotation=45)
+
+
 def fig_sweep(frame: pd.DataFrame) -> Figure:
-    """Sag and RMSE against K, with and without compensation, one line per payload mass.
+    """Sag and RMSE against K, with and without compensation, one marker per payload mass.
 
     ``frame`` is :func:`admitsim.results.runs_frame`; seeds are averaged (error bars: sample
-    std). Dashed: the spring's static sag m g / K.
+    std). The measured points are not joined: a straight segment between two K values is no
+    prediction of what lies between them. The grey curves are the spring's static sag
+    m g / K, drawn smoothly over the K range, which the runs without compensation follow.
+    The K ticks are the K values run.
     """
     fig = _figure(10.0, 4.0)
     ax_s, ax_r = fig.subplots(1, 2)
@@ -174,20 +202,24 @@ def fig_sweep(frame: pd.DataFrame) -> Figure:
         g = _grouped(frame.dropna(subset=[col]), col)
         for (comp, mass), sub in g.groupby(["compensation", "payload_mass_kg"]):
             sub = sub.sort_values("k")
+            colour = "tab:blue" if comp else "tab:red"
             ax.errorbar(sub["k"], sub["mean"], yerr=sub["std"].fillna(0.0), capsize=2,
-                        marker=markers[masses.index(mass) % len(markers)],
-                        ls="-" if comp else "--", color="tab:blue" if comp else "tab:red",
-                        label=f"{'comp.' if comp else 'no comp.'}, {mass:g} kg")
+                        marker=markers[masses.index(mass) % len(markers)], ls="none",
+                        color=colour, mfc=colour if comp else "white", mew=1.2,
+                        label=f"{'comp.' if comp else 'no comp.'}, {mass:g} kg", zorder=3)
         ax.set_xlabel("K (N/m)")
         ax.set_ylabel(ylabel)
-        ax.grid(alpha=0.3, which="both")
-        if ks.size and ks.max() / max(ks.min(), 1e-9) > 5:
-            ax.set_xscale("log")
-    if ks.size:
-        kk = np.geomspace(ks.min(), ks.max(), 100) if ks.size > 1 else ks
-        for mass in masses:
-            ax_s.plot(kk, 1000.0 * mass * G / kk, color="0.5", lw=0.8, ls=":",
-                      label=f"m g / K, {mass:g} kg")
+        ax.grid(alpha=0.3)
+        k_axis(ax, ks)
+    if ks.size > 1:
+        kk = np.geomspace(ks.min(), ks.max(), _THEORY_POINTS)
+        for i, mass in enumerate(masses):
+            sag_mm = spring_sag_mm(mass, kk)
+            ax_s.plot(kk, sag_mm, color="0.45", lw=1.0, zorder=2,
+                      label="m g / K (spring alone)" if i == 0 else "_nolegend_",
+                      gid=f"theory:{mass:g}")
+            ax_s.annotate(f"{mass:g} kg", (kk[0], sag_mm[0]), xytext=(4, 0),
+                          textcoords="offset points", fontsize=7, color="0.35", va="bottom")
     ax_s.set_title("sag against K", fontsize=10)
     ax_r.set_title("RMSE z against K (Table 3's error)", fontsize=10)
     for ax in (ax_s, ax_r):
@@ -197,24 +229,51 @@ def fig_sweep(frame: pd.DataFrame) -> Figure:
     return fig
 
 
+def text_colour(rgba: Sequence[float]) -> str:
+    """Black or white, whichever contrasts more with the background ``rgba`` (WCAG 2
+    relative luminance of sRGB; the two contrast equally at a luminance of 0.179)."""
+    lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in rgba[:3]]
+    lum = 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+    return "black" if (lum + 0.05) / 0.05 >= 1.05 / (lum + 0.05) else "white"
+
+
 def fig_completion_map(frame: pd.DataFrame) -> Figure:
-    """Fraction of completed runs over K × payload mass, one panel per compensation setting
-    (each cell annotated completed/N)."""
+    """Fraction of completed runs over K × payload mass, one panel per compensation setting.
+
+    Each cell is annotated completed/N, in black or white by the cell's luminance. A setting
+    that was not run is hatched grey and says so: blank white would read as the colour map's
+    pale middle (half the runs completed).
+    """
     comps = sorted(frame["compensation"].astype(bool).unique())
     ks = sorted(frame["k"].unique())
     masses = sorted(frame["payload_mass_kg"].unique())
     fig = _figure(max(4.0, 1.0 + 0.9 * len(ks)) * len(comps), 1.5 + 0.6 * len(masses))
     axes = np.atleast_1d(fig.subplots(1, len(comps), squeeze=False)[0])
+    cmap = matplotlib.colormaps["RdYlGn"]
     im = None
     for ax, comp in zip(axes, comps):
         sub = frame[frame["compensation"].astype(bool) == comp]
         frac = np.full((len(masses), len(ks)), np.nan)
+        counts: dict[tuple[int, int], tuple[int, int]] = {}
         for (mass, k), cell in sub.groupby(["payload_mass_kg", "k"]):
             i, j = masses.index(mass), ks.index(k)
             ok = int(cell["completed"].astype(bool).sum())
             frac[i, j] = ok / len(cell)
-            ax.text(j, i, f"{ok}/{len(cell)}", ha="center", va="center", fontsize=8)
-        im = ax.imshow(frac, origin="lower", cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto")
+            counts[(i, j)] = (ok, len(cell))
+        im = ax.imshow(frac, origin="lower", cmap=cmap, vmin=0.0, vmax=1.0, aspect="auto")
+        for i in range(len(masses)):
+            for j in range(len(ks)):
+                if (i, j) in counts:
+                    ok, n = counts[(i, j)]
+                    ax.text(j, i, f"{ok}/{n}", ha="center", va="center", fontsize=8,
+                            color=text_colour(cmap(frac[i, j])))
+                else:
+                    ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1.0, 1.0, facecolor="0.85",
+                                           edgecolor="0.55", hatch="///", lw=0.0,
+                                           gid=f"not-run:{i},{j}"))
+                    ax.text(j, i, "not run", ha="center", va="center", fontsize=7,
+                            color="0.2", bbox={"facecolor": "0.85", "edgecolor": "none",
+                                               "pad": 1.0})
         ax.set_xticks(range(len(ks)), [f"{k:g}" for k in ks])
         ax.set_yticks(range(len(masses)), [f"{m:g}" for m in masses])
         ax.set_xlabel("K (N/m)")
@@ -297,5 +356,13 @@ def write_figures(coll: Collection, out_dir: Path | str, each: bool = False,
         written += save(fig_sweep(frame), out, "sweep_sag_rmse", formats, dpi)
     if not frame.empty and (frame["k"].nunique() > 1 or frame["payload_mass_kg"].nunique() > 1):
         written += save(fig_completion_map(frame), out, "sweep_completion", formats, dpi)
+    from admitsim.results.compliance import compliance_runs, fig_push_displacement
+
+    if compliance_runs(coll.runs):
+        try:
+            written += save(fig_push_displacement(coll.runs), out, "push_displacement", formats,
+                            dpi)
+        except ValueError as err:
+            messages.append(f"no push figure ({err})")
     return written, messages
 

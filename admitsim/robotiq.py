@@ -3,9 +3,14 @@
 The URCap speaks lines of text: ``SET VAR n [VAR n ...]`` answered ``ack``, ``GET VAR``
 answered ``VAR value``. Variables used here: ``ACT`` (activate), ``GTO`` (go to the requested
 position), ``POS`` (requested position, 0 = open .. 255 = closed), ``SPE`` (speed 0..255),
-``FOR`` (force 0..255), and for reading ``POS`` (actual position), ``OBJ`` (object detection:
-0 moving, 1 stopped on an object while opening, 2 stopped on an object while closing, 3 at
-the requested position with no object), ``STA`` (3 = activated).
+``FOR`` (force 0..255), and for reading ``POS`` (actual position), ``PRE`` (echo of the
+requested position), ``OBJ`` (object detection: 0 moving, 1 stopped on an object while
+opening, 2 stopped on an object while closing, 3 at the requested position with no object),
+``STA`` (3 = activated).
+
+A motion has ended when ``PRE`` equals the request (the gripper has taken it) and ``OBJ`` has
+left 0 (:meth:`RobotiqGripper.wait`): before ``PRE`` matches, ``OBJ`` may still describe the
+previous motion.
 
 Every call has a timeout; a lost or silent socket raises :class:`GripperError` with one line.
 """
@@ -27,6 +32,8 @@ class GripperError(RuntimeError):
 
 
 class ObjectStatus:
+    """Values of ``OBJ`` (Robotiq manual, gOBJ)."""
+
     MOVING, DETECTED_OPENING, DETECTED_CLOSING, AT_POSITION = 0, 1, 2, 3
 
 
@@ -133,13 +140,28 @@ class RobotiqGripper:
     def move(self, position: int, speed: int = 255, force: int = 100) -> None:
         """Start a move to ``position`` (0 open .. 255 closed) with speed and force 0..255.
 
-        Returns at once; poll :meth:`object_status` / :meth:`position` for the result.
+        Returns at once; :meth:`wait` waits for the end of the motion.
         """
         for name, v in (("position", position), ("speed", speed), ("force", force)):
             if not 0 <= int(v) <= 255:
                 raise ValueError(f"{name} must be 0..255, got {v}")
         self.set(**{"pos": position, "spe": speed, "for": force})  # "for" is a keyword
         self.set(gto=1)
+
+    def wait(self, position: int, timeout_s: float = 10.0, poll_s: float = 0.01) -> tuple[int, int]:
+        """Wait for the end of a motion to ``position``: ``PRE`` equal to it, then ``OBJ``
+        other than 0. Returns ``(POS, OBJ)``; GripperError if it has not ended in time."""
+        deadline = time.monotonic() + timeout_s
+        while self.get("PRE") != position:
+            if time.monotonic() > deadline:
+                raise GripperError(f"gripper did not take the request POS {position} within "
+                                   f"{timeout_s:g} s")
+            time.sleep(poll_s)
+        while (obj := self.object_status()) == ObjectStatus.MOVING:
+            if time.monotonic() > deadline:
+                raise GripperError(f"gripper still moving to POS {position} after {timeout_s:g} s")
+            time.sleep(poll_s)
+        return self.position(), obj
 
     def open(self, speed: int = 255, force: int = 100) -> None:
         self.move(0, speed, force)

@@ -5,8 +5,15 @@ speed cap and checks every observation against the force cap, the measured-speed
 workspace box; a violated check returns a :class:`Violation` (a machine-readable reason for
 ``metrics.json`` and a one-line detail) that the backend turns into
 :class:`admitsim.backends.base.SafetyStop` after stopping the arm. The robot-state checks
-(protective stop, emergency stop, program not running, stale data) are pure functions of the
-values the backend reads, so they are tested here too without a robot.
+(protective stop, emergency stop, program not running, stale data), the sensor-health checks
+(a frozen FT reading, a zeroing that did not zero) and the following check (the arm does what
+it is told) are pure functions or small monitors of the values the backend reads, so they are
+tested here too without a robot.
+
+The limits' facts live here, once: the force cap's default (:data:`FORCE_CAP_N`, the FT
+sensor's range), the sensor's accuracy (:data:`FT_ACCURACY_N`, :data:`FT_ACCURACY_NM`), the
+stopping distance the stop deceleration must achieve (:func:`min_stop_deceleration`) and the
+workspace's margin around the task (:func:`workspace_around`).
 
 Reasons (one place, used by the backend, the tests and the README):
 """
@@ -14,16 +21,40 @@ Reasons (one place, used by the backend, the tests and the README):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
 __all__ = [
+    "FORCE_CAP_N",
+    "FT_ACCURACY_N",
+    "FT_ACCURACY_NM",
     "REASONS",
+    "STOP_DISTANCE_M",
+    "WORKSPACE_MARGIN_M",
     "EnvelopeParams",
+    "FollowingMonitor",
+    "FrozenSignal",
     "SafetyEnvelope",
     "Violation",
     "check_robot_state",
+    "check_zeroed",
+    "min_stop_deceleration",
+    "workspace_around",
+    "workspace_shortfall",
 ]
+
+#: N: the force cap's default, the UR5e wrist FT sensor's force range (datasheet: 50 N).
+FORCE_CAP_N = 50.0
+#: N and N·m: the UR5e FT sensor's accuracy (datasheet): how far from zero a zeroed sensor
+#: may read at rest.
+FT_ACCURACY_N = 4.0
+FT_ACCURACY_NM = 0.3
+#: m: the arm must stop within this distance from the speed cap (``speedStop``).
+STOP_DISTANCE_M = 0.1
+#: m: the default workspace leaves this much room around the task's waypoints (the
+#: admittance moves the TCP off them: a 1.5 kg payload sags 49 mm at K = 300 N/m).
+WORKSPACE_MARGIN_M = 0.1
 
 #: Every reason a safety stop can give, with what it means.
 REASONS: dict[str, str] = {
@@ -34,9 +65,34 @@ REASONS: dict[str, str] = {
     "emergency_stop": "the controller reports an emergency stop",
     "safety_mode": "the controller's safety mode is not normal or reduced",
     "program_stopped": "the control script stopped (watchdog, dashboard stop, pendant)",
-    "connection_lost": "no new RTDE sample within backend.connection_timeout_s",
+    "connection_lost": "no new RTDE sample within backend.connection_timeout_s, or an "
+                       "interface reports its connection lost",
+    "ft_frozen": "the FT reading repeated bit for bit for longer than backend.ft_stale_s",
+    "ft_zeroing": "after zeroFtSensor the reading at rest is farther from zero than the "
+                  "sensor's accuracy (4.0 N, 0.3 N·m)",
+    "not_following": "the measured TCP velocity left the commanded one by more than "
+                     "backend.following_error_mps for longer than backend.following_grace_s",
+    "robot_timeout": "robot_timeout:<call>: a call to the robot did not return within its "
+                     "deadline (backend.*_timeout_s)",
 }
 __doc__ += "\n".join(f"* ``{k}``: {v}" for k, v in REASONS.items()) + "\n"
+
+
+def min_stop_deceleration(speed_cap: float, distance_m: float = STOP_DISTANCE_M) -> float:
+    """m/s²: the least deceleration that stops the arm from ``speed_cap`` (m/s) within
+    ``distance_m`` (v² = 2 a d)."""
+    return speed_cap * speed_cap / (2.0 * distance_m)
+
+
+def workspace_around(points: Sequence[Sequence[float]], margin_m: float = WORKSPACE_MARGIN_M
+                     ) -> tuple[list[float], list[float]]:
+    """The axis-aligned box of ``points`` (m, base frame) grown by ``margin_m`` on every side,
+    rounded outward to the millimetre: ``(min corner, max corner)``."""
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    lo = np.floor((p.min(axis=0) - margin_m) * 1000.0 + 1e-6) / 1000.0
+    hi = np.ceil((p.max(axis=0) + margin_m) * 1000.0 - 1e-6) / 1000.0
+    return [float(x) for x in lo], [float(x) for x in hi]
+
 
 # RTDE guide: safety_mode 1 NORMAL, 2 REDUCED; runtime_state 2 PLAYING.
 SAFETY_MODES_OK = (1, 2)
@@ -51,9 +107,11 @@ class Violation:
     detail: str
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class EnvelopeParams:
-    """Limits of the envelope, SI units, base frame.
+    """Limits of the envelope, SI units, base frame. Their defaults are the config's
+    (``backend.*``); only the force cap has one here, :data:`FORCE_CAP_N`, which the config
+    takes.
 
     Attributes
     ----------
@@ -71,12 +129,12 @@ class EnvelopeParams:
         zeroed along the offending axes before the stop, so that it never pushes outward.
     """
 
-    speed_cap: float = 0.5
-    angular_speed_cap: float = 1.0
-    tcp_speed_limit: float = 0.75
-    force_cap: float = 60.0
-    workspace_min: tuple = (-0.9, -0.9, -0.05)
-    workspace_max: tuple = (0.9, 0.9, 0.9)
+    speed_cap: float
+    angular_speed_cap: float
+    tcp_speed_limit: float
+    workspace_min: tuple
+    workspace_max: tuple
+    force_cap: float = FORCE_CAP_N
 
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.workspace_min, float), np.asarray(self.workspace_max, float)
@@ -157,4 +215,122 @@ def check_robot_state(*, connected: bool, seconds_since_sample: float, timeout_s
         return Violation("safety_mode", f"safety mode {safety_mode}")
     if runtime_state is not None and runtime_state != RUNTIME_PLAYING:
         return Violation("program_stopped", f"runtime state {runtime_state} (2 is playing)")
+    return None
+
+
+class FrozenSignal:
+    """A reading that repeats bit for bit: a live sensor's noise changes its last digits in
+    every sample (the UR5e's FT sensor has about 1 N of it at rest), a frozen one does not.
+
+    Parameters
+    ----------
+    stale_s : float
+        s of robot time a reading may stay bit-identical (``backend.ft_stale_s``).
+    reason : str
+        The :class:`Violation`'s reason.
+    """
+
+    def __init__(self, stale_s: float, reason: str = "ft_frozen") -> None:
+        self.stale_s = float(stale_s)
+        self.reason = reason
+        self._bits: bytes | None = None
+        self._since = 0.0
+
+    def check(self, t: float, values) -> Violation | None:
+        """Feed the reading of robot time ``t`` (s); a Violation once it has not changed, bit
+        for bit, for longer than ``stale_s``."""
+        bits = np.asarray(values, dtype=float).tobytes()
+        if bits != self._bits:
+            self._bits, self._since = bits, t
+            return None
+        frozen = t - self._since
+        if frozen > self.stale_s:
+            return Violation(self.reason, f"the FT reading {np.round(values, 3).tolist()} has "
+                                          f"not changed, bit for bit, for {frozen * 1000:.0f} ms "
+                                          f"(> {self.stale_s * 1000:.0f} ms)")
+        return None
+
+
+def check_zeroed(wrench_mean, force_tol: float = FT_ACCURACY_N,
+                 torque_tol: float = FT_ACCURACY_NM) -> Violation | None:
+    """After ``zeroFtSensor``, at rest: the mean reading ``(6,)`` (N, N·m) within the sensor's
+    accuracy of zero, else a Violation ``ft_zeroing``."""
+    w = np.asarray(wrench_mean, dtype=float)
+    f, tau = float(np.linalg.norm(w[:3])), float(np.linalg.norm(w[3:]))
+    if not (f <= force_tol and tau <= torque_tol):  # NaN fails too
+        return Violation("ft_zeroing", f"after zeroFtSensor the FT sensor reads |F| = {f:.1f} N, "
+                                       f"|tau| = {tau:.2f} N·m at rest (accuracy {force_tol:.1f} N, "
+                                       f"{torque_tol:.1f} N·m): the zeroing did not take")
+    return None
+
+
+class FollowingMonitor:
+    """Does the arm do what it is told? ``speedL`` ramps the TCP towards each commanded twist
+    at its acceleration; this follows the same ramp (the velocity an obedient arm would have)
+    and compares the measured linear velocity with it.
+
+    An arm that is held (a stall, a collision the controller did not stop, speed scaling on
+    the pendant) leaves that ramp; a lag of a few samples or a moment's disturbance does not
+    last. So the check has a bound and a grace period: the error must exceed
+    ``bound_mps`` for longer than ``grace_s`` of robot time.
+
+    Parameters
+    ----------
+    acceleration : float
+        m/s², speedL's acceleration argument.
+    bound_mps : float
+        m/s, the largest tolerated |v_measured - v_expected| (``backend.following_error_mps``).
+    grace_s : float
+        s the error may stay above the bound (``backend.following_grace_s``).
+    """
+
+    def __init__(self, acceleration: float, bound_mps: float, grace_s: float) -> None:
+        self.acceleration = float(acceleration)
+        self.bound = float(bound_mps)
+        self.grace_s = float(grace_s)
+        self.expected = np.zeros(3)
+        self._command = np.zeros(3)
+        self._t: float | None = None
+        self._since: float | None = None
+
+    def commanded(self, twist) -> None:
+        """The twist ``(6,)`` just sent (its linear part is followed)."""
+        self._command = np.asarray(twist, dtype=float)[:3].copy()
+
+    def check(self, t: float, measured_twist) -> Violation | None:
+        """Feed the measured twist ``(6,)`` of robot time ``t`` (s)."""
+        v = np.asarray(measured_twist, dtype=float)[:3]
+        if self._t is None:
+            self._t, self.expected = t, v.copy()  # the ramp starts where the arm is
+            return None
+        dt, self._t = max(0.0, t - self._t), t
+        dv = self._command - self.expected
+        n = float(np.linalg.norm(dv))
+        step = self.acceleration * dt
+        self.expected = self.expected + (dv if n <= step else dv * (step / n))
+        err = float(np.linalg.norm(v - self.expected))
+        if err <= self.bound:
+            self._since = None
+            return None
+        if self._since is None:
+            self._since = t
+        if t - self._since > self.grace_s:
+            return Violation("not_following", (
+                f"the TCP moves at {np.linalg.norm(v):.3f} m/s where "
+                f"{np.linalg.norm(self.expected):.3f} m/s is commanded: |error| {err:.3f} m/s > "
+                f"{self.bound:g} m/s for {(t - self._since) * 1000:.0f} ms"))
+        return None
+
+
+def workspace_shortfall(points: Sequence[Sequence[float]], workspace_min, workspace_max,
+                        margin_m: float = WORKSPACE_MARGIN_M
+                        ) -> tuple[int, int, str, float] | None:
+    """The first point with less than ``margin_m`` of room to a face of the box, as
+    ``(index, axis, "min" or "max", room in m)`` (room < 0: outside), or None."""
+    lo, hi = np.asarray(workspace_min, float), np.asarray(workspace_max, float)
+    for i, p in enumerate(np.asarray(points, dtype=float).reshape(-1, 3)):
+        for face, room in (("min", p - lo), ("max", hi - p)):
+            axis = int(np.argmin(room))
+            if room[axis] < margin_m - 1e-9:
+                return i, axis, face, float(room[axis])
     return None

@@ -6,7 +6,7 @@ frame, where the real sensor's errors arise. The drift is a random walk whose st
 deviation grows as ``drift_per_s * sqrt(t)`` (the ``*_drift_per_s`` fields are in N/sqrt(s),
 N·m/sqrt(s), (m/s²)/sqrt(s)).
 
-Defaults (:class:`admitsim.config.SensorConf`) against the UR5e datasheet: the FT sensor's
+Defaults (:class:`SensorConf`) against the UR5e datasheet: the FT sensor's
 *precision* (repeatability) is 3.5 N and 0.2 N·m, its *accuracy* 4 N and 0.3 N·m. Reading the
 precision as a ±3 sigma band gives sigma ≈ 1.2 N and 0.07 N·m; the defaults of 1.0 N and
 0.05 N·m are of that order (a UR5e at rest shows about that much sample-to-sample noise at
@@ -19,12 +19,36 @@ figure; 0.05 m/s² is a typical MEMS noise at 500 Hz.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from admitsim.config import SensorConf
+from admitsim.params import param
 
-__all__ = ["BLOCK", "SensorModel"]
+__all__ = ["BLOCK", "SensorConf", "SensorModel"]
+
+
+@dataclass
+class SensorConf:
+    """Sensor model of a simulated backend (``backend.sensor.*``). Defaults from the UR5e
+    datasheet (the reasoning is in this module's docstring)."""
+
+    force_noise_std: float = param(1.0, unit="N", ge=0, help="white force noise per axis")
+    torque_noise_std: float = param(0.05, unit="N·m", ge=0, help="white torque noise per axis")
+    force_bias: list[float] = param([0.0, 0.0, 0.0], unit="N", length=3,
+                                    help="force offset, tool frame")
+    force_drift_per_s: float = param(0.0, unit="N/√s", ge=0,
+                                     help="force random-walk intensity")
+    accel_noise_std: float = param(0.05, unit="m/s²", ge=0,
+                                   help="white accelerometer noise per axis")
+    accel_bias: list[float] = param([0.0, 0.0, 0.0], unit="m/s²", length=3,
+                                    help="accelerometer offset, tool frame")
+    torque_bias: list[float] = param([0.0, 0.0, 0.0], unit="N·m", length=3,
+                                     help="torque offset, tool frame")
+    torque_drift_per_s: float = param(0.0, unit="N·m/√s", ge=0,
+                                      help="torque random-walk intensity")
+    accel_drift_per_s: float = param(0.0, unit="(m/s²)/√s", ge=0,
+                                     help="accelerometer random-walk intensity")
 
 #: Ticks of errors drawn at once.
 BLOCK = 500

@@ -13,6 +13,7 @@ safety stop, a backend error, SIGINT or SIGTERM, an exception) the data recorded
 from __future__ import annotations
 
 import contextlib
+import functools
 import gc
 import logging
 import math
@@ -20,6 +21,7 @@ import signal
 import sys
 import time
 import traceback
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -27,9 +29,8 @@ from admitsim.backends import make_backend
 from admitsim.backends.base import Backend, BackendError, SafetyStop
 from admitsim.config import TrialConf
 from admitsim.controller import MassAdaptiveController
-from admitsim.core.metrics import METRIC_COLUMNS, trial_metrics
-from admitsim.frames import G
-from admitsim.recorder import Recorder, read_timeseries, write_json_atomic
+from admitsim.recorder import Recorder, write_json_atomic
+from admitsim.summary import METRICS, run_metrics, summary_line
 
 log = logging.getLogger(__name__)
 
@@ -71,8 +72,7 @@ def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
     assignment: per-group writes into a strided view cost twice as much per tick."""
     ref = tick.ref
     rule_s = ctrl.rule.state
-    est_filters = ctrl.estimator
-    est = est_filters.out
+    est = tick.estimate
     grip = obs.gripper
     c = obs.contacts
     return [
@@ -80,19 +80,13 @@ def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
         ctrl.ideal.state.p_a[2],  # pref
         *obs.tcp_pose[:3].tolist(), *tick.twist.tolist(), *obs.wrench_base.tolist(),
         *obs.accel_base.tolist(), *tick.f_ext,
-        est_filters.force_filtered[2], est_filters.specific_force_z,  # ffilt, afilt
+        tick.force_total[2], tick.specific_force[2],  # ffilt, afilt
         est.mass_kg, est.raw_kg, est.std_kg, est.valid, est.latched,
         tick.f_exc[2],
         grip.opening_m, grip.closed, grip.object_detected, ref.carrying,
         *[name in c for name in CONTACT_NAMES],
         tick_wall_s,
     ]
-
-
-#: Keys every metrics.json has.
-METRICS = ["exp", "k", "compensation", "payload_mass_kg", "completed", "failure_reason",
-           "waypoints_reached", "sag_mm", "rmse_z_mm", "mass_estimate_kg",
-           "mass_estimate_std_kg", "sim_time_s", "wall_time_s", "seed"]
 
 
 class _Interrupt:
@@ -104,6 +98,7 @@ class _Interrupt:
     def __init__(self) -> None:
         self.signal: int | None = None
         self.hold = False
+        self.setup = True  # before the loop nothing reads the flag: a signal ends set-up at once
         self._old: dict[int, object] = {}
 
     def install(self) -> None:
@@ -118,6 +113,8 @@ class _Interrupt:
             raise KeyboardInterrupt  # a second Ctrl-C: stop now
         if self.signal is None:
             self.signal = signum
+        if self.setup and not self.hold:
+            raise KeyboardInterrupt  # a backend's set-up (a robot call) is cut short: interrupted
 
     def restore(self) -> None:
         for sig, old in self._old.items():
@@ -137,7 +134,7 @@ def _progress(total_s: float):
 def run_trial(
     conf: TrialConf,
     out_dir: Path | str,
-    backend_factory: Callable[[TrialConf], Backend] = make_backend,
+    backend_factory: Callable[[TrialConf], Backend] | None = None,
     quiet: bool = False,
 ) -> dict:
     """Run one trial and write its run folder.
@@ -148,8 +145,10 @@ def run_trial(
         A validated config (:func:`admitsim.config.validate`).
     out_dir : path
         The run folder (Hydra's output directory).
-    backend_factory : callable
-        Builds the backend from the config (tests pass a fake).
+    backend_factory : callable, optional
+        Builds the backend from the config (tests pass a fake). Default: the registered
+        backend the config names (:func:`admitsim.backends.make_backend`), given the run
+        folder.
     quiet : bool
         Do not print the summary line.
 
@@ -158,128 +157,158 @@ def run_trial(
     dict
         The metrics, as written to ``metrics.json``.
     """
+    out = Path(out_dir)
+    if backend_factory is None:
+        backend_factory = functools.partial(make_backend, run_dir=out)
     interrupt = _Interrupt()
     interrupt.install()
     try:
-        return _run_trial(conf, Path(out_dir), backend_factory, quiet, interrupt)
+        return _run_trial(conf, out, backend_factory, quiet, interrupt)
     finally:
         interrupt.restore()
+
+
+@dataclass
+class _Outcome:
+    """What a trial has found out so far; kept whatever ends it."""
+
+    failure: str | None = None
+    extra: dict = field(default_factory=dict)
+    sim_t0: float = 0.0
+    sim_t: float = 0.0
+    waypoints_reached: int = 0
 
 
 def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
                interrupt: "_Interrupt") -> dict:
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
-    failure: str | None = None
-    extra: dict = {}
+    run = _Outcome()
     recorder = Recorder(out, COLUMNS, INT_COLUMNS, BOOL_COLUMNS)
-    sim_t0 = sim_t = 0.0
-    waypoints_reached = 0
     bar = None
     backend: Backend | None = None
     gc_was_enabled = gc.isenabled()
     try:
         backend = backend_factory(conf)
-        extra["backend"] = backend.info()
-        dt = backend.dt
+        run.extra["backend"] = backend.info()
         obs = backend.reset(conf.seed)
-        ctrl = MassAdaptiveController.from_conf(conf, dt, backend.wrench_includes_gripper)
-        ctrl.reset(obs)
-        seq = ctrl.sequencer
-        sim_t0 = sim_t = obs.t
-        t_end = obs.t + conf.max_duration_s
         bar = None if quiet else _progress(conf.max_duration_s)
-        monitor = _FailureMonitor(conf.backend.speed_cap,
-                                  getattr(conf.backend, "tcp_speed_limit", 0.0))
-        # The loop makes no reference cycles (its per-tick objects die by reference
-        # counting), so the cyclic collector only adds pauses of up to milliseconds at
-        # random ticks: a real 2 ms loop cannot afford them. Off during the loop.
-        gc.disable()
-        tick_prev = time.perf_counter()
-        n = 0
-        while True:
-            failure = monitor.check_inputs(obs)
-            if failure is not None:
-                seq.fail(failure)
-                break
-            tick = ctrl.step(obs)
-            now = time.perf_counter()
-            recorder.append(_row(obs, tick, ctrl, now - tick_prev))
-            tick_prev = now
-            n += 1
-            sim_t = obs.t
-            waypoints_reached = seq.reached
-
-            failure = monitor.check(tick, obs)
-            if failure is not None:
-                seq.fail(failure)
-                break
-            if seq.finished:
-                failure = seq.failure
-                break
-            if interrupt.signal is not None:
-                failure = "interrupted"
-                break
-            if obs.t >= t_end:
-                failure = "max_duration"
-                break
-            backend.command(tick.twist, tick.gripper)
-            obs = backend.read()
-            if bar is not None and n % 250 == 0:
-                bar.update(round(obs.t - sim_t0, 1) - bar.n)
+        _loop(conf, backend, obs, recorder, interrupt, run, bar)
     except (Exception, KeyboardInterrupt) as err:  # noqa: BLE001 - every end keeps its data
         interrupt.hold = True  # from here on, a second Ctrl-C cannot cut the ending short
-        if isinstance(err, SafetyStop):
-            failure = err.reason
-            extra["error"] = str(err)
-        elif isinstance(err, BackendError):
-            failure = "backend_error"
-            extra["error"] = str(err)
-        elif isinstance(err, KeyboardInterrupt):
-            failure = "interrupted"
-        else:  # a crash still leaves its data, its reason and its traceback
-            failure = f"error:{type(err).__name__}"
-            extra["error"] = str(err).splitlines()[0] if str(err) else type(err).__name__
-            (out / "error.txt").write_text(traceback.format_exc())
+        _record_error(err, run, out)
     finally:
         interrupt.hold = True
         if gc_was_enabled:
             gc.enable()
         if bar is not None:
             bar.close()
-        if backend is not None:
-            with contextlib.suppress(Exception):
-                backend.stop()
-            with contextlib.suppress(Exception):
-                if hasattr(backend, "run_stats"):
-                    extra.update(backend.run_stats())
-        # The last rows go to disk (one atomic chunk) before the backend closes: a real
-        # robot's close can wait on a dead link, and a kill during that wait must not cost
-        # the data before the fault. Joining the chunks waits until after the close, so that
-        # no armed watchdog sees the pause.
-        try:
-            recorder.flush()
-        except Exception as err:  # noqa: BLE001 - disk full, folder gone: the close goes on
-            failure = failure or f"error:{type(err).__name__}"
-            extra.setdefault("error", f"writing the time series: {err}")
-        if backend is not None:
-            try:
-                backend.close()
-            except Exception as err:  # noqa: BLE001 - the data and reason are still written
-                log.error("backend close failed: %s", err)
-                extra.setdefault("error", f"close: {err}")
-        try:
-            recorder.close()
-        except Exception as err:  # noqa: BLE001 - say so in metrics.json if it can be
-            failure = failure or f"error:{type(err).__name__}"
-            extra.setdefault("error", f"writing the time series: {err}")
+        _shut_down(backend, recorder, run)
 
-    metrics = _metrics(conf, out, failure, waypoints_reached, sim_t - sim_t0,
-                       time.perf_counter() - wall0, extra)
+    metrics = _metrics(conf, out, run.failure, run.waypoints_reached, run.sim_t - run.sim_t0,
+                       time.perf_counter() - wall0, run.extra)
     write_json_atomic(out / "metrics.json", metrics)
     if not quiet:
         print(summary_line(metrics, out), flush=True)
     return metrics
+
+
+def _loop(conf: TrialConf, backend: Backend, obs, recorder: Recorder, interrupt: "_Interrupt",
+          run: _Outcome, bar) -> None:
+    """The control loop, from the first observation until the task ends or must stop; the
+    reason is left in ``run.failure`` (None: the task completed)."""
+    ctrl = MassAdaptiveController.from_conf(conf, backend.dt, backend.wrench_includes_gripper)
+    ctrl.reset(obs)
+    seq = ctrl.sequencer
+    run.sim_t0 = run.sim_t = obs.t
+    t_end = obs.t + conf.max_duration_s
+    monitor = _FailureMonitor(conf.backend.speed_cap,
+                              getattr(conf.backend, "tcp_speed_limit", 0.0))
+    # The loop makes no reference cycles (its per-tick objects die by reference counting),
+    # so the cyclic collector only adds pauses of up to milliseconds at random ticks: a real
+    # 2 ms loop cannot afford them. Off during the loop (the caller turns it back on).
+    gc.disable()
+    tick_prev = time.perf_counter()
+    n = 0
+    interrupt.setup = False  # from here the loop reads the flag at every tick
+    while True:
+        failure = monitor.check_inputs(obs)
+        if failure is not None:
+            seq.fail(failure)
+            break
+        tick = ctrl.step(obs)
+        now = time.perf_counter()
+        recorder.append(_row(obs, tick, ctrl, now - tick_prev))
+        tick_prev = now
+        n += 1
+        run.sim_t = obs.t
+        run.waypoints_reached = seq.reached
+
+        failure = monitor.check(tick, obs)
+        if failure is not None:
+            seq.fail(failure)
+            break
+        if seq.finished:
+            failure = seq.failure
+            break
+        if interrupt.signal is not None:
+            failure = "interrupted"
+            break
+        if obs.t >= t_end:
+            failure = "max_duration"
+            break
+        backend.command(tick.twist, tick.gripper)
+        obs = backend.read()
+        if bar is not None and n % 250 == 0:
+            bar.update(round(obs.t - run.sim_t0, 1) - bar.n)
+    run.failure = failure
+
+
+def _record_error(err: BaseException, run: _Outcome, out: Path) -> None:
+    """The reason an exception ended the trial, in ``run``; a crash also leaves its
+    traceback in ``error.txt``."""
+    if isinstance(err, SafetyStop):
+        run.failure = err.reason
+        run.extra["error"] = str(err)
+    elif isinstance(err, BackendError):
+        run.failure = "backend_error"
+        run.extra["error"] = str(err)
+    elif isinstance(err, KeyboardInterrupt):
+        run.failure = "interrupted"
+    else:
+        run.failure = f"error:{type(err).__name__}"
+        run.extra["error"] = str(err).splitlines()[0] if str(err) else type(err).__name__
+        (out / "error.txt").write_text(traceback.format_exc())
+
+
+def _shut_down(backend: Backend | None, recorder: Recorder, run: _Outcome) -> None:
+    """Stop the robot, keep the data, close everything; whatever fails here is recorded and
+    the rest still runs."""
+    if backend is not None:
+        with contextlib.suppress(Exception):
+            backend.stop()
+        with contextlib.suppress(Exception):
+            run.extra.update(backend.run_stats())
+    # The last rows go to disk (one atomic chunk) before the backend closes: a real robot's
+    # close can wait on a dead link, and a kill during that wait must not cost the data
+    # before the fault. Joining the chunks waits until after the close, so that no armed
+    # watchdog sees the pause.
+    try:
+        recorder.flush()
+    except Exception as err:  # noqa: BLE001 - disk full, folder gone: the close goes on
+        run.failure = run.failure or f"error:{type(err).__name__}"
+        run.extra.setdefault("error", f"writing the time series: {err}")
+    if backend is not None:
+        try:
+            backend.close()
+        except Exception as err:  # noqa: BLE001 - the data and reason are still written
+            log.error("backend close failed: %s", err)
+            run.extra.setdefault("error", f"close: {err}")
+    try:
+        recorder.close()
+    except Exception as err:  # noqa: BLE001 - say so in metrics.json if it can be
+        run.failure = run.failure or f"error:{type(err).__name__}"
+        run.extra.setdefault("error", f"writing the time series: {err}")
 
 
 class _FailureMonitor:
@@ -326,48 +355,5 @@ class _FailureMonitor:
 
 
 def _metrics(conf: TrialConf, out: Path, failure, reached, sim_time, wall_time, extra) -> dict:
-    df, partial = read_timeseries(out, columns=METRIC_COLUMNS)
-    data = {c: df[c].to_numpy() for c in df.columns} if df is not None else {}
-    m = {
-        "exp": conf.exp,
-        "k": conf.k,
-        "compensation": conf.compensation,
-        "payload_mass_kg": conf.payload.mass,
-        "completed": failure is None,
-        "failure_reason": failure,
-        "waypoints_reached": int(reached),
-        "waypoints_total": len(conf.task.waypoints),
-    }
-    m.update(trial_metrics(data, settle_s=conf.settle_s, rmse_steps=conf.rmse_steps))
-    m.update({
-        "sag_theory_mm": 1000.0 * conf.payload.mass * G / conf.k,
-        "sim_time_s": float(sim_time),
-        "wall_time_s": float(wall_time),
-        "real_time_factor": float(sim_time / wall_time) if wall_time > 0 else math.nan,
-        "seed": conf.seed,
-        "ticks": int(len(df)) if df is not None else 0,
-        "partial": bool(partial),
-    })
-    m.update(extra)
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in m.items()}
-
-
-def summary_line(m: dict, out: Path | str) -> str:
-    """One line that says how the trial went."""
-
-    def mm(v):
-        return "n/a" if v is None else f"{v:.1f} mm"
-
-    status = "SUCCESS" if m["completed"] else f"FAIL ({m['failure_reason']})"
-    if m.get("error"):
-        reason, err = m["failure_reason"], m["error"]
-        if err.startswith(f"{reason}:"):  # a SafetyStop's message begins with its reason
-            err = err[len(reason) + 1:].lstrip()
-        status = f"FAIL ({reason}: {err})"
-    mass = ("n/a" if m.get("mass_estimate_kg") is None
-            else f"{m['mass_estimate_kg']:.3f}±{m['mass_estimate_std_kg']:.3f} kg")
-    return (f"exp {m['exp']} k={m['k']:g} N/m comp={'on' if m['compensation'] else 'off'} "
-            f"payload {m['payload_mass_kg']:g} kg: {status}, {m['waypoints_reached']}/{m['waypoints_total']} waypoints, "
-            f"sag {mm(m.get('sag_mm'))} (m g/K {m['sag_theory_mm']:.1f} mm), "
-            f"RMSE z {mm(m.get('rmse_z_mm'))}, mass {mass}, "
-            f"{m['sim_time_s']:.1f} s sim in {m['wall_time_s']:.1f} s -> {out}")
+    return run_metrics(conf, out, failure=failure, waypoints_reached=reached,
+                       sim_time_s=sim_time, wall_time_s=wall_time, extra=extra)

@@ -1,15 +1,20 @@
 # admitsim: one trial of the bin-to-shelf task (paper Sec. 5).
 #   python run.py exp=3 k=300
 #   python run.py -m exp=1,2,3,4
-# Every key, its type, unit and default: admitsim/config.py (TrialConf).
+# Every key, its type, unit, default and bounds: python run.py --help (declared beside each
+# field of the schema: admitsim/config.py and the dataclasses it gathers).
 defaults:
   - trial_schema
+  # Options: the registered backends (admitsim/backends/__init__.py), no YAML file each.
   - backend: pybullet
+  # Pushes on the payload or gripper (conf/disturbance/, admitsim/disturbances.py): none.
+  - disturbance: none
   # -m sweeps run in parallel on this machine's cores (hydra-joblib-launcher, n_jobs=-1).
-  # Presets in conf/hydra/launcher/: ray_local, ray_cluster, slurm (README: Sweeps and launchers).
+  # Presets in conf/hydra/launcher/: ray_local, ray_cluster, slurm (README: Sweeps).
   - override hydra/launcher: joblib
-  # Hydra's basic sweeper, minus its serial second composition of every job before the first
-  # one starts: the entry point has composed and validated them (hydra_plugins/admitsim_sweeper).
+  # Hydra's basic sweeper, which checks every job before the sweep starts
+  # (hydra_plugins/admitsim_sweeper).
+  - override hydra/help: admitsim
   - override hydra/sweeper: admitsim
   - _self_
 
@@ -24,10 +29,16 @@ experiments:
   "4": {k: 300.0, compensation: false}
 
 hydra:
+  callbacks:
+    # Validates a run's config before Hydra makes its run folder (admitsim/cli.py).
+    check:
+      _target_: admitsim.cli.CheckConfig
   run:
-    dir: outputs/runs/${now:%Y-%m-%d_%H-%M-%S}_exp${exp}_k${k}
+    # A run is named by what it ran (admitsim.summary.run_label), and the time to the
+    # microsecond keeps two runs started in the same second apart.
+    dir: outputs/runs/${now:%Y-%m-%d_%H-%M-%S-%f}_${admitsim_label:}
   sweep:
-    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S-%f}
     subdir: ${hydra.job.num}
   job:
     chdir: false

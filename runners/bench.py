@@ -5,9 +5,11 @@ are taken within one run (the machines are shared and noisy), and no test assert
 
 1. ``tick``: the control core (sequencer, estimator, filters, admittance rule) per tick, no
    backend: p50 and p99 in µs. Target p99 <= 20 µs (1 % of the real robot's 2 ms).
-2. ``trial``: wall time of a full experiment-3 trial against bare ``stepSimulation`` of the
-   same scene for the same number of physics steps (the time inside the trial's own steps),
-   as a ratio; and the real-time factor. Target <= 1.5x.
+2. ``trial``: a full experiment-3 trial on each simulated engine, side by side (PyBullet and,
+   where its extra is installed, MuJoCo): the real-time factor, the framework's µs per tick
+   (the trial's wall time less the time inside the engine's own stepping, per control tick)
+   and the ratio of the trial's wall time to that stepping. Targets: PyBullet <= 1.5x its own
+   physics; MuJoCo >= 40x real time.
 3. ``tables``: ``python run.py -m exp=1,2,3,4`` plus the tables command, wall time.
    Target <= 20 s.
 4. ``scaling``: 16 trials with the joblib launcher on 1 worker against 2. Target >= 1.8x.
@@ -16,6 +18,8 @@ are taken within one run (the machines are shared and noisy), and no test assert
 6. ``memory``: peak resident memory of one trial and of a 4-job joblib sweep, and the RSS of
    a long trial sampled along the way (flat: the time series streams to disk in chunks).
    Target <= 400 MB for one trial.
+7. ``startup``: the sweep's start-up, the time from the command until its first trial
+   starts, at 16 and 1,000 jobs (every job is checked first). Target <= 10 s at 1,000.
 
 ``--smoke`` runs every benchmark at tiny sizes (the test suite uses it to keep this command
 working); its numbers mean nothing.
@@ -117,49 +121,62 @@ def bench_tick(smoke: bool) -> dict:
 # ----------------------------------------------------------------------------------- 2 trial
 
 
+#: The simulated engines the trial benchmark compares (a backend name each).
+ENGINES = ("pybullet", "mujoco")
+
+
+def _engine_installed(name: str) -> bool:
+    from admitsim.backends import backend_module
+
+    requires = backend_module(name).SCHEMA.requires
+    if requires is None:
+        return True
+    import importlib.util
+
+    return importlib.util.find_spec(requires[0]) is not None
+
+
 def bench_trial(smoke: bool) -> dict:
-    """A full exp-3 trial (run_trial: scene, controller, recorder, metrics) against bare
-    ``stepSimulation`` of the same scene for the same physics steps.
+    """A full exp-3 trial (run_trial: scene, controller, recorder, metrics) on each engine,
+    against the engine's own stepping in that same trial.
 
-    The floor is the time spent inside the trial's own ``stepSimulation`` calls (the backend
-    times them: ``physics_wall_s`` in metrics.json), so that it is the same scene in the same
-    states: the arm moving, the payload in contact or held. For comparison, the same number
-    of steps of the scene left at rest after reset (``idle_*``) costs about half as much per
-    step, because nothing moves and fewer contacts are solved.
+    The floor is the time spent inside the trial's own physics steps (the backend times
+    them: ``physics_wall_s`` in metrics.json), so that it is the same scene in the same
+    states: the arm moving, the payload in contact or held. What lies above it (observation,
+    controller, command, recording, checks, and the trial's set-up and end) is the
+    framework's: ``framework_us_per_tick``. The fastest of the repetitions counts (the first
+    one also pays for imports). Each engine's figures are taken in the same run, one engine
+    after the other, so that the shared machine's speed of the moment cancels in their
+    comparison.
     """
-    import pybullet as p
-
-    from admitsim.backends.pybullet_backend import from_trial_conf
     from admitsim.trial import run_trial
 
     overrides = ["exp=3"] + (["max_duration_s=0.5"] if smoke else [])
-    conf = _conf(*overrides)
     reps = 1 if smoke else 3
-    runs = []
-    for _ in range(reps):
-        with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
-            m = run_trial(conf, d, quiet=True)
-            runs.append((time.perf_counter() - t0, m))
-    # The fastest rep (the first one also pays for imports), and its own physics time.
-    trial, m = min(runs, key=lambda r: r[0])
-    steps, physics = m["physics_steps"], m["physics_wall_s"]
-    idle_s = []
-    for _ in range(reps):
-        backend = from_trial_conf(conf)
-        backend.reset(conf.seed)
-        cid = backend.client_id
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            p.stepSimulation(physicsClientId=cid)
-        idle_s.append(time.perf_counter() - t0)
-        backend.close()
-    idle = min(idle_s)
-    return {"trial_wall_s": trial, "bare_step_s": physics, "ratio": trial / physics,
-            "physics_steps": steps, "ticks": m["ticks"],
+    out: dict = {}
+    for engine in ENGINES:
+        if not _engine_installed(engine):
+            out[engine] = {"skipped": f"backend {engine} is not installed"}
+            continue
+        conf = _conf(*overrides, f"backend={engine}")
+        runs = []
+        for _ in range(reps):
+            with tempfile.TemporaryDirectory() as d:
+                t0 = time.perf_counter()
+                m = run_trial(conf, d, quiet=True)
+                runs.append((time.perf_counter() - t0, m))
+        trial, m = min(runs, key=lambda r: r[0])
+        steps, physics, ticks = m["physics_steps"], m["physics_wall_s"], m["ticks"]
+        out[engine] = {
             "real_time_factor": m["sim_time_s"] / trial,
-            "us_per_tick": 1e6 * trial / m["ticks"], "us_per_bare_step": 1e6 * physics / steps,
-            "us_per_idle_step": 1e6 * idle / steps, "ratio_vs_idle_scene": trial / idle}
+            "framework_us_per_tick": 1e6 * (trial - physics) / ticks,
+            "ratio": trial / physics,
+            "engine_us_per_step": 1e6 * physics / steps,
+            "us_per_tick": 1e6 * trial / ticks,
+            "trial_wall_s": trial, "physics_wall_s": physics, "physics_steps": steps,
+            "ticks": ticks,
+        }
+    return out
 
 
 # --------------------------------------------------------------------------- 3, 4 and 6 sweeps
@@ -253,6 +270,40 @@ def _machine_parallel_speedup(smoke: bool) -> float:
     return 2 * one / (time.perf_counter() - t0)
 
 
+def _time_to_first_job(n_jobs: int, timeout_s: float = 300.0) -> float:
+    """Seconds from starting ``run.py -m`` with ``n_jobs`` jobs until the first job's trial
+    starts (its run folder's ``.hydra/`` appears; Hydra writes it just before the trial).
+    The sweep is stopped there: only its start-up is measured."""
+    with tempfile.TemporaryDirectory() as d:
+        first = Path(d) / "sweep" / "0" / ".hydra"
+        cmd = RUN + ["-m", f"k=range(100,{100 + n_jobs})", "max_duration_s=0.01",
+                     "hydra/launcher=basic", f"hydra.sweep.dir={d}/sweep"]
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        try:
+            while not first.exists():
+                if proc.poll() is not None and not first.exists():
+                    raise RuntimeError(f"the {n_jobs}-job sweep ended before its first job")
+                if time.perf_counter() - t0 > timeout_s:
+                    raise RuntimeError(f"the {n_jobs}-job sweep did not start in {timeout_s} s")
+                time.sleep(0.01)
+            return time.perf_counter() - t0
+        finally:
+            proc.kill()
+            proc.wait()
+
+
+def bench_startup(smoke: bool) -> dict:
+    """The sweep's start-up: the time before its first trial starts, at 16 and 1,000 jobs
+    (every job is checked before any starts: :func:`admitsim.cli.check_sweep`)."""
+    sizes = (4, 40) if smoke else (16, 1000)
+    res = {f"first_job_{n}_s": _time_to_first_job(n) for n in sizes}
+    if smoke:  # the target's key, from the smoke's small sweep (its number means nothing)
+        res["first_job_1000_s"] = res[f"first_job_{sizes[1]}_s"]
+    return res
+
+
 def bench_scaling(smoke: bool) -> dict:
     n = 4 if smoke else 16
     seeds = ",".join(str(i) for i in range(n // 4))
@@ -323,16 +374,43 @@ def bench_rtde(smoke: bool) -> dict:
 
 
 BENCHES = {"tick": bench_tick, "trial": bench_trial, "tables": bench_tables,
-           "scaling": bench_scaling, "rtde": bench_rtde, "memory": bench_memory}
+           "scaling": bench_scaling, "startup": bench_startup, "rtde": bench_rtde,
+           "memory": bench_memory}
 
+#: name -> (key, op, target, unit), or a list of them; a dotted key reads a nested figure.
 TARGETS = {
     "tick": ("tick_p99_us", "<=", 20.0, "µs p99"),
-    "trial": ("ratio", "<=", 1.5, "x bare stepSimulation"),
+    "trial": [("pybullet.ratio", "<=", 1.5, "x its physics, PyBullet"),
+              ("mujoco.real_time_factor", ">=", 40.0, "x real time, MuJoCo")],
     "tables": ("total_s", "<=", 20.0, "s"),
     "scaling": ("speedup", ">=", 1.8, "x with 2 workers"),
+    "startup": ("first_job_1000_s", "<=", 10.0, "s to the first trial of 1,000 jobs"),
     "rtde": ("p99_ms", "<=", 2.5, "ms p99"),
     "memory": ("one_trial_peak_mb", "<=", 400.0, "MB one trial"),
 }
+
+
+def _figure(res: dict, key: str):
+    """``res[a][b]`` for the key ``"a.b"`` (None where a part is missing)."""
+    for part in key.split("."):
+        if not isinstance(res, dict) or part not in res:
+            return None
+        res = res[part]
+    return res
+
+
+def _side_by_side(res: dict) -> str:
+    """The trial figures of the engines as a small table (indented: one bench, one line)."""
+    rows = [("real-time factor", "real_time_factor", "{:.1f}x"),
+            ("framework, µs per tick", "framework_us_per_tick", "{:.0f}"),
+            ("trial / own physics", "ratio", "{:.2f}x"),
+            ("engine, µs per step", "engine_us_per_step", "{:.0f}")]
+    engines = [e for e in ENGINES if "skipped" not in res.get(e, {"skipped": 1})]
+    lines = ["         " + f"{'':24s}" + "".join(f"{e:>12s}" for e in engines)]
+    for label, key, fmt in rows:
+        lines.append("         " + f"{label:24s}"
+                     + "".join(f"{fmt.format(res[e][key]):>12s}" for e in engines))
+    return "\n".join(lines)
 
 
 def _fmt(v) -> str:
@@ -355,15 +433,20 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         res = BENCHES[name](args.smoke)
         results[name] = res
-        key, op, target, unit = TARGETS[name]
-        val = res.get(key)
-        if val is None:
-            verdict = "n/a"
-        else:
-            ok = val <= target if op == "<=" else val >= target
-            verdict = f"{'met' if ok else 'MISSED'} (target {op} {target:g} {unit})"
+        targets = TARGETS[name] if isinstance(TARGETS[name], list) else [TARGETS[name]]
+        verdicts = []
+        for key, op, target, unit in targets:
+            val = _figure(res, key)
+            if val is None:
+                verdicts.append(f"n/a ({key})")
+            else:
+                ok = val <= target if op == "<=" else val >= target
+                verdicts.append(f"{'met' if ok else 'MISSED'} (target {op} {target:g} {unit})")
+        verdict = "; ".join(verdicts)
         detail = ", ".join(f"{k}={_fmt(v)}" for k, v in res.items())
         print(f"{name:8s} {verdict:40s} {detail}   [{time.perf_counter() - t0:.0f} s]", flush=True)
+        if name == "trial":
+            print(_side_by_side(res), flush=True)
     if args.json:
         args.json.write_text(json.dumps({"machine": machine(), **results}, indent=2))
     return 0

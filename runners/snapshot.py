@@ -23,7 +23,8 @@ def render(out: Path, width: int = 1200, height: int = 800) -> Path:
     import pybullet as p
 
     from admitsim.backends.pybullet_backend import PyBulletBackend
-    from admitsim.config import PayloadConf, PyBulletConf, TaskConf
+    from admitsim.backends.pybullet_backend import PyBulletConf
+    from admitsim.config import PayloadConf, TaskConf
 
     task = TaskConf()
     with PyBulletBackend(PyBulletConf(), PayloadConf(), task) as b:

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from admitsim.core.admittance import AdmittanceParams, AdmittanceRule, critical_damping
-from admitsim.core.estimator import MassEstimator, excitation_force
+from admitsim.core.estimator import EstimatorConf, EstimatorSample, excitation_force, make_estimator
+from admitsim.core.filters import ForceConditioner
 from admitsim.frames import G
 
 DT = 0.002
@@ -90,14 +91,19 @@ def test_estimated_excitation_force_cancels_the_sag(rng):
     with it, what the estimate's error leaves, (m - m_u) g / K: 3 sigma gives 1.2 mm, and the
     spring averages the scatter over its 0.1 s time constant, so under 1 mm."""
     k, m_g, m_u = 300.0, 1.0, 1.5
-    est = MassEstimator(m_g, DT, force_window=100, accel_window=100)
+    conf = EstimatorConf(force_window=100, accel_window=100)
+    cond, est = ForceConditioner.from_conf(conf), make_estimator(conf, m_g, DT)
+    sample = EstimatorSample(force=cond.force, specific_force=cond.specific_force,
+                             carrying=True)
     rule = AdmittanceRule(AdmittanceParams.uniform(M, k))
     rule.reset(np.zeros(3))
     for _ in range(int(4.0 / DT)):
         f = np.array([0.0, 0.0, -(m_g + m_u) * G]) + rng.normal(0.0, 1.2, 3)
         a = np.array([0.0, 0.0, G]) + rng.normal(0.0, 0.05, 3)
-        out = est.update(f, a, True)
-        f_exc = excitation_force(out.mass_kg, est.specific_force_z)
+        sample.fresh = cond.update(f, a)
+        sample.settled = cond.settled
+        out = est.update(sample)
+        f_exc = excitation_force(out.mass_kg, cond.specific_force[2])
         rule.step(DT, f + np.array([0.0, 0.0, m_g * G]), np.zeros(3), f_exc)
     assert out.mass_kg == pytest.approx(m_u, rel=0.025)
     assert abs(rule.state.p_a[2]) < 1e-3
@@ -145,3 +151,120 @@ def test_orientation_error_matches_rotation_matrices(rng):
         expected = matrix_to_rotvec(rotvec_to_matrix(r_ref) @ rotvec_to_matrix(r).T)
         got = orientation_error(rotvec_to_quat(*r_ref), rotvec_to_quat(*r))
         np.testing.assert_allclose(got, expected, atol=1e-9)
+
+
+# ---- moving reference (Eq. 4 with p0', p0'') and anti-windup --------------------------------
+
+
+def _ramp_reference(n: int, v: float = 0.25, a: float = 1.0):
+    """Samples (p0, v0, a0) of a smooth 1-D reference along z: accelerate at a to v, cruise."""
+    t = DT * np.arange(1, n + 1)
+    t_acc = v / a
+    s = np.where(t < t_acc, 0.5 * a * t**2, 0.5 * a * t_acc**2 + v * (t - t_acc))
+    sd = np.where(t < t_acc, a * t, v)
+    sdd = np.where(t < t_acc, a, 0.0)
+    z = np.zeros(n)
+    return (np.column_stack([z, z, s]), np.column_stack([z, z, sd]),
+            np.column_stack([z, z, sdd]))
+
+
+@pytest.mark.parametrize("k", [300.0, 2500.0])
+def test_moving_reference_is_followed_exactly_without_force(k):
+    """Eq. (4) with p0' and p0'': with no force and a start on the reference, the error
+    M e'' + B e' + K e = 0 stays zero, so p_a is the reference itself (to 1e-12 m) and p_a' its
+    velocity, however fast it moves. Fed as static waypoints instead (the paper's form), the
+    same samples make p_a lag: the spring drags it after the reference by about
+    v B / K = 2 v / omega (5.8 mm at 0.25 m/s, K = 300)."""
+    p0, v0, a0 = _ramp_reference(1000)
+    rule = AdmittanceRule(AdmittanceParams.uniform(M, k))
+    rule.reset(np.zeros(3))
+    static = AdmittanceRule(AdmittanceParams.uniform(M, k))
+    static.reset(np.zeros(3))
+    for i in range(len(p0)):
+        rule.step(DT, np.zeros(3), p0[i], None, v0[i], a0[i])
+        static.step(DT, np.zeros(3), p0[i])
+        assert np.max(np.abs(np.subtract(rule.state.p_a, p0[i]))) < 1e-12
+    np.testing.assert_allclose(rule.state.v_a, v0[-1], atol=1e-12)
+    lag = p0[-1, 2] - static.state.p_a[2]
+    assert lag == pytest.approx(0.25 * 2.0 / np.sqrt(k / M), rel=0.02)
+
+
+def test_moving_reference_error_is_the_step_response_to_the_force():
+    """The error's dynamics do not contain the reference: a 14.7 N force applied while p0
+    accelerates and cruises gives exactly the closed-form critically damped step response
+    e(t) = F/K (1 - (1 + w t) exp(-w t)) around the moving reference (to 1e-12 m)."""
+    k, f = 300.0, -14.715
+    p0, v0, a0 = _ramp_reference(500)
+    rule = AdmittanceRule(AdmittanceParams.uniform(M, k))
+    rule.reset(np.zeros(3))
+    w = np.sqrt(k / M)
+    for i in range(len(p0)):
+        rule.step(DT, np.array([0.0, 0.0, f]), p0[i], None, v0[i], a0[i])
+        t = DT * (i + 1)
+        e = f / k * (1.0 - (1.0 + w * t) * np.exp(-w * t))
+        assert rule.state.p_a[2] - p0[i, 2] == pytest.approx(e, abs=1e-12)
+
+
+def test_static_reference_unchanged_by_the_extension():
+    """The paper's static form (v0 not given) is the same arithmetic as before the moving
+    reference existed: a rule with limits that never bind gives the bit-identical state."""
+    from admitsim.core.admittance import MotionLimits
+
+    free = AdmittanceRule(AdmittanceParams.uniform(M, 300.0))
+    loose = AdmittanceRule(AdmittanceParams.uniform(M, 300.0), MotionLimits(10.0, 1000.0))
+    for r in (free, loose):
+        r.reset(np.zeros(3))
+        simulate(r, np.array([1.0, -2.0, -14.7]), np.array([0.0, 0.0, 0.01]), 1.0)
+    assert free.state.p_a == loose.state.p_a and free.state.v_a == loose.state.v_a
+    assert not loose.state.limited
+
+
+@pytest.mark.parametrize("k", [300.0, 1000.0, 2500.0])
+def test_anti_windup_keeps_the_rule_inside_the_arms_envelope(k):
+    """A 0.195 m step of the reference (the lift) asks for 0.195 w / e m/s (0.62 m/s at
+    K = 300, 1.79 m/s at 2500) and up to K/M 0.195 m/s² (15-122 m/s²). With the arm's limits
+    (0.5 m/s, 5 m/s²) the rule's velocity never exceeds them, its position integrates what
+    it did (p_a moves by the trapezoid of its velocities, to 1e-12 m), and it still arrives:
+    within 0.1 mm of the waypoint after 3 s, as a system that cannot wind up must."""
+    from admitsim.core.admittance import MotionLimits
+
+    lim = MotionLimits(0.5, 5.0)
+    rule = AdmittanceRule(AdmittanceParams.uniform(M, k), lim)
+    rule.reset(np.zeros(3))
+    target = np.array([0.0, 0.0, 0.195])
+    v_prev, p_prev = np.zeros(3), np.zeros(3)
+    for _ in range(int(3.0 / DT)):
+        rule.step(DT, np.zeros(3), target)
+        v, p = np.array(rule.state.v_a), np.array(rule.state.p_a)
+        assert np.linalg.norm(v) <= lim.speed * (1 + 1e-12)
+        assert np.linalg.norm(v - v_prev) <= lim.accel * DT * (1 + 1e-9)
+        if rule.state.limited:
+            np.testing.assert_allclose(p - p_prev, 0.5 * DT * (v + v_prev), atol=1e-12)
+        v_prev, p_prev = v, p
+    assert abs(rule.state.p_a[2] - 0.195) < 1e-4
+
+
+def test_anti_windup_tracks_a_speedl_arm_within_a_tick():
+    """An ideal speedL arm (speed cap, then acceleration ramp, no delay) commanded p_a' stays
+    on p_a when the rule is held to the same envelope: over the 0.195 m lift at K = 1000 the
+    largest |p_a - p_arm| is under 0.01 mm. Without the limits the unlimited p_a runs 80 mm
+    and more ahead of the same arm (86 mm, as the simulated trial showed on main)."""
+    from admitsim.core.admittance import MotionLimits
+    from admitsim.frames import cap_norm
+
+    lags = {}
+    for name, lim in (("limited", MotionLimits(0.5, 5.0)), ("free", None)):
+        rule = AdmittanceRule(AdmittanceParams.uniform(M, 1000.0), lim)
+        rule.reset(np.zeros(3))
+        arm_p, arm_v, lag = np.zeros(3), np.zeros(3), 0.0
+        for _ in range(int(2.0 / DT)):
+            va = rule.step(DT, np.zeros(3), np.array([0.0, 0.0, 0.195]))
+            cmd = np.array(cap_norm(*va, 0.5))
+            dv = np.array(cap_norm(*(cmd - arm_v), 5.0 * DT))
+            arm_v_new = arm_v + dv
+            arm_p = arm_p + 0.5 * DT * (arm_v + arm_v_new)
+            arm_v = arm_v_new
+            lag = max(lag, float(np.linalg.norm(np.array(rule.state.p_a) - arm_p)))
+        lags[name] = lag
+    assert lags["limited"] < 1e-5
+    assert lags["free"] > 0.08

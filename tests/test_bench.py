@@ -26,5 +26,11 @@ def test_bench_smoke_runs_every_benchmark(tmp_path, capsys):
         assert "target" in own[0] or "skipped" in own[0], own[0]
     data = json.loads(out.read_text())
     assert data["tick"]["tick_p99_us"] > 0
-    assert data["trial"]["physics_steps"] > 0 and data["trial"]["ratio"] > 0
+    for engine in ("pybullet", "mujoco"):  # side by side, each against its own physics
+        trial = data["trial"][engine]
+        if "skipped" in trial:
+            continue
+        assert trial["physics_steps"] > 0 and trial["ratio"] > 1.0
+        assert trial["framework_us_per_tick"] > 0 and trial["real_time_factor"] > 0
+    assert "skipped" not in data["trial"]["pybullet"]
     assert data["memory"]["one_trial_peak_mb"] > 0

@@ -10,8 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from admitsim.cli import UsageError, _installed, check_command_line, compose
-from admitsim.config import ConfigError, PyBulletConf, RtdeConf, validate
+from admitsim.backends.pybullet_backend import PyBulletConf
+from admitsim.backends.rtde_backend import RtdeConf
+from admitsim.cli import compose, one_line
+from admitsim.config import ConfigError, validate
+from tests.entry import check, refusal, run_entry
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -35,11 +38,13 @@ def test_top_level_overrides_replace_the_preset():
     assert (tc.k, tc.compensation, tc.payload.mass) == (1000.0, False, 0.5)
 
 
-def test_sweep_expands_to_every_job():
-    """-m expands a sweep like Hydra's basic sweeper: 2 x 2 jobs, each validated."""
-    jobs = check_command_line(["-m", "exp=1,4", "payload.mass=0.5,3.0"])
-    assert sorted((j.k, j.payload.mass) for j in jobs) == [
-        (300.0, 0.5), (300.0, 3.0), (1800.0, 0.5), (1800.0, 3.0)]
+def test_stiffness_per_axis_is_accepted_and_checked_per_axis():
+    """The rule is diagonal: k=[kx,ky,kz] is a stiffness per axis, each within k's bounds."""
+    tc = validate(compose(["k=[300,300,1000]"]))
+    assert tc.k_xyz == [300.0, 300.0, 1000.0]
+    assert validate(compose(["k=1800"])).k_xyz == [1800.0] * 3
+    assert "k[2]=-1" in check(["k=[300,300,-1]"])
+    assert "one number or a list of 3" in check(["k=[300,300]"])
 
 
 def test_rtde_backend_needs_a_host():
@@ -51,24 +56,32 @@ def test_rtde_backend_needs_a_host():
 
 
 BAD = [
-    (["k=-5"], "k=-5.0", "> 0"),
-    (["k=0"], "k=0.0", "> 0"),
+    (["k=-5"], "k=-5", "0 < k <= 100000 N/m"),
+    (["k=0"], "k=0", "0 < k"),
     (["k=nan"], "k=nan", "finite"),
     (["k=abc"], "k='abc'", "number"),
     (["m=inf"], "m=inf", "finite"),
-    (["payload.mass=-1"], "payload.mass=-1.0", "> 0"),
+    (["payload.mass=-1"], "payload.mass=-1.0", "0.01 <= mass <= 5 kg"),
     (["payload.mass=50"], "payload.mass=50.0", "<= 5"),
     (["task.epsilon=0"], "task.epsilon=0.0", "> 0"),
     (["task.waypoints=[[1,2],[3,4,5]]"], "task.waypoints[0]=[1, 2]", "3 numbers"),
     (["task.waypoints.0=[0.1,0.2,nan]"], "task.waypoints[0][2]=nan", "finite"),
     (["exp=7"], "exp=7", "one of 1, 2, 3, 4"),
-    (["backend=foo"], "backend='foo'", "pybullet, rtde"),
+    (["backend=foo"], "backend='foo'", "pybullet"),
     (["compensation=maybe"], "compensation='maybe'", "true or false"),
     (["estimator.mode=sometimes"], "estimator.mode='sometimes'", "latched"),
     (["backend.speed_cap=3"], "backend.speed_cap=3.0", "<= 1"),
+    (["compensation=2"], "compensation=2", "true or false"),
+    (["backend.gui=1.5"], "backend.gui=1.5", "true or false"),
+    (["+kk=1800"], "kk=1800", "did you mean k?"),
+    (["nokey=3"], "nokey='3'", "unknown key"),
+    (["payload.mass=abc"], "payload.mass='abc'", "expected a number"),
+    (["k==300"], "'k==300'", "key=value"),
+    (["k=1,2"], "'k=1,2'", "-m"),
+    (["backend=pybullet_schema"], "backend='pybullet_schema'", "pybullet"),
     (["hydra/launcher=nope"], "hydra/launcher='nope'", "joblib"),
     (["task.waypoints.4=[1.2,0,0.2]"], "task.waypoints[4]=[1.2, 0, 0.2]", "outside the UR5e's reach"),
-    (["seed=-1"], "seed=-1", "0..2^32-1"),
+    (["seed=-1"], "seed=-1", "0 <= seed < 4294967296"),
     (["m=1e-300"], "m=1e-300", "0.01 <= m"),
     (["payload.size=abc"], "payload.size='abc'", "list"),
     (["-m", "payload.size=[0.05,0.05,0.1],abc"], "payload.size='abc'", "list"),
@@ -92,12 +105,11 @@ BAD = [
 
 @pytest.mark.parametrize("overrides,shown,allowed", BAD)
 def test_bad_values_name_key_value_and_what_is_allowed(overrides, shown, allowed):
-    """Each bad value gives one line with the key, the value and what is allowed."""
-    with pytest.raises((ConfigError, UsageError)) as info:
-        check_command_line(overrides)
-    msg = str(info.value)
-    assert "\n" not in msg
-    assert shown in msg and allowed in msg
+    """Each bad value makes the real entry point exit 2 with one line naming the key, the
+    value and what is allowed."""
+    line = refusal(overrides)
+    assert line.startswith("admitsim: ")
+    assert shown in line and allowed in line, line
 
 
 def test_dry_run_may_turn_the_watchdog_off_and_the_virtual_ur_takes_faults():
@@ -109,38 +121,87 @@ def test_dry_run_may_turn_the_watchdog_off_and_the_virtual_ur_takes_faults():
 
 def test_missing_extras_say_what_to_install(monkeypatch):
     """backend=rtde without ur_rtde, and a launcher whose Hydra plugin is missing, are one line
-    that names the pip extra to install."""
+    that names the pip extra to install (the latter made from Hydra's exception's fields)."""
     import importlib.util
 
-    from admitsim.cli import _translate_hydra_error
+    from hydra.errors import MissingConfigException
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: None if name == "rtde_control" else real(name, *a))
-    with pytest.raises(UsageError, match=r'pip install -e "\.\[rtde\]"'):
-        check_command_line(["backend=rtde", "backend.host=127.0.0.1"])
-    monkeypatch.setattr("admitsim.cli._has_launcher_plugin", lambda extra: False)
-    err = _translate_hydra_error(Exception(
-        "In 'hydra/launcher/ray_local': Could not load 'hydra/launcher/ray'."))
-    assert isinstance(err, UsageError) and '".[ray]"' in str(err) and "\n" not in str(err)
+    line = check(["backend=rtde", "backend.host=127.0.0.1"])
+    assert 'pip install -e ".[rtde]"' in line and "\n" not in line
+    err = MissingConfigException("In 'hydra/launcher/ray_local': Could not load "
+                                 "'hydra/launcher/ray'.", missing_cfg_file="hydra/launcher/ray",
+                                 options=["basic", "joblib"])
+    monkeypatch.setattr("admitsim.cli._installed", lambda module: False)
+    line = one_line(err)
+    assert '".[ray]"' in line and "\n" not in line
 
 
-@pytest.mark.skipif(not _installed("hydra_plugins.hydra_ray_launcher"),
-                    reason="needs the ray extra (its launcher plugin)")
 def test_a_launcher_typo_lists_the_launchers_not_an_install_hint():
-    """With the plugins installed, a mistyped launcher is an unknown option, not a missing
-    extra."""
-    with pytest.raises(ConfigError) as info:
-        check_command_line(["hydra/launcher=ray_typo"])
-    assert "ray_local" in str(info.value) and "pip install" not in str(info.value)
+    """A mistyped launcher is an unknown option: the line lists the launchers there are."""
+    line = refusal(["hydra/launcher=ray_typo"])
+    assert "joblib" in line and "pip install" not in line
 
 
-def test_malformed_override_and_unknown_key():
-    """Broken override syntax and keys that do not exist are one-line usage errors."""
-    for argv, text in ((["k=[1"], "k=[1"), (["nokey=3"], "nokey"), (["k=1,2"], "-m")):
-        with pytest.raises((ConfigError, UsageError), match=r".") as info:
-            check_command_line(argv)
-        assert text in str(info.value) and "\n" not in str(info.value)
+def test_gui_without_a_display_is_refused_before_any_folder(monkeypatch, tmp_path):
+    """backend.gui=true with no display is one line and exit 2, not a crash that leaves a
+    run folder holding only .hydra/."""
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    line = refusal(["backend.gui=true", f"hydra.run.dir={tmp_path / 'run'}"])
+    assert "backend.gui" in line and "display" in line
+    assert not (tmp_path / "run").exists()
+
+
+def test_cfg_job_is_checked_and_prints_a_valid_config():
+    """--cfg job validates before it prints: a bad value is refused, a good one printed."""
+    assert "exp=7" in refusal(["--cfg", "job", "exp=7"])
+    assert "k=-5" in refusal(["--cfg", "job", "k=-5"])
+    assert "'k=1,2'" in refusal(["-m", "k=1,2", "--cfg", "job"])
+    code, out, err = run_entry(["--cfg", "job", "k=1000"])
+    assert code == 0 and "k: 1000" in out, err
+
+
+def test_a_config_group_of_the_users_own_from_config_dir(tmp_path):
+    """--config-dir adds the user's folder: +task=wide composes their task/wide.yaml onto
+    the task schema, and it is validated like the built-in keys."""
+    (tmp_path / "task").mkdir()
+    (tmp_path / "task" / "wide.yaml").write_text("# @package task\nepsilon: 0.005\n")
+    code, out, err = run_entry(["--config-dir", str(tmp_path), "+task=wide", "--cfg", "job"])
+    assert code == 0 and "epsilon: 0.005" in out, err
+    tc = validate(compose(["+task=wide"], config_dir=tmp_path))
+    assert tc.task.epsilon == 0.005
+    (tmp_path / "task" / "bad.yaml").write_text("# @package task\nepsilon: -1\n")
+    assert "task.epsilon=-1" in refusal(["--config-dir", str(tmp_path), "+task=bad"])
+
+
+def test_help_lists_every_key_with_unit_default_and_bounds():
+    """--help is admitsim's page: the backends as group options (no schema entries), and every
+    key with its unit, default and bounds from the one declaration."""
+    code, out, _ = run_entry(["--help"])
+    assert code == 0
+    groups = next(ln for ln in out.splitlines() if ln.startswith("backend: "))
+    assert {"pybullet", "rtde"} <= set(groups[len("backend: "):].split(", "))
+    assert "_schema" not in out
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("payload.mass "))
+    assert "default 1.5" in line and "unit kg" in line and ">= 0.01, <= 5" in line
+    assert "backend.force_cap (rtde)" in out
+    code, out, _ = run_entry(["--version"])
+    assert code == 0 and out.startswith("admitsim ")
+
+
+def test_run_folders_are_named_by_what_ran_and_unique():
+    """A run's folder names the paper experiment it is, or what it ran when it is none, and
+    two runs composed in the same second get different folders."""
+    def run_dir(overrides):
+        return compose(overrides, with_hydra=True).hydra.run.dir
+
+    assert run_dir(["exp=3"]).endswith("_exp3")
+    assert run_dir(["exp=3", "compensation=false"]).endswith("_exp4")
+    assert "exp" not in run_dir(["k=1000"]).rsplit("/", 1)[-1].split("_", 2)[-1]
+    assert run_dir(["exp=3"]) != run_dir(["exp=3"])
 
 
 def _run_cli(args: list[str], tmp_path: Path) -> subprocess.CompletedProcess:
@@ -190,12 +251,12 @@ def test_register_configs_stores_once_and_again_when_the_store_lost_it(monkeypat
     assert stored == []
     try:
         del cs.repo["trial_schema.yaml"]
-        cs.repo["backend"].pop("rtde_schema.yaml")
+        cs.repo["backend"].pop("rtde.yaml")
         register_configs()
-        assert sorted(stored) == ["rtde_schema", "trial_schema"]
-        real_store(group="backend", name="pybullet_schema", node={"name": "other"})
+        assert sorted(stored) == ["rtde", "trial_schema"]
+        real_store(group="backend", name="pybullet", node={"name": "other"})
         register_configs()
-        assert stored[-1] == "pybullet_schema"
+        assert stored[-1] == "pybullet"
     finally:
         register_configs()
     assert isinstance(validate(compose(["backend=rtde", "backend.host=127.0.0.1"])).backend,
@@ -203,12 +264,82 @@ def test_register_configs_stores_once_and_again_when_the_store_lost_it(monkeypat
     assert isinstance(validate(compose([])).backend, PyBulletConf)
 
 
+def _sweep_check(argv: list[str], loads: list | None = None):
+    """admitsim's sweep check on a sweep's command line, with Hydra's own expansion of the
+    sweep and a loader that counts its compositions."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from admitsim.cli import check_sweep
+
+    master = compose(["hydra.mode=MULTIRUN"], with_hydra=True)
+    (jobs,) = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(argv), None)
+    loads = [] if loads is None else loads
+
+    def load(job):
+        loads.append(job)
+        return compose(job, with_hydra=True)
+
+    return check_sweep(master, jobs, load), loads
+
+
 def test_a_sweep_is_expanded_as_hydras_sweeper_expands_it():
-    """The jobs checked are the jobs Hydra runs: a key given twice keeps its last value, and
+    """The jobs checked are Hydra's: a key given twice keeps its last value, ranges expand;
     sweeps Hydra's basic sweeper refuses are one line before anything runs."""
-    assert [j.exp for j in check_command_line(["-m", "exp=1,2", "exp=4"])] == [4]
-    assert [j.k for j in check_command_line(["-m", "k=range(100,300,100)"])] == [100.0, 200.0]
+    assert [j.exp for j in _sweep_check(["exp=1,2", "exp=4"])[0].jobs] == [4]
+    assert [j.k for j in _sweep_check(["k=range(100,300,100)"])[0].jobs] == [100.0, 200.0]
     for argv in (["-m", "k=interval(1,2)"], ["-m", "exp=1,2", "hydra.job.chdir=true,false"]):
-        with pytest.raises(UsageError) as info:
-            check_command_line(argv)
-        assert argv[-1] in str(info.value) and "\n" not in str(info.value)
+        line = refusal(argv)
+        assert argv[-1] in line
+
+
+def test_a_sweep_is_checked_with_one_composition_per_group_choice():
+    """Values are applied to one composition; config-group choices and keys an interpolation
+    reads (exp) are composed: a 3 x 2 value sweep composes once, backend=a,b twice."""
+    check, loads = _sweep_check(["k=300,1000,2500", "payload.mass=0.5,3.0"])
+    assert len(check.jobs) == 6 and check.compositions == 1 == len(loads)
+    check, _ = _sweep_check(["exp=1,4", "seed=0,1"])
+    assert check.compositions == 2 and [j.k for j in check.jobs] == [1800.0] * 2 + [300.0] * 2
+    loads: list = []
+    with pytest.raises(ConfigError, match="backend.host"):  # the rtde jobs have no host
+        _sweep_check(["backend=pybullet,rtde", "k=300,1000"], loads)
+    assert [job for job in loads] == [["backend=pybullet"], ["backend=rtde"]]
+
+
+@pytest.mark.parametrize("job", [
+    ["k=1000"], ["k=[300,300,1000]"], ["payload.size=[0.04,0.05,0.06]"], ["seed=7"],
+    ["backend.speed_cap=0.3"], ["task.waypoints=[[0.4,-0.15,0.25],[0.4,-0.15,0.03]]",
+                                "task.grasp_waypoint=1", "task.release_waypoint=2"],
+    ["estimator.mode=latched", "m=8", "b=120"], ["backend.sensor.force_bias=[1,2,3]"],
+    ["payload.mass=2"],
+])
+def test_the_sweep_check_gives_the_config_a_composition_gives(job):
+    """A value applied to a composed config (the sweep check's shortcut) gives exactly the
+    config that composing the job gives, converted the same way (2 kg as 2.0 ...)."""
+    from dataclasses import asdict
+
+    key, value = job[0].split("=", 1)
+    check, _ = _sweep_check([f"{key}={value},{value}", *job[1:]])
+    want = asdict(validate(compose(job)))
+    got = asdict(check.jobs[0])
+    assert got == want
+    assert all(type(a) is type(b) for a, b in zip(_leaves(got), _leaves(want)))
+
+
+def _leaves(x):
+    if isinstance(x, dict):
+        for v in x.values():
+            yield from _leaves(v)
+    elif isinstance(x, list):
+        for v in x:
+            yield from _leaves(v)
+    else:
+        yield x
+
+
+def test_a_bad_value_anywhere_in_a_sweep_is_its_one_line(tmp_path):
+    """The last job's bad value refuses the whole sweep: one line, exit 2, no sweep folder."""
+    line = refusal(["-m", "k=300,1000", "payload.mass=1.5,9", f"hydra.sweep.dir={tmp_path}/s"])
+    assert "payload.mass=9.0" in line
+    assert "kk=1" in refusal(["-m", "kk=1,2", f"hydra.sweep.dir={tmp_path}/s"])
+    assert not (tmp_path / "s").exists()

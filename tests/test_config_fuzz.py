@@ -1,8 +1,8 @@
 """Property-based input test: random and malformed values at every config key.
 
-Whatever a user types, the entry point's check either accepts the config (and it then
-validates to a TrialConf) or raises a ConfigError/UsageError with one line. Never another
-exception, which would reach the user as a traceback.
+Whatever a user types, the entry point's checks either accept the config (it then validates
+to a TrialConf) or give one line (:func:`tests.entry.check` makes them as the entry point
+does). Never another exception, which would reach the user as a traceback.
 """
 
 from __future__ import annotations
@@ -15,8 +15,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from admitsim.cli import UsageError, check_command_line
-from admitsim.config import ConfigError, PyBulletConf, RtdeConf, TrialConf
+from admitsim.backends.pybullet_backend import PyBulletConf
+from admitsim.backends.rtde_backend import RtdeConf
+from admitsim.config import TrialConf
+from tests.entry import check
+
+
+def _one_line_or_conf(result, override):
+    """The check's result is a TrialConf, or one line starting with 'admitsim: '."""
+    if isinstance(result, str):
+        assert result.startswith("admitsim: ") and "\n" not in result, (override, result)
+        assert "Traceback" not in result
+        return None
+    assert isinstance(result, TrialConf), override
+    return result
 
 
 def _keys(cls, prefix="") -> list[str]:
@@ -71,14 +83,7 @@ values = st.one_of(
 def test_any_value_at_any_key_is_accepted_or_one_line(key, value):
     """Random values at every key: a valid TrialConf, or one line that names the problem."""
     override = f"{key}={_fmt(value)}"
-    try:
-        jobs = check_command_line([override])
-    except (ConfigError, UsageError) as err:  # what the entry point turns into one line
-        msg = str(err)
-        assert msg and "\n" not in msg, override
-        assert "Traceback" not in msg
-    else:
-        assert len(jobs) == 1 and isinstance(jobs[0], TrialConf)
+    _one_line_or_conf(check([override]), override)
 
 
 @pytest.mark.slow
@@ -89,12 +94,8 @@ def test_any_value_at_any_key_is_accepted_or_one_line(key, value):
 def test_any_value_at_any_rtde_key_is_accepted_or_one_line(key, value):
     """The same for the real-robot backend's keys (nothing connects: only the check runs)."""
     override = f"{key}={_fmt(value)}"
-    try:
-        jobs = check_command_line([*RTDE_BASE, override])
-    except (ConfigError, UsageError) as err:
-        assert str(err) and "\n" not in str(err), override
-    else:
-        assert len(jobs) == 1 and isinstance(jobs[0].backend, RtdeConf)
+    tc = _one_line_or_conf(check([*RTDE_BASE, override]), override)
+    assert tc is None or isinstance(tc.backend, RtdeConf)
 
 
 @pytest.mark.slow
@@ -135,10 +136,7 @@ def test_the_entry_point_runs_or_exits_2_with_one_line(tmp_path_factory, key, va
 def test_malformed_override_syntax_is_one_line(text):
     """Garbage on the command line (broken brackets, quotes, interpolations) is a usage error
     of one line, or a valid override."""
-    try:
-        check_command_line([text])
-    except (ConfigError, UsageError) as err:
-        assert "\n" not in str(err) and str(err)
+    _one_line_or_conf(check([text]), text)
 
 
 @pytest.mark.slow
@@ -149,7 +147,4 @@ def test_every_key_takes_a_bad_value_in_one_line(value):
     for base, keys in (([], KEYS), (RTDE_BASE, RTDE_KEYS)):
         for key in keys:
             override = f"{key}={value}"
-            try:
-                check_command_line([*base, override])
-            except (ConfigError, UsageError) as err:
-                assert str(err) and "\n" not in str(err), override
+            _one_line_or_conf(check([*base, override]), override)

@@ -1,16 +1,60 @@
-"""Unit tests of the mass estimator (paper Eq. 10-13) on synthetic signals."""
+"""Unit tests of the mass estimators (paper Eq. 10-13) and the force conditioner in front of
+them, on synthetic signals."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from admitsim.core.estimator import MassEstimator, excitation_force
-from admitsim.core.filters import MovingAverage, RunningStats
+from admitsim.core.estimator import (
+    ESTIMATORS,
+    EstimatorConf,
+    EstimatorSample,
+    excitation_force,
+    make_estimator,
+)
+from admitsim.core.filters import ForceConditioner, MovingAverage, RunningStats
 from admitsim.frames import G
 
 DT = 0.002
 M_G = 1.0  # gripper
+
+
+#: The filter windows these tests were written for (25 samples, 50 ms); the trial's default is
+#: 100 (EstimatorConf), which test_admittance's closed loop uses.
+WINDOWS = dict(force_window=25, accel_window=25)
+
+
+class MassEstimator:
+    """The controller's chain in miniature: conditioner, then the mode's estimator, fed the
+    raw force and specific force (keyword arguments are EstimatorConf keys)."""
+
+    def __init__(self, m_g: float, dt: float, **keys) -> None:
+        conf = replace(EstimatorConf(), **(WINDOWS | keys))
+        self.conditioner = ForceConditioner.from_conf(conf)
+        self.estimator = make_estimator(conf, m_g, dt)
+        self.sample = EstimatorSample()
+
+    @property
+    def force_gate(self):
+        return self.conditioner.force_gate
+
+    @property
+    def out(self):
+        return self.estimator.out
+
+    @property
+    def specific_force_z(self) -> float:
+        return self.conditioner.specific_force[2]
+
+    def update(self, f, a, carrying: bool):
+        c, s = self.conditioner, self.sample
+        s.fresh = c.update(f, a)
+        s.force, s.specific_force = c.force, c.specific_force
+        s.settled, s.carrying = c.settled, carrying
+        return self.estimator.update(s)
 
 
 def tool_force(m_total: float, accel_z: float, contact_up: float = 0.0) -> np.ndarray:
@@ -158,3 +202,114 @@ def test_running_stats(rng):
         rs.update(float(v))
     assert rs.mean == pytest.approx(x[-50:].mean(), rel=1e-9)
     assert rs.std == pytest.approx(x[-50:].std(), rel=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# The seam: the registry, the conditioner
+# ---------------------------------------------------------------------------------------------
+
+
+def test_every_mode_is_registered_and_offered():
+    """estimator.mode offers exactly the registered modes, and each builds from the config."""
+    from admitsim.core.estimator import MODES
+    from admitsim.params import info_of
+    from dataclasses import fields
+
+    choices = info_of(next(f for f in fields(EstimatorConf) if f.name == "mode")).choices
+    assert tuple(choices) == MODES == tuple(ESTIMATORS) == ("continuous", "latched", "gated")
+    for mode, cls in ESTIMATORS.items():
+        assert type(make_estimator(EstimatorConf(mode=mode), M_G, DT)) is cls
+
+
+def test_conditioner_skips_stale_samples_and_reports_settling(rng):
+    """A repeated FT sample is a dropout: the filters hold, the sample is not fresh, and the
+    filters count as settled again only after a full window of fresh samples."""
+    cond = ForceConditioner(force_window=10, accel_window=10, force_gate_N=30.0,
+                            accel_gate_mps2=15.0, gate_max_hold=5)
+    a = [0.0, 0.0, G]
+    for _ in range(20):
+        assert cond.update(tool_force(M_G + 1.5, 0.0) + rng.normal(0.0, F_NOISE, 3), a)
+    assert cond.settled
+    held = list(cond.force)
+    stale = tool_force(M_G + 1.5, 0.0) + 0.1
+    cond.update(stale, a)
+    assert not cond.update(stale, a) and not cond.fresh and not cond.settled
+    assert cond.force == pytest.approx(held, abs=3 * F_NOISE / np.sqrt(10))
+    for i in range(10):
+        cond.update(tool_force(M_G + 1.5, 0.0) + rng.normal(0.0, F_NOISE, 3), a)
+        assert cond.settled == (i == 9)
+    assert cond.stale == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# The gated mode
+# ---------------------------------------------------------------------------------------------
+
+
+def gated(**keys) -> MassEstimator:
+    return MassEstimator(M_G, DT, mode="gated", **keys)
+
+
+@pytest.mark.parametrize("m_u", [0.3, 1.5, 4.0])
+def test_gated_fit_recovers_mass_with_its_standard_error(rng, m_u):
+    """Carried still for 3 s under 1.2 N of force noise, the least-squares fit recovers the
+    mass within 3 of its standard errors, and that standard error is what the noise
+    predicts for the ticks fitted: sigma_F / (g sqrt(n)), 3.3 g for the 2.7 s after the
+    0.3 s delay (30 % allowed: the fit estimates sigma from its residuals, and the last
+    block waits in the fit's one-block delay)."""
+    est = gated()
+    out = run(est, 1500, rng, m_u)
+    n_ticks = est.estimator.n_blocks * 25
+    predicted = np.hypot(F_NOISE, (M_G + m_u) * 0.05) / G / np.sqrt(n_ticks)
+    assert n_ticks >= 1300
+    assert out.std_kg == pytest.approx(predicted, rel=0.3)
+    assert abs(out.mass_kg - m_u) < 3 * out.std_kg
+    assert not out.latched  # no contact was detected in free space
+
+
+def test_gated_fit_recovers_mass_while_accelerating(rng):
+    """The model f = -(m_g + m)(p'' - g) holds while the arm accelerates: a 2 m/s² vertical
+    oscillation neither trips the contact test nor biases the fit (within 1 %)."""
+    est = gated()
+    out = run(est, 2500, rng, 2.7, accel_z=lambda i: 2.0 * np.sin(0.004 * i))
+    assert out.mass_kg == pytest.approx(2.7, rel=0.01) and not out.latched
+
+
+def test_gated_empty_gripper_gives_no_excitation_force(rng):
+    """With an empty gripper pressed onto the table by 20 N (the contact scenario), the gated
+    estimate is exactly zero, so F_exc is zero and the table meets the spring alone; the
+    paper's continuous estimate is -2 kg there, and would cancel the contact."""
+    out = run(gated(), 500, rng, 0.0, contact_up=20.0, carrying=False)
+    assert out.mass_kg == 0.0
+    assert out.raw_kg == pytest.approx(-20.0 / G, abs=0.1)
+    cont = run(MassEstimator(M_G, DT), 500, rng, 0.0, contact_up=20.0, carrying=False)
+    assert cont.mass_kg == pytest.approx(-20.0 / G, abs=0.1)
+
+
+def test_gated_push_holds_the_estimate_and_release_ends_it(rng):
+    """After 1 s of free carrying, a 20 N push down for 0.5 s is detected as a contact: the
+    estimate does not move by a gram while the raw Eq. (12) value sees 2 kg more; once the
+    push has gone the contact clears and the fit goes on; the gripper opening ends it."""
+    est = gated()
+    before = run(est, 500, rng, 1.5)
+    assert not before.latched and before.mass_kg == pytest.approx(1.5, abs=0.03)
+    held = before.mass_kg
+    hist: list[float] = []
+    out = run(est, 250, rng, 1.5, contact_up=-20.0, history=hist)
+    assert out.latched
+    assert hist[25:] == [held] * (len(hist) - 25)  # held from the detection on
+    assert out.raw_kg == pytest.approx(1.5 + 20.0 / G, rel=0.05)
+    out = run(est, 500, rng, 1.5)
+    assert not out.latched and out.mass_kg == pytest.approx(1.5, abs=0.03)
+    out = run(est, 10, rng, 1.5, carrying=False)
+    assert out.mass_kg == 0.0 and not out.latched
+
+
+def test_gated_follows_eq12_until_the_fit_is_used(rng):
+    """Between the lift and fit_min_s of fitted blocks the gated estimate is the running
+    Eq. (12) value, as the latched mode's is before it latches."""
+    est = gated(fit_min_s=0.5)
+    out = run(est, 200, rng, 1.5)  # 0.4 s: still within the 0.3 s delay + 0.5 s of blocks
+    assert est.estimator.m_fit is None and out.mass_kg == out.raw_kg
+    out = run(est, 300, rng, 1.5)
+    assert est.estimator.m_fit is not None and out.mass_kg == est.estimator.m_fit

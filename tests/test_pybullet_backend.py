@@ -7,8 +7,8 @@ import pybullet as pb
 import pytest
 
 from admitsim.backends.check import check_backend
-from admitsim.backends.pybullet_backend import PyBulletBackend
-from admitsim.config import PayloadConf, PyBulletConf, SensorConf, TaskConf
+from admitsim.backends.pybullet_backend import PyBulletBackend, PyBulletConf
+from admitsim.config import PayloadConf, SensorConf, TaskConf
 from admitsim.frames import G, quat_to_matrix
 from admitsim.robots import ur5e
 
@@ -241,19 +241,42 @@ def test_two_backends_coexist():
 
 
 def test_dls_solves_the_damped_normal_equations():
-    """_dls (one LAPACK Cholesky solve) equals J^T (J J^T + lambda^2 I)^-1 v on random arm
-    Jacobians; PyBullet's extra (finger) columns are ignored."""
-    from admitsim.backends.pybullet_backend import _DLS_DAMPING, _dls
+    """dls (one LAPACK Cholesky solve) equals J^T (J J^T + lambda^2 I)^-1 v on random arm
+    Jacobians; an engine's extra (finger) columns are ignored."""
+    from admitsim.backends.pybullet_backend import _jacobian
+    from admitsim.backends.sim import DLS_DAMPING, dls
 
     rng = np.random.default_rng(3)
     for _ in range(20):
         rows = rng.standard_normal((6, 8))
         v = rng.standard_normal(6)
         j = rows[:, :6]
-        want = j.T @ np.linalg.solve(j @ j.T + _DLS_DAMPING**2 * np.eye(6), v)
-        got = _dls(tuple(map(tuple, rows)), tuple(v))
+        want = j.T @ np.linalg.solve(j @ j.T + DLS_DAMPING**2 * np.eye(6), v)
+        got = dls(_jacobian(tuple(map(tuple, rows))), tuple(v))
         assert np.allclose(got, want, rtol=1e-9, atol=1e-12)
     # At a singularity (two equal rows) the damping keeps the answer finite and bounded.
     rows[1] = rows[0]
-    qd = _dls(tuple(map(tuple, rows)), tuple(v))
+    qd = dls(rows, tuple(v))
     assert np.all(np.isfinite(qd)) and np.abs(qd).max() < 1e4
+
+
+def test_quat_to_rotvec_is_the_quaternions_rotation():
+    """quat_to_rotvec gives the quaternion's own rotation (its matrix within 1e-12) at random
+    orientations and within microradians of pi, where the task's tool-down pose sits; away
+    from pi it equals matrix_to_rotvec."""
+    from admitsim.backends.sim import quat_to_rotvec
+    from admitsim.frames import matrix_to_rotvec, rotvec_to_matrix
+
+    rng = np.random.default_rng(5)
+    quats = list(rng.standard_normal((200, 4)))
+    for eps in (0.0, 1e-9, 1e-7, 1e-6, 3e-6, 1e-5):  # angle pi - 2 eps about a tilted axis
+        axis = np.array([-1.0, 1e-4, -4e-6]) / np.linalg.norm([-1.0, 1e-4, -4e-6])
+        quats.append(np.append(axis * np.cos(eps), np.sin(eps)))
+    for quat in quats:
+        quat = quat / np.linalg.norm(quat)
+        r = quat_to_matrix(quat)
+        rv = np.array(quat_to_rotvec(*quat))
+        assert np.linalg.norm(rv) <= np.pi + 1e-12
+        assert np.abs(rotvec_to_matrix(rv) - r).max() < 1e-12
+        if np.linalg.norm(rv) < np.pi - 1e-3:
+            assert np.allclose(rv, matrix_to_rotvec(r), atol=1e-12)

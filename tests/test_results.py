@@ -144,11 +144,43 @@ def test_a_changed_task_is_no_paper_experiment(tmp_path):
     assert table2(coll.runs).n_runs == 0
 
 
+def test_a_run_older_than_a_task_key_still_matches_the_paper(sweep_copy):
+    """A run folder written before a task key existed (its config.yaml lacks the key) ran
+    the default task of its time: it still counts for its experiment; a task key that differs
+    from today's default does not."""
+    cfg_file = sweep_copy / "2" / ".hydra" / "config.yaml"
+    cfg = yaml.safe_load(cfg_file.read_text())
+    del cfg["task"]["gripper_wait_s"]
+    cfg_file.write_text(yaml.safe_dump(cfg))
+    cfg["task"]["timeout_s"] = 2 * cfg["task"]["timeout_s"]
+    (sweep_copy / "3" / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    runs = {r.path.name: r for r in collect([sweep_copy]).runs}
+    assert runs["2"].paper_exp == 3 and runs["3"].paper_exp is None
+
+
+def test_a_stiffness_per_axis_is_read_and_matched_per_axis(sweep_copy):
+    """metrics.json with K per axis: the same K on all three axes is still the paper's
+    setting; [1000, 1000, 300] is not experiment 4 although its z stiffness is 300 N/m, and
+    the sweep table shows it as 1000-1000-300 with the z axis's m g / K (49.0 mm)."""
+    for name, k in (("4", [300.0, 300.0, 300.0]), ("7", [1000.0, 1000.0, 300.0])):
+        f = sweep_copy / name / "metrics.json"
+        m = json.loads(f.read_text())
+        m["k"] = k
+        f.write_text(json.dumps(m))
+    coll = collect([sweep_copy])
+    runs = {r.path.name: r for r in coll.runs}
+    assert not coll.skipped
+    assert runs["4"].paper_exp == 4 and runs["7"].paper_exp is None
+    assert runs["7"].metrics["k"] == 300.0 and runs["7"].metrics["k_axes"] == [1000, 1000, 300]
+    row = general_table(coll.runs).shown.query("`K (N/m)` == '1000-1000-300'")
+    assert len(row) == 1 and row["m·g/K (mm)"].item() == "49.0"
+
+
 def test_corrupt_and_empty_folders_are_skipped_and_reported(sweep_copy, capsys):
     """A broken metrics.json, a folder with only .hydra/, and a metrics.json that is not an
     object are listed as skipped with their reasons; the tables are still built from the rest
     and say how many runs they used."""
-    from runners.tables import main
+    from admitsim.commands.tables import main
 
     (sweep_copy / "2" / "metrics.json").write_text('{"exp": 3, "k": 30')
     (sweep_copy / "1" / "metrics.json").unlink()
@@ -172,10 +204,12 @@ def test_partial_runs_are_read_as_partial(sweep_copy):
     m["partial"] = True
     (sweep_copy / "0" / "metrics.json").write_text(json.dumps(m))
     killed = sweep_copy / "4"
+    written = json.loads((killed / "metrics.json").read_text())
     df = pd.read_parquet(killed / "timeseries.parquet")
     (killed / "timeseries.chunks").mkdir()
     for i, start in enumerate(range(0, len(df), 600)):
-        df.iloc[start:start + 600].to_parquet(killed / "timeseries.chunks" / f"part-{i:05d}.parquet")
+        part = killed / "timeseries.chunks" / f"part-{i:05d}.parquet"
+        df.iloc[start:start + 600].to_parquet(part)
     (killed / "timeseries.parquet").unlink()
     (killed / "metrics.json").unlink()
 
@@ -184,6 +218,13 @@ def test_partial_runs_are_read_as_partial(sweep_copy):
     assert runs["0"].partial and runs["4"].partial and not runs["1"].partial
     assert runs["4"].metrics["completed"] is False
     assert runs["4"].metrics["sag_mm"] == pytest.approx(recompute(df)[0], abs=1e-9)
+    # One function finalises the metrics: what the aggregator computes from the chunks is
+    # what the trial wrote from the same data (all but how the trial ended and its clock).
+    measured = ["label", "setting", "k", "payload_mass_kg", "waypoints_total", "sag_mm",
+                "sag_theory_mm", "rmse_z_mm", "rmse_z_p0_mm", "mass_estimate_kg",
+                "mass_estimate_std_kg", "t_lift_s", "sim_time_s", "seed", "ticks"]
+    assert {k: runs["4"].metrics[k] for k in measured} == {k: written[k] for k in measured}
+    assert runs["4"].metrics["waypoints_reached"] == written["waypoints_reached"]
     t2 = table2(coll.runs)
     assert t2.data.set_index("exp").loc[4, "n_partial"] == 1
     assert "1 partial" in t2.markdown()
@@ -202,6 +243,11 @@ def test_files_are_written_in_markdown_latex_and_csv(sweep_copy):
         tex = (sweep_copy / f"{t}.tex").read_text()
         assert "\\toprule" in tex and "\\midrule" in tex and "\\bottomrule" in tex
         assert re.search(r"from \d+ runs", tex)
+        # pdflatex without Unicode input: ± · — and < are written as LaTeX, _ and & escaped
+        assert tex.isascii() and "$\\pm$" in tex and "\\label{tab:sim-" in tex
+        md = (sweep_copy / f"{t}.md").read_text().splitlines()
+        header = next(i for i, line in enumerate(md) if line.startswith("|"))
+        assert re.fullmatch(r"\|(:?-+:?\|)+", md[header + 1])  # a GitHub pipe table
     assert "runs.csv" in names and (sweep_copy / "tables.md").read_text() == report
     assert report.count("— from ") == 3
     csv = pd.read_csv(sweep_copy / "table2.csv")
@@ -216,7 +262,7 @@ def test_files_are_written_in_markdown_latex_and_csv(sweep_copy):
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     """A folder that does not exist, or holds no run, is one line on stderr and exit 2."""
-    from runners.tables import main
+    from admitsim.commands.tables import main
 
     with pytest.raises(SystemExit) as exc:
         main([a.format(tmp=tmp_path) for a in args])
@@ -227,7 +273,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
 
 def test_only_unreadable_runs_is_exit_2(tmp_path, capsys):
     """Run folders none of which can be read: one line that names the first reason."""
-    from runners.tables import main
+    from admitsim.commands.tables import main
 
     (tmp_path / "0").mkdir()
     (tmp_path / "0" / "metrics.json").write_text("garbage")
@@ -312,3 +358,129 @@ def test_a_corrupt_chunk_is_skipped_not_a_crash(tmp_path):
     coll = collect([tmp_path])
     assert not coll.runs and len(coll.skipped) == 1
     assert "unreadable" in coll.skipped[0].reason
+
+
+# ---- the figures' readability -------------------------------------------------------------
+
+
+def _sweep_frame() -> pd.DataFrame:
+    """A runs_frame-like sweep: K = 300, 1000, 2500 and 0.5/1.5 kg, with and without
+    compensation; the compensated 1000 N/m, 0.5 kg setting was not run. Sags as physics has
+    them (m g / K without compensation, about zero with it)."""
+    rows = []
+    for k in (300.0, 1000.0, 2500.0):
+        for mass in (0.5, 1.5):
+            for comp in (False, True):
+                if comp and k == 1000.0 and mass == 0.5:
+                    continue
+                sag = 0.1 if comp else 1000.0 * mass * 9.81 / k
+                rows.append({"k": k, "payload_mass_kg": mass, "compensation": comp,
+                             "completed": comp and k > 300, "sag_mm": sag,
+                             "rmse_z_mm": 0.6 * sag + 1.0})
+    return pd.DataFrame(rows)
+
+
+def test_sweep_k_ticks_are_the_k_values_run_and_theory_is_smooth():
+    """The K axis is labelled with the K values run (300, 1000, 2500), no other tick labels
+    (a log axis would add 4×10², 6×10²); the measured points are not joined by lines; m g / K
+    is one smooth curve per payload over the whole K range, exact at every point."""
+    from admitsim import plots
+
+    fig = plots.fig_sweep(_sweep_frame())
+    fig.canvas.draw()
+    for ax in fig.axes:
+        assert ax.get_xscale() == "log"  # 300..2500 spans more than a factor of 5
+        assert list(ax.get_xticks()) == [300.0, 1000.0, 2500.0]
+        shown = [t.get_text() for t in ax.get_xticklabels(which="both") if t.get_text()]
+        assert shown == ["300", "1000", "2500"]
+        for c in ax.containers:  # errorbar containers: the measured points
+            assert c.lines[0].get_linestyle() == "None"
+    ax_s = fig.axes[0]
+    for mass in (0.5, 1.5):
+        (curve,) = [ln for ln in ax_s.lines if ln.get_gid() == f"theory:{mass:g}"]
+        k, sag = curve.get_xdata(), curve.get_ydata()
+        assert len(k) >= 100 and k[0] == pytest.approx(300) and k[-1] == pytest.approx(2500)
+        assert sag == pytest.approx(1000.0 * mass * 9.81 / k, rel=1e-3)  # frames.G = 9.81
+
+
+def test_completion_map_marks_not_run_and_text_contrasts():
+    """A setting that was not run is a hatched patch saying "not run", not a white cell;
+    every count is written in the colour that contrasts with its cell at least 4.5:1
+    (WCAG AA), which on the dark red of 0/1 is white."""
+    import matplotlib
+
+    from admitsim import plots
+
+    fig = plots.fig_completion_map(_sweep_frame())
+    ax_off, ax_on = fig.axes[:2]
+    assert not [p for p in ax_off.patches if (p.get_gid() or "").startswith("not-run")]
+    (hole,) = [p for p in ax_on.patches if (p.get_gid() or "").startswith("not-run")]
+    assert hole.get_hatch() and hole.get_gid() == "not-run:0,1"  # 0.5 kg, K = 1000
+    assert [t.get_position() for t in ax_on.texts if t.get_text() == "not run"] == [(1, 0)]
+
+    def luminance(rgb):
+        lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in rgb[:3]]
+        return 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+
+    cmap = matplotlib.colormaps["RdYlGn"]
+    counts = 0
+    for ax in (ax_off, ax_on):
+        image = ax.get_images()[0].get_array()
+        for t in ax.texts:
+            if "/" not in t.get_text():
+                continue
+            j, i = t.get_position()
+            ok, n = map(int, t.get_text().split("/"))
+            assert image[i, j] == pytest.approx(ok / n)
+            bg = luminance(cmap(ok / n))
+            fg = luminance(matplotlib.colors.to_rgb(t.get_color()))
+            contrast = (max(bg, fg) + 0.05) / (min(bg, fg) + 0.05)
+            assert contrast >= 4.5, (t.get_text(), t.get_color())
+            if ok == 0:
+                assert matplotlib.colors.to_rgb(t.get_color()) == (1.0, 1.0, 1.0)
+            counts += 1
+    assert counts == len(_sweep_frame())  # one run per cell here
+
+
+def test_grasp_and_lift_labels_do_not_collide():
+    """Figs. 4/5 with the lift 0.15 s after the grasp in a 9 s window (as in PyBullet): the
+    two labels do not overlap, and both sit above the upper axes, clear of the data."""
+    from admitsim import plots
+    from admitsim.results import Run
+
+    t = np.arange(0.0, 10.0, 0.002)
+    grasp, lift, release = 1.0, 1.15, 9.0
+    df = pd.DataFrame({
+        "t_s": t, "gripper_closed": t >= grasp, "carrying": (t >= lift) & (t < release),
+        "mass_est_kg": np.where(t >= lift + 0.2, 1.5, 0.0),
+        "p0_z_m": np.where(t >= lift, 0.22, 0.025), "pa_z_m": np.where(t >= lift, 0.17, 0.025),
+        "tcp_z_m": np.where(t >= lift, 0.17, 0.025),
+    })
+    run = Run(Path("synthetic"), {"k": 300.0, "compensation": False, "payload_mass_kg": 1.5})
+    fig = plots.fig_mass_and_z(run, df=df)
+    renderer = fig.canvas.get_renderer()
+    fig.canvas.draw()
+    ax_m = fig.axes[0]
+    boxes = {name: next(a for a in ax_m.texts if a.get_gid() == f"event:{name}")
+             .get_window_extent(renderer) for name in ("grasp", "lift")}
+    assert boxes["grasp"].x1 < boxes["lift"].x0  # apart, in time order
+    top = ax_m.get_window_extent(renderer).y1
+    assert all(b.y0 >= top for b in boxes.values())
+
+
+def test_runners_shims_still_run_the_commands(sweep_dir, tmp_path):
+    """``python -m runners.tables`` and ``python -m runners.figures`` run the commands of
+    admitsim.commands: exit 0 on a sweep, exit 2 with one line on a missing folder."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    ok = subprocess.run([sys.executable, "-m", "runners.tables", str(sweep_dir), "--out",
+                         str(tmp_path), "-q"], cwd=root, capture_output=True, text=True,
+                        check=False)
+    assert ok.returncode == 0, ok.stderr
+    assert (tmp_path / "table2.md").exists()
+    bad = subprocess.run([sys.executable, "-m", "runners.figures", str(tmp_path / "nope")],
+                         cwd=root, capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert bad.stderr.startswith("python -m runners.figures: no such folder")

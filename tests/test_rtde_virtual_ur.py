@@ -29,7 +29,7 @@ pytestmark = pytest.mark.slow  # starts controller processes: seconds per test
 REPO = Path(__file__).resolve().parent.parent
 #: SHA-256 of the control script ur_rtde 1.6.5 uploads to a 5.15 e-Series controller, as the
 #: virtual UR received it on port 30003. A new ur_rtde changes it: then re-read the script's
-#: register protocol (admitsim/virtual_ur/server.py, ControlScript) before updating this.
+#: register protocol (admitsim/virtual_ur/script.py, ControlScript) before updating this.
 PINNED_SCRIPT_SHA256 = "596761a93dfb175355b265245f9b94f8807528bf7ff85a654a61448f82ae8bf8"
 FAKE = "tests.fakes:FakeBackend"
 
@@ -95,7 +95,7 @@ def test_pinned_ur_rtde_and_its_control_script(vur_factory, tmp_path):
         assert key in text, f"the uploaded control script lacks {key!r}"
     assert scripts[0] == PINNED_SCRIPT_SHA256, (
         f"the control script changed (sha256 {scripts[0]}): ur_rtde is not the pinned version; "
-        "check its register layout against admitsim/virtual_ur/server.py")
+        "check its register layout against admitsim/virtual_ur/script.py")
 
 
 # ---------------------------------------------------------------------------- connecting
@@ -186,49 +186,72 @@ def test_experiment_3_over_rtde_completes(vur_factory, tmp_path):
     assert json.loads((tmp_path / "metrics.json").read_text())["tick_period_p50_ms"] > 0
     st = v.status()
     assert st["last_command_received"] in ("speed_stop", "stop_script")
+    # The close at the grasp waypoint stopped on the payload, which the scene's fingers
+    # hold: the URCap reported OBJ 2 (object detected while closing), at the payload's
+    # 50 mm width (POS 164 of 255 on the 140 mm stroke), not at the end of the stroke.
+    stops = [d for _, what, d in v.events() if what == "gripper" and d.startswith("stopped")]
+    assert stops and stops[0].endswith("OBJ 2"), stops
+    pos = int(stops[0].split("POS ")[1].split(",")[0])
+    assert abs(pos - round(255 * (1 - 0.05 / 0.14))) <= 8, stops[0]
+
+
+@pytest.mark.sim
+def test_generated_reference_over_rtde_completes(vur_factory, tmp_path):
+    """The rehearsal with the generated reference and anti-windup (issue 15): the task
+    completes over ur_rtde; speedL is sent with backend.acceleration (4 m/s² here), the key
+    of which the reference's acceleration limit is a fraction; and the command never reaches
+    the 0.5 m/s cap (the reference cruises at half of it). The tracking lag is not asserted:
+    over the link it grows with the ticks the loaded machine misses (the TCP keeps a stale
+    command for each), which the bench measures, as for the paper's trial above."""
+    v = vur_factory(robot="pybullet")
+    m = _trial(v.host, tmp_path, "task.reference=ruckig", "anti_windup=true",
+               "backend.acceleration=4.0")
+    assert m["completed"], m.get("failure_reason")
+    assert m["waypoints_reached"] == 6
+    assert m["time_at_speed_cap_s"] == 0.0
+    accs = {detail for _, what, detail in v.events() if what == "speedl_start"}
+    assert accs == {"acc=4"}, accs
 
 
 @pytest.mark.parametrize("fault, reason", [
-    ("protective_stop@1.0", "protective_stop"),
-    ("drop_connection@1.0::1.5", "connection_lost"),
-    ("force_spike@1.0:120:0.3", "force_cap"),
-    ("estop@1.0", "emergency_stop"),
+    ("protective_stop@2.0", "protective_stop"),
+    ("drop_connection@2.0::1.5", "connection_lost"),
+    ("force_spike@2.0:120:0.3", "force_cap"),
+    ("estop@2.0", "emergency_stop"),
 ])
 def test_injected_fault_stops_the_trial_with_its_reason(vur_factory, tmp_path, fault, reason):
-    """A fault one second into the trial ends it with its reason, keeps the data, and the
-    arm's last command is a stop (or, on a dead link, the controller's watchdog stopped it)."""
+    """A fault two seconds after the control script starts ends the trial with its reason,
+    keeps the data, and the arm's last command is a stop (or, on a dead link, the dashboard's
+    stop or the controller's watchdog stopped it)."""
     v = vur_factory("--fault", fault)
     t0 = time.monotonic()
     m = _trial(v.host, tmp_path)
     assert m["failure_reason"] == reason, m
-    # The fault comes 1 s after the control script starts; reset (FT zeroing, a 0.15 s pause)
-    # takes part of that second, more on a loaded machine. Some hundreds of ticks precede it.
+    # The fault comes 2 s after the control script starts; the rest of set-up (payload, FT
+    # zeroing and its check, the gripper's activation: about 0.7 s) takes part of that, more
+    # on a loaded machine. Some hundreds of ticks precede it.
     assert m["ticks"] > 100, "the data up to the fault is kept"
     df = pd.read_parquet(tmp_path / "timeseries.parquet")
     assert len(df) == m["ticks"] and df["t_s"].is_monotonic_increasing
-    assert time.monotonic() - t0 < 15
+    assert time.monotonic() - t0 < 20
     if reason == "connection_lost":
         time.sleep(1.0)  # the link comes back after 1.5 s
     st = v.status()
     assert not st["speeding"] and st["commanded_speed"] == 0.0, st
-    # What stopped the arm last: the client's speedStop where it could get through; the
-    # controller itself where it could not (a stopped program refuses commands; a dead link
-    # carries none, and the watchdog stops the program).
-    # The event log must hold that stop itself, after the fault: close() always ends with
-    # stopScript, so the last command alone would not show that speedStop was sent.
-    expected = {"force_cap": "speed_stop", "protective_stop": "protective_stop",
-                "emergency_stop": "emergency_stop", "connection_lost": "watchdog_stop"}[reason]
-    stop_event = {"force_cap": ("speed_stop", ""), "protective_stop": ("halt", "protective stop"),
-                  "emergency_stop": ("halt", "emergency stop"),
-                  "connection_lost": ("halt", "RTDE watchdog")}[reason]
+    # What stopped the arm: the client's speedStop where it could get through; the
+    # controller itself where it could not (a protective or emergency stop brakes the arm);
+    # on a dead link, the dashboard's stop (its own socket) or the controller's watchdog.
+    stop_events = {"force_cap": [("speed_stop", "")],
+                   "protective_stop": [("halt", "protective stop")],
+                   "emergency_stop": [("halt", "emergency stop")],
+                   "connection_lost": [("halt", "dashboard stop"), ("halt", "RTDE watchdog")]}
     events = v.events()
     t_fault = next(t for t, what, _ in events if what == "fault")
     after = [(what, detail) for t, what, detail in events if t >= t_fault]
     hits = [i for i, (what, detail) in enumerate(after)
-            if what == stop_event[0] and detail.startswith(stop_event[1])]
+            if any(what == w and detail.startswith(d) for w, d in stop_events[reason])]
     assert hits, after[-20:]
     assert "speedl_start" not in [w for w, _ in after[hits[0]:]], "motion after the stop"
-    assert st["last_command_executed"] in (expected, "stop_script"), st
 
 
 def test_dry_run_sends_no_motion_command(vur_factory, tmp_path):

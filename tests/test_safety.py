@@ -5,16 +5,31 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from admitsim.safety import REASONS, EnvelopeParams, SafetyEnvelope, check_robot_state
+from admitsim.safety import (
+    FORCE_CAP_N,
+    FT_ACCURACY_N,
+    REASONS,
+    EnvelopeParams,
+    FollowingMonitor,
+    FrozenSignal,
+    SafetyEnvelope,
+    check_robot_state,
+    check_zeroed,
+    min_stop_deceleration,
+    workspace_around,
+    workspace_shortfall,
+)
 
 POSE = np.array([0.4, -0.15, 0.25, np.pi, 0.0, 0.0])
 STILL = np.zeros(6)
 HANGING = np.array([0.0, 0.0, -24.5, 0.0, 0.0, 0.0])  # 2.5 kg held still
+LIMITS = dict(speed_cap=0.5, angular_speed_cap=1.0, tcp_speed_limit=0.75,
+              workspace_min=(-0.9, -0.9, -0.05), workspace_max=(0.9, 0.9, 0.9))
 
 
 @pytest.fixture
 def env() -> SafetyEnvelope:
-    return SafetyEnvelope(EnvelopeParams(speed_cap=0.5, tcp_speed_limit=0.75, force_cap=60.0))
+    return SafetyEnvelope(EnvelopeParams(**LIMITS, force_cap=60.0))
 
 
 def test_commands_are_capped_in_speed_keeping_direction(env):
@@ -62,9 +77,9 @@ def test_disabled_envelope_checks_nothing_but_still_caps(env):
 
 def test_empty_box_or_bad_limits_are_refused():
     with pytest.raises(ValueError):
-        EnvelopeParams(workspace_min=(0, 0, 0), workspace_max=(1, 1, 0))
+        EnvelopeParams(**{**LIMITS, "workspace_min": (0, 0, 0), "workspace_max": (1, 1, 0)})
     with pytest.raises(ValueError):
-        EnvelopeParams(force_cap=0.0)
+        EnvelopeParams(**LIMITS, force_cap=0.0)
 
 
 OK_STATE = dict(connected=True, seconds_since_sample=0.002, timeout_s=0.1,
@@ -86,3 +101,137 @@ OK_STATE = dict(connected=True, seconds_since_sample=0.002, timeout_s=0.1,
 def test_robot_state_reasons(change, reason):
     v = check_robot_state(**{**OK_STATE, **change})
     assert (v.reason if v else None) == reason
+
+
+# ---------------------------------------------------------------------------- limits
+
+
+def test_one_force_cap_default_shared_by_envelope_and_config():
+    """The envelope and backend.force_cap default to the same 50 N, the FT sensor's range."""
+    from admitsim.backends.rtde_backend import RtdeConf
+
+    assert FORCE_CAP_N == 50.0
+    assert EnvelopeParams(**LIMITS).force_cap == RtdeConf().force_cap == FORCE_CAP_N
+
+
+def test_stop_deceleration_floor_stops_within_10_cm_from_the_cap():
+    """v² = 2 a d: from 0.5 m/s within 0.1 m needs 1.25 m/s², and stopping at that
+    deceleration covers exactly 0.1 m."""
+    a = min_stop_deceleration(0.5)
+    assert a == pytest.approx(1.25)
+    assert 0.5 ** 2 / (2 * a) == pytest.approx(0.1)
+
+
+def test_default_workspace_fits_the_default_task_with_the_margin():
+    """The default box is the default waypoints' box, 0.1 m around it, to the millimetre;
+    every waypoint then has at least 0.1 m of room and none has much more than that on its
+    tightest side."""
+    from admitsim.backends.rtde_backend import RtdeConf
+    from admitsim.core.sequencer import TaskConf
+
+    wps = TaskConf().waypoints
+    conf = RtdeConf()
+    assert (conf.workspace_min, conf.workspace_max) == workspace_around(wps)
+    assert workspace_shortfall(wps, conf.workspace_min, conf.workspace_max) is None
+    # x from 0.40 to 0.72, z from 0.025 to 0.25: a box of 0.52 x 0.2 x 0.425 m, not +-0.9 m.
+    assert conf.workspace_min == pytest.approx([0.30, -0.25, -0.075])
+    assert conf.workspace_max == pytest.approx([0.82, -0.05, 0.35])
+
+
+def test_a_waypoint_too_close_to_the_box_is_named():
+    short = workspace_shortfall([[0.4, 0.0, 0.2], [0.4, 0.0, 0.02]], [0, -1, -0.05], [1, 1, 1])
+    assert short == (1, 2, "min", pytest.approx(0.07))
+
+
+# ---------------------------------------------------------------------------- sensor health
+
+
+def test_a_live_reading_is_never_frozen(rng):
+    """1 N of noise at 500 Hz: 10 s of samples, no stop."""
+    f = FrozenSignal(0.05)
+    for i in range(5000):
+        assert f.check(i * 0.002, rng.normal(0.0, 1.0, 6)) is None
+
+
+def test_a_frozen_reading_stops_after_stale_s():
+    """The same six values, bit for bit, at 500 Hz: a stop once the value is 50 ms old (the
+    25th or 26th repeat, as the float sum of the timestamps falls), never before, and from
+    then on at every sample."""
+    f = FrozenSignal(0.05)
+    w = np.array([0.1, -0.2, -14.7, 0.01, 0.0, 0.02])
+    hits = [i for i in range(100) if f.check(1.0 + i * 0.002, w.copy()) is not None]
+    assert hits and hits[0] in (25, 26) and hits == list(range(hits[0], 100))
+    v = f.check(1.3, w)
+    assert v.reason == "ft_frozen" and v.reason in REASONS and "\n" not in v.detail
+
+
+def test_a_frozen_reading_is_bit_identical_not_merely_close():
+    """A change in the last bit is a live sensor (a quantised one still jitters)."""
+    f = FrozenSignal(0.05)
+    w = np.array([1.0, 2.0, 3.0, 0.0, 0.0, 0.0])
+    for i in range(100):
+        w2 = w.copy()
+        w2[0] = np.nextafter(w[0], 2.0) if i % 2 else w[0]
+        assert f.check(i * 0.002, w2) is None
+
+
+@pytest.mark.parametrize("wrench, ok", [
+    ([0.5, -0.3, 1.2, 0.01, 0.02, 0.0], True),
+    ([0.0, 0.0, -14.7, 0.0, 0.0, 0.0], False),  # the zeroing that did not zero (issue 13)
+    ([2.9, 2.9, 0.0, 0.0, 0.0, 0.0], False),  # |F| = 4.1 N > 4.0 N
+    ([0.0, 0.0, 0.0, 0.25, 0.2, 0.0], False),  # |tau| = 0.32 N·m > 0.3 N·m
+    ([np.nan, 0.0, 0.0, 0.0, 0.0, 0.0], False),
+])
+def test_zeroed_reading_within_the_sensors_accuracy(wrench, ok):
+    v = check_zeroed(wrench)
+    assert (v is None) == ok
+    if v is not None:
+        assert v.reason == "ft_zeroing" and v.reason in REASONS and "\n" not in v.detail
+    assert FT_ACCURACY_N == 4.0
+
+
+# ---------------------------------------------------------------------------- following
+
+
+def _follow(mon: FollowingMonitor, command, measured, seconds: float, t0: float = 0.0):
+    """Feed ``seconds`` of 2 ms samples; the time of the first violation, or None."""
+    n = int(round(seconds / 0.002))
+    for i in range(n):
+        mon.commanded(command)
+        v = mon.check(t0 + i * 0.002, measured(i * 0.002))
+        if v is not None:
+            return t0 + i * 0.002, v
+    return None
+
+
+def test_an_arm_that_follows_the_ramp_passes():
+    """speedL ramps at 5 m/s² to 0.37 m/s (74 ms); an arm doing so, two samples late,
+    never leaves a 0.1 m/s bound."""
+    mon = FollowingMonitor(5.0, 0.1, 0.2)
+    cmd = np.array([0.0, 0.0, -0.37, 0, 0, 0])
+    late = lambda t: np.array([0, 0, -min(0.37, 5.0 * max(0.0, t - 0.004)), 0, 0, 0])  # noqa: E731
+    assert _follow(mon, cmd, late, 2.0) is None
+
+
+def test_a_stalled_arm_stops_after_the_grace_period():
+    """Commanded 0.37 m/s, the arm stands still (the issue's stall): the expected speed
+    passes the 0.1 m/s bound after 0.1 / 5 = 20 ms, then the 0.2 s grace runs out: a stop at
+    0.22 s (+- one sample), as not_following."""
+    mon = FollowingMonitor(5.0, 0.1, 0.2)
+    hit = _follow(mon, np.array([0.0, 0.0, -0.37, 0, 0, 0]), lambda t: np.zeros(6), 2.0)
+    assert hit is not None
+    t, v = hit
+    assert t == pytest.approx(0.222, abs=0.005)
+    assert v.reason == "not_following" and v.reason in REASONS and "\n" not in v.detail
+
+
+def test_a_short_disturbance_is_forgiven():
+    """A 0.15 s push that holds the arm (shorter than the grace) is no stop."""
+    mon = FollowingMonitor(5.0, 0.1, 0.2)
+    cmd = np.array([0.2, 0.0, 0.0, 0, 0, 0])
+
+    def measured(t):
+        v = min(0.2, 5.0 * t)
+        return np.array([0.0 if 1.0 <= t < 1.15 else v, 0, 0, 0, 0, 0])
+
+    assert _follow(mon, cmd, measured, 3.0) is None

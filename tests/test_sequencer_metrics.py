@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from admitsim.core.metrics import mass_stats, rmse, sag, segment
+from admitsim.core.metrics import (
+    mass_stats,
+    rmse,
+    sag,
+    segment,
+    spring_sag_mm,
+    trial_metrics,
+)
 from admitsim.core.sequencer import Phase, WaypointSequencer
 
 WPS = [[0, 0, 0.3], [0, 0, 0.1], [0, 0, 0.02], [0, 0, 0.2], [0.2, 0, 0.2], [0.3, 0, 0.2]]
@@ -64,3 +73,56 @@ def test_metrics_on_known_signals():
     assert segment(None, 500, 200) is None
     mean, std = mass_stats(np.array([1.4, 1.6]))
     assert (mean, std) == (pytest.approx(1.5), pytest.approx(0.1))
+
+
+def _carried_trial(dt: float = 0.002) -> dict:
+    """5 s of a trial whose payload is carried from 1.0 s to 4.0 s. While carried, the TCP
+    hangs 20 mm under p0 for 2.4 s and then 5 mm; p_a is 2 mm above p_ref over the first
+    500 ticks (1 mm after them) and 3 mm above p0; the estimate alternates 1.49/1.51 kg
+    from 0.5 s after the lift until the release."""
+    t = np.arange(0.0, 5.0, dt)
+    carrying = (t >= 1.0) & (t < 4.0)
+    p0 = np.where(t >= 1.0, 0.22, 0.025)
+    rel = t - 1.0
+    tcp = p0 - np.where(carrying, np.where(rel < 2.4, 0.020, 0.005), 0.0)
+    pa = p0 + 0.003
+    i0 = int(np.argmax(carrying))
+    pref = pa - np.where((np.arange(t.size) >= i0) & (np.arange(t.size) < i0 + 500), 0.002, 0.001)
+    mass = np.where(carrying & (rel >= 0.5), 1.5 + 0.01 * (-1.0) ** np.arange(t.size), 0.0)
+    return {"t_s": t, "carrying": carrying, "pa_z_m": pa, "pref_z_m": pref, "p0_z_m": p0,
+            "tcp_z_m": tcp, "mass_est_kg": mass}
+
+
+def test_trial_metrics_take_their_documented_segments():
+    """RMSE over the 500 ticks from the lift (2 mm against p_ref, 3 mm against p0); sag over
+    the 0.5 s ending settle_s = 3 s after the lift (the late 5 mm, not the early 20 mm);
+    the mass over the carried stretch from 0.5 s after the lift: 1.5 kg ± 0.01 kg."""
+    m = trial_metrics(_carried_trial(), settle_s=3.0, rmse_steps=500)
+    assert m["t_lift_s"] == pytest.approx(1.0, abs=0.002)
+    assert m["rmse_z_mm"] == pytest.approx(2.0, rel=1e-9)
+    assert m["rmse_z_p0_mm"] == pytest.approx(3.0, rel=1e-9)
+    assert m["sag_mm"] == pytest.approx(5.0, rel=1e-9)
+    assert m["mass_estimate_kg"] == pytest.approx(1.5, abs=1e-4)
+    assert m["mass_estimate_std_kg"] == pytest.approx(0.01, rel=1e-3)
+    # A settle time past the release: the window ends at the release instead.
+    assert trial_metrics(_carried_trial(), settle_s=10.0)["sag_mm"] == pytest.approx(5.0)
+    # With settle_s = 1 s the window lies in the early, deeper sag.
+    assert trial_metrics(_carried_trial(), settle_s=1.0)["sag_mm"] == pytest.approx(20.0)
+
+
+def test_trial_metrics_of_a_trial_that_never_lifted_are_nan():
+    """A trial that ended before the lift has no segment: every metric is NaN."""
+    data = {k: v[:400] for k, v in _carried_trial().items()}  # 0.8 s, lift at 1.0 s
+    m = trial_metrics(data)
+    assert all(math.isnan(v) for v in m.values())
+
+
+def test_spring_sag_is_the_design_cards_numbers():
+    """The spring's static sag m g / K for the 1.5 kg payload: 49.0 mm at K = 300 N/m,
+    8.2 mm at 1800, 5.9 mm at 2500 (DESIGN.md, to its 0.1 mm), inversely proportional to K
+    over an array."""
+    for k, mm in ((300.0, 49.0), (1800.0, 8.2), (2500.0, 5.9)):
+        assert spring_sag_mm(1.5, k) == pytest.approx(mm, abs=0.06)
+    ks = np.array([300.0, 600.0, 1200.0])
+    at_300 = 300.0 * spring_sag_mm(1.5, 300.0)
+    assert spring_sag_mm(1.5, ks) * ks == pytest.approx(np.full(3, at_300))

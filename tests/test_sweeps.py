@@ -17,8 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from admitsim.cli import check_command_line
-from admitsim.config import ConfigError
+from tests.entry import check
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_SWEEP = ["exp=1,2,3,4", "max_duration_s=4"]
@@ -80,8 +79,8 @@ def test_launcher_options_pass_the_entry_points_check(option, target, needs):
         pytest.skip("needs the ray extra")
     if needs == "submitit" and not _has("hydra_plugins.hydra_submitit_launcher"):
         pytest.skip("needs the slurm extra")
-    jobs = check_command_line(["-m", f"hydra/launcher={option}", "exp=1,4"])
-    assert [j.k for j in jobs] == [1800.0, 300.0]
+    tc = check([f"hydra/launcher={option}", "exp=1"])
+    assert not isinstance(tc, str) and tc.k == 1800.0, tc
     assert _launcher([f"hydra/launcher={option}"])._target_.endswith(target)
 
 
@@ -123,85 +122,23 @@ def test_the_sweeper_is_admitsims_and_hydra_finds_it():
     assert "AdmitsimSweeper" in [c.__name__ for c in Plugins.instance().discover(Sweeper)]
 
 
-class _CountingLoader:
-    """Stands in for Hydra's config loader: records the jobs the sweeper composes."""
-
-    def __init__(self) -> None:
-        self.composed: list[list[str]] = []
-
-    def load_sweep_config(self, master_config, sweep_overrides):
-        self.composed.append(list(sweep_overrides))
-
-
-def _sweeper(hydra_overrides: list[str]):
-    """admitsim's sweeper on the master config of a sweep with these Hydra overrides (as
-    Hydra composes it, ``hydra.mode=MULTIRUN`` last), composing through a counting loader."""
-    from types import SimpleNamespace
-
-    from omegaconf import OmegaConf
-
-    from hydra_plugins.admitsim_sweeper.sweeper import AdmitsimSweeper
-
-    sweeper = AdmitsimSweeper(max_batch_size=None)
-    overrides = [*hydra_overrides, "hydra.mode=MULTIRUN"]
-    sweeper.config = OmegaConf.create({"hydra": _hydra(overrides)})
-    sweeper.hydra_context = SimpleNamespace(config_loader=_CountingLoader())
-    return sweeper, sweeper.hydra_context.config_loader
-
-
-def test_sweeper_composes_only_the_jobs_the_entry_point_did_not_check(tmp_path):
-    """After the entry point has checked ``-m exp=1,4``, the sweeper's check before launching
-    composes none of those two jobs again, but still composes a job it did not check."""
-    hydra = [f"hydra.sweep.dir={tmp_path}"]
-    check_command_line(["-m", "exp=1,4", *hydra])
-    sweeper, loader = _sweeper(hydra)
-    sweeper.validate_batch_is_legal([["exp=1"], ["exp=4"], ["exp=2"]])
-    assert loader.composed == [["exp=2"]]
-
-
-@pytest.mark.parametrize("case", ["no_check", "other_hydra_overrides", "single_run",
-                                  "failed_check", "config_dir_flag"])
-def test_sweeper_composes_every_job_the_entry_point_did_not_check(tmp_path, case):
-    """Without a matching check of the entry point in this process, the sweeper composes
-    every job itself, as Hydra's basic sweeper does: no check at all (the record of an earlier
-    one is gone), Hydra overrides that differ, a check of a single run, a check that failed,
-    a flag that points Hydra at other configs."""
-    from admitsim import cli
-
-    hydra = [f"hydra.sweep.dir={tmp_path}"]
-    argv = ["-m", "exp=1,4", *hydra]
-    if case == "no_check":
-        check_command_line(argv)
-        cli._checked_jobs = frozenset()
-    elif case == "other_hydra_overrides":
-        check_command_line([*argv, "hydra.job.chdir=false"])
-    elif case == "single_run":
-        check_command_line(["exp=1", *hydra])
-    elif case == "failed_check":
-        check_command_line(argv)
-        with pytest.raises(ConfigError):
-            check_command_line(["-m", "exp=1,4", "k=-1", *hydra])
-    else:
-        check_command_line([*argv, "--config-dir", str(tmp_path)])
-    sweeper, loader = _sweeper(hydra)
-    sweeper.validate_batch_is_legal([["exp=1"], ["exp=4"]])
-    assert len(loader.composed) == 2
-
-
 @pytest.mark.sim
-def test_the_entry_point_and_hydra_agree_on_every_job(tmp_path):
-    """The real entry point: Hydra's sweeper finds every job the entry point checked, in the
-    overrides Hydra itself gives them (its ``hydra.mode=MULTIRUN``, values it normalises like
-    k=1e3, a key given twice), so it composes none of them a second time."""
+def test_the_sweeper_checks_every_job_and_hydra_runs_them(tmp_path):
+    """The real entry point: the sweeper checks the jobs Hydra runs (its own expansion: a key
+    given twice keeps its last value, values it normalises like k=1e3) with one composition
+    for a value sweep, then Hydra runs each of them."""
     cmd = [sys.executable, "run.py", "-m", "exp=1,4", "k=1e3", "seed=0", "seed=1,2",
            "max_duration_s=0.01", "hydra/launcher=basic", f"hydra.sweep.dir={tmp_path / 's'}",
            "hydra.verbose=hydra_plugins.admitsim_sweeper"]
     proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
                           timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "4 of 4 jobs already checked by admitsim's entry point" in proc.stdout + proc.stderr
+    # exp is read by an interpolation (k's preset), so each exp is its own composition.
+    assert "checked 4 jobs with 2 compositions" in proc.stdout + proc.stderr
     assert sorted(p.name for p in (tmp_path / "s").iterdir() if p.is_dir()) == [
         "0", "1", "2", "3"]
+    ks = {json.loads((tmp_path / "s" / n / "metrics.json").read_text())["k"] for n in "0123"}
+    assert ks == {1000.0}
 
 
 def run_sweep(sweep_dir: Path, *extra: str, timeout: float = 600) -> float:

@@ -106,7 +106,7 @@ def test_summary_line_is_printed(tmp_path, capsys):
     """One summary line at the end of a trial."""
     run_trial(conf("exp=4", "max_duration_s=2"), tmp_path, backend_factory=FakeBackend)
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 1 and "exp 4" in lines[0] and "FAIL (max_duration)" in lines[0]
+    assert len(lines) == 1 and "exp4" in lines[0] and "FAIL (max_duration)" in lines[0]
 
 
 def test_every_column_of_a_row_gets_its_own_value():
@@ -119,11 +119,11 @@ def test_every_column_of_a_row_gets_its_own_value():
              accel_base=arr(31, 32, 33), contacts=frozenset({"bin", "crossbar"}),
              gripper=NS(opening_m=0.07, closed=True, object_detected=False))
     ref = NS(index=2, phase=4, p0=[41, 42, 43], carrying=True)
-    tick = NS(ref=ref, twist=arr(51, 52, 53, 54, 55, 56), f_ext=[61, 62, 63], f_exc=[0, 0, 64])
     est = NS(mass_kg=1.5, raw_kg=1.6, std_kg=0.01, valid=True, latched=False)
+    tick = NS(ref=ref, twist=arr(51, 52, 53, 54, 55, 56), f_ext=[61, 62, 63], f_exc=[0, 0, 64],
+              force_total=[0, 0, -14.7], specific_force=[0, 0, 9.9], estimate=est)
     ctrl = NS(rule=NS(state=NS(p_a=[71, 72, 73], v_a=[81, 82, 83])),
-              ideal=NS(state=NS(p_a=[0, 0, 91])),
-              estimator=NS(out=est, force_filtered=[0, 0, -14.7], specific_force_z=9.9))
+              ideal=NS(state=NS(p_a=[0, 0, 91])))
     row = dict(zip(COLUMNS, _row(obs, tick, ctrl, 0.002), strict=True))
     expect = {"t_s": 1.0, "waypoint": 3, "phase": 4, "p0_x_m": 41, "p0_z_m": 43, "pa_y_m": 72,
               "va_z_mps": 83, "pref_z_m": 91, "tcp_x_m": 11, "tcp_z_m": 13, "vcmd_x_mps": 51,

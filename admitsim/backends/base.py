@@ -22,13 +22,21 @@ Conventions (one place for them, see also :mod:`admitsim.frames`):
 from __future__ import annotations
 
 import abc
+import importlib.util
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
+from admitsim.core.sequencer import GripperCommand
+from admitsim.params import ParamError, param
+
+if TYPE_CHECKING:
+    from admitsim.config import TrialConf
+
 __all__ = [
     "Backend",
+    "BackendConf",
     "BackendError",
     "GripperCommand",
     "GripperState",
@@ -36,8 +44,41 @@ __all__ = [
     "SafetyStop",
 ]
 
-GripperCommand = Literal["open", "close"] | None
-"""``"open"``, ``"close"``, or ``None`` to leave the gripper as it is."""
+
+@dataclass
+class BackendConf:
+    """The fields every backend's schema shares (``backend.*``). A backend's own schema
+    subclasses it, lives in the backend's module and is registered with it
+    (:data:`admitsim.backends.BACKENDS`)."""
+
+    #: The Python module a backend needs beyond admitsim's own dependencies, and the extra
+    #: of admitsim's that installs it (``pip install -e ".[extra]"``); None: nothing extra.
+    requires: ClassVar[tuple[str, str] | None] = None
+
+    name: str = param("pybullet", help="the backend (a config group option: backend=NAME)")
+    control_period_s: float = param(0.002, unit="s", ge=1e-4, le=0.1,
+                                    help="control period (500 Hz, as RTDE)")
+    gripper_mass: float = param(1.0, unit="kg", ge=0.0, le=5.0,
+                                help="gripper mass as the controller assumes it (2F-140)")
+    speed_cap: float = param(0.5, unit="m/s", ge=1e-3, le=1.0,
+                             help="TCP speed cap on every command (UR5e limit 1 m/s)")
+    acceleration: float = param(5.0, unit="m/s²", ge=0.01, le=20.0,
+                                help="speedL's acceleration argument (anti_windup and the "
+                                "ruckig reference take their limits from it and speed_cap)")
+
+    def check(self, trial: "TrialConf") -> None:
+        """Rules that involve several fields, or the rest of the trial's config (raise
+        :class:`~admitsim.params.ParamError`). The base checks that the backend's extra is
+        installed; a subclass calls ``super().check(trial)`` first."""
+        if self.requires is not None:
+            module, extra = self.requires
+            try:
+                found = importlib.util.find_spec(module) is not None
+            except (ImportError, ValueError):
+                found = False
+            if not found:
+                raise ParamError("backend", self.name,
+                                 f'needs the {module} module: pip install -e ".[{extra}]"')
 
 
 class BackendError(RuntimeError):
@@ -164,6 +205,20 @@ class Backend(abc.ABC):
     def info(self) -> dict:
         """Backend facts worth recording in ``metrics.json`` (name, versions, limits)."""
         return {"backend": type(self).__name__}
+
+    def run_stats(self) -> dict:
+        """Counts and timings of the run so far, merged into ``metrics.json`` at the end
+        (for example the time spent in the engine's own stepping). Default: none."""
+        return {}
+
+    def apply_external_force(self, body: str, force_base: np.ndarray) -> None:
+        """Apply a force ``(3,)`` (N, base frame) at the centre of mass of ``body``
+        (``"payload"`` or ``"gripper"``) during the next control period only: the next
+        ``command`` steps with it, then it lapses. A disturbance
+        (:mod:`admitsim.disturbances`) calls it every tick of a push. A simulated backend
+        implements it; the default (a real robot) cannot."""
+        raise BackendError(f"{type(self).__name__} cannot apply external forces: pushes "
+                           "need a simulated backend")
 
     def __enter__(self) -> "Backend":
         return self

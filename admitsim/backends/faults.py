@@ -1,7 +1,7 @@
 """Fault injection: a backend wrapper that corrupts signals and commands on purpose.
 
 Wraps any backend (in practice the simulated one) and applies the faults of
-:class:`admitsim.config.FaultsConf`, seeded from the trial's seed so that a faulty trial is as
+:class:`FaultsConf`, seeded from the trial's seed so that a faulty trial is as
 reproducible as a clean one:
 
 * FT dropout: the wrench reading goes stale (the last sample repeats) for N ticks;
@@ -17,15 +17,57 @@ reproducible as a clean one:
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import Optional
 
 import numpy as np
 
 from admitsim.backends.base import Backend, BackendError, GripperCommand, Observation
-from admitsim.config import FaultsConf
 from admitsim.frames import rotvec_to_matrix
+from admitsim.params import param
 
-__all__ = ["FaultyBackend"]
+__all__ = ["FaultsConf", "FaultyBackend"]
+
+
+@dataclass
+class FaultsConf:
+    """Faults injected into a backend's signals and commands (``faults.*``, all off by
+    default). Times are seconds of backend time from the start of the trial."""
+
+    ft_dropout_start_s: float = param(0.0, unit="s", ge=0, help="FT dropout start")
+    ft_dropout_ticks: int = param(0, ge=0, le=100000,
+                                  help="the FT reading goes stale (repeats) for this many ticks")
+    ft_spike_rate_hz: float = param(0.0, unit="Hz", ge=0,
+                                    help="mean rate of single-tick FT spikes")
+    ft_spike_N: float = param(200.0, unit="N", ge=0, help="spike size, random direction")
+    ft_bias_step_start_s: float = param(0.0, unit="s", ge=0, help="FT bias step time")
+    ft_bias_step_N: list[float] = param([0.0, 0.0, 0.0], unit="N", length=3,
+                                        help="FT bias step, base frame")
+    ft_drift_N_per_s: list[float] = param([0.0, 0.0, 0.0], unit="N/s", length=3,
+                                          help="FT drift, base frame")
+    accel_burst_start_s: float = param(0.0, unit="s", ge=0,
+                                       help="accelerometer noise burst start")
+    accel_burst_duration_s: float = param(0.0, unit="s", ge=0,
+                                          help="accelerometer noise burst length")
+    accel_burst_std: float = param(3.0, unit="m/s²", ge=0,
+                                   help="extra white noise during the burst")
+    command_latency_ticks: int = param(0, ge=0, le=100000,
+                                       help="commands reach the robot this many ticks late")
+    command_drop_rate: float = param(0.0, ge=0.0, le=1.0,
+                                     help="probability that a command is lost (the last holds)")
+    ft_nan_start_s: Optional[float] = param(None, unit="s", ge=0,
+                                            help="the FT sensor reads NaN from this time on")
+    backend_error_s: Optional[float] = param(None, unit="s", ge=0,
+                                             help="the backend raises at this time")
+
+    def active(self) -> bool:
+        """Any fault is switched on."""
+        return bool(
+            self.ft_dropout_ticks or self.ft_spike_rate_hz or any(self.ft_bias_step_N)
+            or any(self.ft_drift_N_per_s) or self.accel_burst_duration_s
+            or self.command_latency_ticks or self.command_drop_rate
+            or self.ft_nan_start_s is not None or self.backend_error_s is not None
+        )
 
 
 class FaultyBackend(Backend):
@@ -134,5 +176,5 @@ class FaultyBackend(Backend):
         return {**self.inner.info(), "faults": True}
 
     def run_stats(self) -> dict:
-        stats = self.inner.run_stats() if hasattr(self.inner, "run_stats") else {}
+        stats = self.inner.run_stats()
         return {**stats, "faults_injected": dict(self.injected)}

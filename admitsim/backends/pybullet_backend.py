@@ -37,143 +37,95 @@ Signals, and how they are made from the physics:
   pads touch the payload a fixed constraint joins payload and gripper, its force capped at
   the friction limit ``2 mu grip_force``; it is removed on "open". The payload's weight and
   every contact on it reach the FT joint through that constraint.
-* speedL: the commanded twist is limited in linear speed (``speed_cap``) and in acceleration
-  (``acceleration``, m/s² on the linear part, rad/s² on the angular part), mapped to joint
-  velocities by damped least squares on PyBullet's Jacobian at the TCP, scaled down uniformly
-  to the joint speed limit (pi rad/s) and executed by PyBullet's velocity motors with the
-  UR5e's joint torque limits. Tracking: the motors reach the joint velocity within one
+* speedL: :class:`admitsim.backends.sim.SpeedL` (the speed cap ``speed_cap``, the
+  acceleration limit ``acceleration``, m/s² on the linear part, rad/s² on the angular part,
+  the damped least squares on PyBullet's Jacobian at the TCP, scaled down uniformly to the
+  joint speed limit, pi rad/s), executed by PyBullet's velocity motors with the UR5e's joint
+  torque limits. Tracking: the motors reach the joint velocity within one
   physics step, so the TCP velocity follows the command one control period late (a pure
   delay of 2 ms) plus the acceleration ramp: a 0.05 m/s step settles in 12 ms at 5 m/s²
   (10 ms ramp + 2 ms delay; 63 % in 8 ms). Measured in ``tests/test_pybullet_backend.py``.
+
+The scene's boxes, the sensor model, the frames of the observation and speedL are those of
+:mod:`admitsim.backends.sim`, shared with the MuJoCo backend. PyBullet itself is imported when
+the first backend is made (:func:`_engine`), not when a config is validated.
 
 Several backends can live in one process: each has its own physics client.
 """
 
 from __future__ import annotations
 
-import functools
 import itertools
-import math
 import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pybullet as p
-from scipy.linalg import lapack as _lapack
 
-from admitsim.backends.base import Backend, GripperCommand, GripperState, Observation
-from admitsim.config import PayloadConf, PyBulletConf, TaskConf
-from admitsim.frames import G, cap_norm
+from admitsim.backends.base import Backend, GripperCommand, Observation
+from admitsim.backends.sim import (
+    SETTLE_STEPS,
+    SensedObservation,
+    SimConf,
+    SpeedL,
+    crossbar_underside_z,
+    gripper_state,
+    home_q,
+    scene_layout,
+)
+from admitsim.frames import G
+from admitsim.params import param
 from admitsim.robots import ur5e
-from admitsim.sensors import SensorModel
 
-__all__ = ["PyBulletBackend", "crossbar_underside_z", "from_trial_conf"]
+if TYPE_CHECKING:
+    from admitsim.config import PayloadConf, TaskConf
+
+__all__ = ["SCHEMA", "PyBulletBackend", "PyBulletConf", "crossbar_underside_z",
+           "from_trial_conf"]
+
+
+@dataclass
+class PyBulletConf(SimConf):
+    """``backend=pybullet``: the PyBullet UR5e scene (this module)."""
+
+    name: str = param("pybullet", help="the backend (a config group option: backend=NAME)")
+
+
+#: The schema registered for ``backend=pybullet`` (:data:`admitsim.backends.BACKENDS`).
+SCHEMA = PyBulletConf
+
+#: The ``pybullet`` module once the first backend is made (:func:`_engine`). Validating a
+#: config imports this module for its schema and must not load the engine (nor print its
+#: build time); the methods look ``p`` up as a module global, as a top-level import would.
+p = None
 
 _ARM = list(range(6))
 _FT = 6  # ft_sensor_joint: its child link is the gripper (flange frame)
 _FINGERS = [7, 8]
 _ALL_JOINTS = list(range(9))
-_DLS_DAMPING = 2e-3  # damped least squares: negligible away from singularities
-_DLS_EYE = _DLS_DAMPING**2 * np.eye(6)
-_SETTLE_STEPS = 100  # physics steps before t = 0 so the payload rests and the sensor is still
-_CROSSBAR_DEPTH = 0.03  # m along x, from the board's front edge inward
-_WALL = 0.01  # m, bin wall thickness
-_BOARD_THICKNESS = 0.02
-_SHELF_WIDTH = 0.8  # m along y
 
 
-def _dls(jacobian_rows, twist) -> np.ndarray:
-    """Joint velocities of the six arm joints for a TCP twist, by damped least squares:
-    ``qd = J^T (J J^T + lambda^2 I)^-1 v``.
+def _engine():
+    """Import PyBullet (once) into the module global ``p``."""
+    global p
+    if p is None:
+        import pybullet
 
-    ``jacobian_rows`` are PyBullet's six rows (linear, then angular) over all of the robot's
-    joints; the arm's are the first six columns. ``J J^T + lambda^2 I`` is symmetric positive
-    definite, so one LAPACK Cholesky solve (``dposv``) does it: ``np.linalg.solve`` costs
-    four times as much per tick, in its checks rather than its arithmetic.
-    """
-    jac = np.fromiter(itertools.chain.from_iterable(jacobian_rows), float, 6 * len(jacobian_rows[0]))
-    jac = jac.reshape(6, -1)[:, :6]
-    a = jac @ jac.T
-    a += _DLS_EYE
-    _, y, info = _lapack.dposv(a, twist)
-    if info != 0:  # not positive definite: only a non-finite Jacobian gets here
-        raise FloatingPointError(f"damped least squares failed (LAPACK dposv info={info})")
-    return jac.T @ y
+        p = pybullet
+    return p
 
 
-def _rotate(m, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """``M v`` for a row-major 3x3 ``m`` (9 floats, as ``getMatrixFromQuaternion`` gives)."""
-    return (m[0] * x + m[1] * y + m[2] * z, m[3] * x + m[4] * y + m[5] * z,
-            m[6] * x + m[7] * y + m[8] * z)
+def _jacobian(rows) -> np.ndarray:
+    """PyBullet's Jacobian rows (linear, then angular: tuples over all of the robot's
+    joints) as one ``(6, n)`` array, in one NumPy call."""
+    n = len(rows[0])
+    return np.fromiter(itertools.chain.from_iterable(rows), float, 6 * n).reshape(6, n)
 
 
 def _rotate_t(m, x: float, y: float, z: float) -> tuple[float, float, float]:
     """``M^T v`` for a row-major 3x3 ``m``: base frame -> tool frame for a rotation."""
     return (m[0] * x + m[3] * y + m[6] * z, m[1] * x + m[4] * y + m[7] * z,
             m[2] * x + m[5] * y + m[8] * z)
-
-
-def crossbar_underside_z(conf: PyBulletConf, payload: PayloadConf, task: TaskConf) -> float:
-    """Height of the crossbar's underside (m), see the module docstring.
-
-    The arm's path is the straight line between the two waypoints before and at the release
-    (5 and 6 in the paper's task). Cached: every trial of a sweep builds the same scene.
-    """
-    sc = conf.scene
-    if sc.crossbar_underside_z is not None:
-        return float(sc.crossbar_underside_z)
-    i6 = task.release_waypoint - 1
-    path = (tuple(task.waypoints[i6 - 1]), tuple(task.waypoints[i6]))
-    return _highest_on_path(sc.shelf_front_x, float(payload.size[2]), path,
-                            tuple(task.waypoints[0])) + sc.slot_clearance
-
-
-@functools.lru_cache(maxsize=64)
-def _highest_on_path(shelf_front_x: float, payload_h: float, path: tuple, start: tuple) -> float:
-    x0, x1 = shelf_front_x, shelf_front_x + _CROSSBAR_DEPTH
-    w5, w6 = np.asarray(path[0], float), np.asarray(path[1], float)
-    top = max(w5[2], w6[2]) + payload_h / 2  # the payload's own top
-    q = ur5e.inverse_kinematics(ur5e.tool_down_pose(np.asarray(start, float)), ur5e.HOME_SEED,
-                                ur5e.GRIPPER.tcp_z)
-    for s in np.linspace(0.0, 1.0, 29):
-        q = ur5e.inverse_kinematics(ur5e.tool_down_pose(w5 + s * (w6 - w5)), q, ur5e.GRIPPER.tcp_z)
-        for a, b, r in ur5e.collision_cylinders(q):
-            pts = a + np.linspace(0.0, 1.0, 41)[:, None] * (b - a)
-            near = (pts[:, 0] > x0 - r) & (pts[:, 0] < x1 + r)
-            if near.any():
-                top = max(top, float(pts[near, 2].max()) + r)
-        corners = ur5e.gripper_corners(q)
-        if corners[:, 0].min() < x1 and corners[:, 0].max() > x0:
-            top = max(top, float(corners[:, 2].max()))
-    return top
-
-
-def _quat_to_rotvec(quat) -> tuple[float, float, float]:
-    """Rotation vector of a PyBullet quaternion ``(x, y, z, w)``, angle in ``[0, pi]``.
-
-    The same convention as :func:`admitsim.frames.matrix_to_rotvec` (tested equal), at a tenth
-    of its cost per tick.
-    """
-    x, y, z, w = quat
-    if w < 0.0:
-        x, y, z, w = -x, -y, -z, -w
-    s = math.sqrt(x * x + y * y + z * z)
-    if s < 1e-12:
-        return (0.0, 0.0, 0.0)
-    angle = 2.0 * math.atan2(s, w)
-    if math.pi - angle < 1e-6:
-        # At pi both signs are the same rotation: pick matrix_to_rotvec's (largest axis
-        # component positive).
-        big = max((abs(x), 0, x), (abs(y), 1, y), (abs(z), 2, z))
-        if big[2] < 0:
-            x, y, z = -x, -y, -z
-    k = angle / s
-    return (x * k, y * k, z * k)
-
-
-def _home_q(task: TaskConf) -> np.ndarray:
-    return ur5e.inverse_kinematics(
-        ur5e.tool_down_pose(np.asarray(task.waypoints[0], float)), ur5e.HOME_SEED, ur5e.GRIPPER.tcp_z
-    )
 
 
 class PyBulletBackend(Backend):
@@ -186,28 +138,38 @@ class PyBulletBackend(Backend):
         The payload's true mass, size and friction (the controller never sees them).
     task : TaskConf
         Waypoints: the arm starts at waypoint 1, the payload lies under ``grasp_waypoint``.
+    visuals : bool
+        Build the visual shapes (for the viewer and for rendered images). A trial without a
+        viewer leaves them out: they take a quarter of loading the arm and change no physics.
     """
 
     wrench_includes_gripper = True
 
-    def __init__(self, conf: PyBulletConf, payload: PayloadConf, task: TaskConf) -> None:
+    def __init__(self, conf: PyBulletConf, payload: PayloadConf, task: TaskConf,
+                 visuals: bool = True) -> None:
         self.conf, self.payload_conf, self.task = conf, payload, task
+        self._visuals = bool(visuals or conf.gui)
         self.dt = float(conf.control_period_s)
         self.gripper_mass_kg = float(conf.gripper_mass)
         self._substeps = int(conf.physics_substeps)
+        _engine()
         self._cid = p.connect(p.GUI if conf.gui else p.DIRECT)
         if self._cid < 0:
             raise RuntimeError("pybullet: cannot connect (is another GUI open?)")
         self._closed_flag = False
         self._urdf = str(ur5e.urdf_path())
-        self._q_home = _home_q(task)
-        self._crossbar_z = crossbar_underside_z(conf, payload, task)
-        self._sensor = SensorModel(conf.sensor, self.dt)
+        self._q_home = home_q(task)
+        self._layout = scene_layout(conf, payload, task)
+        self._crossbar_z = self._layout.crossbar_z
+        self._speedl = SpeedL(conf.speed_cap, conf.acceleration, self.dt)
+        self._sensed = SensedObservation(conf.sensor, self.dt, ur5e.GRIPPER.tcp_z)
         self._tcp_z = ur5e.GRIPPER.tcp_z
+        self._zeros8 = [0.0] * 8  # joint velocities and accelerations for calculateJacobian
         self._torque_limits = list(ur5e.TORQUE_LIMITS)
         self._obs: Observation | None = None
         self._physics_steps, self._physics_s = 0, 0.0
         self._grip_mu = float(payload.friction)  # pads have friction 1: combined = payload's
+        self._external: list[tuple[str, list[float]]] = []  # apply_external_force, next period
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -227,17 +189,16 @@ class PyBulletBackend(Backend):
             p.resetDebugVisualizerCamera(1.3, 35, -25, [0.35, -0.15, 0.2], physicsClientId=cid)
         self._build_scene()
         self._rng = np.random.default_rng(seed)
-        self._sensor.reset(self._rng)
+        self._sensed.reset(self._rng)
+        self._speedl.reset()
         self._t_ticks = 0
-        self._v_cmd = (0.0,) * 6  # the twist being executed (after the speedL limits)
         self._grip_cmd: GripperCommand = "open"
         self._grip_ticks = 0
         self._grasp: int | None = None
-        self._contacts: frozenset[str] = frozenset()
-        self._touch = (False, False)
         self._physics_steps, self._physics_s = 0, 0.0
-        self._step(_SETTLE_STEPS)
-        self._update_state(first=True)
+        self._step(SETTLE_STEPS)
+        self._v_flange_prev = None  # the accelerometer's first difference is over zero time
+        self._update_state()
         return self._obs
 
     def close(self) -> None:
@@ -271,19 +232,20 @@ class PyBulletBackend(Backend):
     # ------------------------------------------------------------------ scene
 
     def _box(self, half, pos, rgba, mass=0.0, friction=1.0) -> int:
-        cid = self._cid
+        cid, half, pos = self._cid, list(half), list(pos)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=cid)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba,
+                                  physicsClientId=cid) if self._visuals else -1
         body = p.createMultiBody(mass, col, vis, basePosition=pos, physicsClientId=cid)
         p.changeDynamics(body, -1, lateralFriction=friction, linearDamping=0.0, angularDamping=0.0,
                          physicsClientId=cid)
         return body
 
     def _compound(self, boxes, rgba) -> int:
-        """A static body made of boxes ``[(half_extents, center), ...]``."""
+        """A static body made of :class:`~admitsim.backends.sim.Box` es."""
         cid = self._cid
-        halves = [list(h) for h, _ in boxes]
-        centers = [list(c) for _, c in boxes]
+        halves = [list(b.half) for b in boxes]
+        centers = [list(b.center) for b in boxes]
         col = p.createCollisionShapeArray(
             [p.GEOM_BOX] * len(boxes), halfExtents=halves, collisionFramePositions=centers,
             physicsClientId=cid,
@@ -291,60 +253,26 @@ class PyBulletBackend(Backend):
         vis = p.createVisualShapeArray(
             [p.GEOM_BOX] * len(boxes), halfExtents=halves, visualFramePositions=centers,
             rgbaColors=[list(rgba)] * len(boxes), physicsClientId=cid,
-        )
+        ) if self._visuals else -1
         return p.createMultiBody(0.0, col, vis, basePosition=[0, 0, 0], physicsClientId=cid)
 
     def _build_scene(self) -> None:
-        cid, sc, pc = self._cid, self.conf.scene, self.payload_conf
-        wp = np.asarray(self.task.waypoints, float)
-        y_task = float(wp[self.task.release_waypoint - 1][1])
-
-        table = self._box([0.8, 0.7, 0.025], [0.3, -0.1, -0.025], [0.62, 0.5, 0.36, 1])
-        bx, by = sc.bin_center
-        ix, iy, h = sc.bin_size
-        w = _WALL / 2
-        bin_ = self._compound(
-            [
-                ([ix / 2 + _WALL, w, h / 2], [bx, by + iy / 2 + w, h / 2]),
-                ([ix / 2 + _WALL, w, h / 2], [bx, by - iy / 2 - w, h / 2]),
-                ([w, iy / 2, h / 2], [bx + ix / 2 + w, by, h / 2]),
-                ([w, iy / 2, h / 2], [bx - ix / 2 - w, by, h / 2]),
-            ],
-            [0.2, 0.5, 0.3, 1],
-        )
-        x0, d, top = sc.shelf_front_x, sc.shelf_depth, sc.board_top_z
-        half_w = _SHELF_WIDTH / 2
-        leg_h = (top - _BOARD_THICKNESS) / 2
-        legs = [
-            ([0.01, 0.01, leg_h], [x, y_task + s * (half_w - 0.01), leg_h])
-            for x in (x0 + 0.01, x0 + d - 0.01)
-            for s in (-1, 1)
-        ]
-        shelf = self._compound(
-            [([d / 2, half_w, _BOARD_THICKNESS / 2], [x0 + d / 2, y_task, top - _BOARD_THICKNESS / 2])]
-            + legs,
-            [0.55, 0.4, 0.25, 1],
-        )
-        zc, tc = self._crossbar_z, sc.crossbar_thickness
-        post_h = (zc + tc - top) / 2
-        crossbar = self._compound(
-            [([_CROSSBAR_DEPTH / 2, half_w, tc / 2], [x0 + _CROSSBAR_DEPTH / 2, y_task, zc + tc / 2])]
-            + [
-                ([_CROSSBAR_DEPTH / 2, 0.01, post_h], [x0 + _CROSSBAR_DEPTH / 2, y_task + s * (half_w - 0.01), top + post_h])
-                for s in (-1, 1)
-            ],
-            [0.8, 0.15, 0.15, 1],
-        )
-        g = wp[self.task.grasp_waypoint - 1]
-        sx, sy, sz = pc.size
-        self._payload = self._box(
-            [sx / 2, sy / 2, sz / 2], [g[0], g[1], sz / 2], [0.95, 0.55, 0.1, 1], pc.mass, pc.friction
-        )
+        cid, lay = self._cid, self._layout
+        table = self._box(lay.table.half, lay.table.center, [0.62, 0.5, 0.36, 1])
+        bin_ = self._compound(lay.bin, [0.2, 0.5, 0.3, 1])
+        shelf = self._compound(lay.shelf, [0.55, 0.4, 0.25, 1])
+        crossbar = self._compound(lay.crossbar, [0.8, 0.15, 0.15, 1])
+        pc = self.payload_conf
+        self._payload = self._box(lay.payload.half, lay.payload.center, [0.95, 0.55, 0.1, 1],
+                                  pc.mass, pc.friction)
         self._names = {table: "table", bin_: "bin", shelf: "shelf", crossbar: "crossbar"}
         self._crossbar = crossbar
 
+        flags = p.URDF_USE_INERTIA_FROM_FILE
+        if not self._visuals:
+            flags |= p.URDF_IGNORE_VISUAL_SHAPES
         rob = p.loadURDF(
-            self._urdf, [0, 0, 0], useFixedBase=True, flags=p.URDF_USE_INERTIA_FROM_FILE,
+            self._urdf, [0, 0, 0], useFixedBase=True, flags=flags,
             physicsClientId=cid,
         )
         self._rob = rob
@@ -393,28 +321,11 @@ class PyBulletBackend(Backend):
         if gripper is not None and gripper != self._grip_cmd:
             self._set_gripper(gripper)
 
-        v = np.asarray(tcp_velocity, dtype=float)
-        if v.shape != (6,):
-            raise ValueError(f"tcp_velocity must be a (6,) array, got shape {v.shape}")
-        vx, vy, vz, wx, wy, wz = v.tolist()
-        if not math.isfinite(vx + vy + vz + wx + wy + wz):
-            raise ValueError(f"tcp_velocity must be finite, got {v!r}")
-        # speedL: speed cap, then acceleration limit on the commanded twist (plain floats: this
-        # runs every tick).
-        vx, vy, vz = cap_norm(vx, vy, vz, self.conf.speed_cap)
-        step = self.conf.acceleration * self.dt
-        cx, cy, cz, cwx, cwy, cwz = self._v_cmd
-        dx, dy, dz = cap_norm(vx - cx, vy - cy, vz - cz, step)
-        ex, ey, ez = cap_norm(wx - cwx, wy - cwy, wz - cwz, step)
-        self._v_cmd = (cx + dx, cy + dy, cz + dz, cwx + ex, cwy + ey, cwz + ez)
-
+        self._speedl.limit(tcp_velocity)
         lin_j, ang_j = p.calculateJacobian(
             rob, _FT, self._jac_point, self._q_all, self._zeros8, self._zeros8, physicsClientId=cid
         )
-        qd = _dls(lin_j + ang_j, self._v_cmd).tolist()
-        peak = max(map(abs, qd))
-        if peak > ur5e.JOINT_SPEED_LIMIT:
-            qd = [x * (ur5e.JOINT_SPEED_LIMIT / peak) for x in qd]
+        qd = self._speedl.joint_velocities(_jacobian(lin_j + ang_j))
         p.setJointMotorControlArray(
             rob, _ARM, p.VELOCITY_CONTROL, targetVelocities=qd, forces=self._torque_limits,
             physicsClientId=cid,
@@ -427,8 +338,11 @@ class PyBulletBackend(Backend):
     def _step(self, n: int) -> None:
         """``n`` physics steps, timed: the engine's own share of a run (see run_stats)."""
         cid = self._cid
+        external, self._external = self._external, []
         t0 = time.perf_counter()
         for _ in range(n):
+            for body, force in external:  # PyBullet clears external forces after each step
+                self._push(body, force)
             p.stepSimulation(physicsClientId=cid)
         self._physics_s += time.perf_counter() - t0
         self._physics_steps += n
@@ -437,6 +351,24 @@ class PyBulletBackend(Backend):
         """Physics steps of this run and the wall time spent inside ``stepSimulation`` (the
         floor under a simulated tick: the rest of a trial's wall time is the framework's)."""
         return {"physics_steps": self._physics_steps, "physics_wall_s": self._physics_s}
+
+    def apply_external_force(self, body: str, force_base: np.ndarray) -> None:
+        """Apply ``force_base`` (3,) N, base (= world) frame, at the centre of mass of
+        ``"payload"`` or ``"gripper"`` (the FT joint's child link) during every physics step
+        of the next control period (see :meth:`Backend.apply_external_force`)."""
+        if body not in ("payload", "gripper"):
+            raise ValueError(f"body must be 'payload' or 'gripper', got {body!r}")
+        self._external.append((body, [float(x) for x in force_base]))
+
+    def _push(self, body: str, force: list[float]) -> None:
+        cid = self._cid
+        if body == "payload":
+            com = p.getBasePositionAndOrientation(self._payload, physicsClientId=cid)[0]
+            p.applyExternalForce(self._payload, -1, force, com, p.WORLD_FRAME,
+                                 physicsClientId=cid)
+        else:  # the gripper link: getLinkState's first entry is its centre of mass
+            com = p.getLinkState(self._rob, _FT, physicsClientId=cid)[0]
+            p.applyExternalForce(self._rob, _FT, force, com, p.WORLD_FRAME, physicsClientId=cid)
 
     def _set_gripper(self, cmd: GripperCommand) -> None:
         if cmd not in ("open", "close"):
@@ -480,17 +412,28 @@ class PyBulletBackend(Backend):
 
     # ------------------------------------------------------------------ state
 
-    def _update_state(self, first: bool = False) -> None:
-        cid, rob = self._cid, self._rob
-        js = p.getJointStates(rob, _ALL_JOINTS, physicsClientId=cid)
-        ls = p.getLinkState(rob, _FT, computeLinkVelocity=1, computeForwardKinematics=1,
-                            physicsClientId=cid)
-        if first:
-            self._zeros8 = [0.0] * 8
+    def _update_state(self) -> None:
+        """The observation of the state the last physics step left (after a reset or a
+        command): joints, contacts (and the grasp they may make), the flange's motion, the
+        sensors."""
+        js = p.getJointStates(self._rob, _ALL_JOINTS, physicsClientId=self._cid)
         q = [s[0] for s in js]
         self._q_all = q[:6] + q[7:]
+        contacts, both_pads = self._read_contacts()
+        if self._grip_cmd == "close" and self._grasp is None and both_pads:
+            self._make_grasp()
+        rot, tcp, quat, twist, accel_tool = self._flange_motion()
+        grip = gripper_state(self._grip_cmd == "close", self._grasp is not None,
+                             js[_FINGERS[0]][0] + js[_FINGERS[1]][0],
+                             (js[_FINGERS[0]][1], js[_FINGERS[1]][1]), self._grip_ticks)
+        self._obs = self._sensed.make(self._t_ticks * self.dt, rot, tcp, quat, twist,
+                                      self._flange_wrench(js[_FT][2]), accel_tool, q[:6], grip,
+                                      contacts)
 
-        # Contacts of the payload (one query), and of the robot with the crossbar.
+    def _read_contacts(self) -> tuple[frozenset, bool]:
+        """The scene objects the payload touches (one query), "crossbar" if the robot touches
+        it, and whether both finger pads touch the payload."""
+        cid, rob = self._cid, self._rob
         touch_l = touch_r = False
         names = set()
         for c in p.getContactPoints(bodyA=self._payload, physicsClientId=cid):
@@ -506,68 +449,43 @@ class PyBulletBackend(Backend):
                     names.add(name)
         if p.getContactPoints(bodyA=self._crossbar, bodyB=rob, physicsClientId=cid):
             names.add("crossbar")
-        self._contacts = frozenset(names)
-        if self._grip_cmd == "close" and self._grasp is None and touch_l and touch_r:
-            self._make_grasp()
+        return frozenset(names), touch_l and touch_r
 
-        # Pose and velocity of the flange (= gripper link frame) and the TCP. Plain floats
-        # throughout: a NumPy call on a 3-vector costs a microsecond or more, about what the
-        # arithmetic of a whole 3x3 rotation costs in floats.
+    def _flange_motion(self):
+        """The flange's rotation (row-major, tool -> base) and orientation ``(x, y, z, w)``,
+        the TCP's position and twist (base frame), and the accelerometer's true specific
+        force (tool frame): plain floats, since a NumPy call on a 3-vector costs about what
+        the arithmetic of a whole 3x3 rotation does."""
+        ls = p.getLinkState(self._rob, _FT, computeLinkVelocity=1, computeForwardKinematics=1,
+                            physicsClientId=self._cid)
         (cx, cy, cz), _, _, _, (ox, oy, oz), quat, (vx, vy, vz), (wx, wy, wz) = ls
         rot = p.getMatrixFromQuaternion(quat)  # row-major 3x3: tool frame -> base frame
-        zx, zy, zz = rot[2], rot[5], rot[8]  # tool z axis
         h = self._tcp_z
-        tx, ty, tz = ox + h * zx, oy + h * zy, oz + h * zz
-        # v_point = v_com + w x (point - com)
+        tcp = (ox + h * rot[2], oy + h * rot[5], oz + h * rot[8])  # along the tool z axis
+        # PyBullet gives the velocity of the link's centre of mass c:
+        # v_point = v_c + w x (point - c), for the flange origin and the TCP.
         ax, ay, az = ox - cx, oy - cy, oz - cz
-        vfx, vfy, vfz = vx + wy * az - wz * ay, vy + wz * ax - wx * az, vz + wx * ay - wy * ax
-        ax, ay, az = tx - cx, ty - cy, tz - cz
-        v_tcp = (vx + wy * az - wz * ay, vy + wz * ax - wx * az, vz + wx * ay - wy * ax)
-
-        # Accelerometer: finite difference of the flange velocity, minus gravity (base frame).
-        if first:
-            self._v_flange_prev = (vfx, vfy, vfz)
-        px, py, pz = self._v_flange_prev
+        vf = (vx + wy * az - wz * ay, vy + wz * ax - wx * az, vz + wx * ay - wy * ax)
+        ax, ay, az = tcp[0] - cx, tcp[1] - cy, tcp[2] - cz
+        twist = (vx + wy * az - wz * ay, vy + wz * ax - wx * az, vz + wx * ay - wy * ax,
+                 wx, wy, wz)
+        # Accelerometer: finite difference of the flange origin's velocity over one control
+        # period, minus gravity (base frame), then in the sensor's (tool) frame.
+        prev = self._v_flange_prev or vf
+        self._v_flange_prev = vf
         inv_dt = 1.0 / self.dt
-        acc_base = ((vfx - px) * inv_dt, (vfy - py) * inv_dt, (vfz - pz) * inv_dt + G)
-        self._v_flange_prev = (vfx, vfy, vfz)
+        acc = ((vf[0] - prev[0]) * inv_dt, (vf[1] - prev[1]) * inv_dt,
+               (vf[2] - prev[2]) * inv_dt + G)
+        return rot, tcp, quat, twist, _rotate_t(rot, *acc)
 
-        # FT sensor: PyBullet's reaction -> wrench the gripper side exerts on the flange:
-        # f = -r_f, tau_flange = -r_tau + c x f (r_tau is about the child's centre of mass).
-        r = js[_FT][2]
+    def _flange_wrench(self, r) -> tuple[float, ...]:
+        """PyBullet's reaction ``r`` of the FT joint -> the wrench the gripper side exerts on
+        the flange, flange frame: ``f = -r_f``, ``tau_flange = -r_tau + c x f`` (``r_tau`` is
+        about the child's centre of mass ``c``, see the module docstring)."""
         fx, fy, fz = -r[0], -r[1], -r[2]
         gx, gy, gz = self._c_grip_t
-        # What the sensor reports, in its own (tool) frame: the true values plus its errors.
-        e = self._sensor.errors()
-        wrench_tool = (fx + e[0], fy + e[1], fz + e[2], gy * fz - gz * fy - r[3] + e[3],
-                       gz * fx - gx * fz - r[4] + e[4], gx * fy - gy * fx - r[5] + e[5])
-        atx, aty, atz = _rotate_t(rot, *acc_base)
-        accel_tool = (atx + e[6], aty + e[7], atz + e[8])
-        bx, by, bz = _rotate(rot, *wrench_tool[:3])
-        mx, my, mz = _rotate(rot, *wrench_tool[3:])
-        # Torque about the TCP: tau_tcp = tau_flange - (p_tcp - o) x f, with p_tcp - o = h z.
-        wrench_base = (bx, by, bz, mx - h * (zy * bz - zz * by), my - h * (zz * bx - zx * bz),
-                       mz - h * (zx * by - zy * bx))
-
-        opening = js[_FINGERS[0]][0] + js[_FINGERS[1]][0]
-        held = self._grasp is not None
-        if self._grip_cmd == "close":
-            still = abs(js[_FINGERS[0]][1]) < 1e-3 and abs(js[_FINGERS[1]][1]) < 1e-3
-            closed = held or (still and self._grip_ticks > 10)
-        else:
-            closed = False
-        self._obs = Observation(
-            t=self._t_ticks * self.dt,
-            tcp_pose=np.array((tx, ty, tz) + _quat_to_rotvec(quat)),
-            tcp_twist=np.array(v_tcp + (wx, wy, wz)),
-            wrench_base=np.array(wrench_base),
-            wrench_tool=np.array(wrench_tool),
-            accel_base=np.array(_rotate(rot, *accel_tool)),
-            accel_tool=np.array(accel_tool),
-            gripper=GripperState(opening_m=float(opening), closed=closed, object_detected=held),
-            q=np.array(q[:6]),
-            contacts=self._contacts,
-        )
+        return (fx, fy, fz, gy * fz - gz * fy - r[3], gz * fx - gx * fz - r[4],
+                gx * fy - gy * fx - r[5])
 
     # ------------------------------------------------------------------ helpers for tests
 
@@ -584,6 +502,7 @@ class PyBulletBackend(Backend):
         return ids
 
 
-def from_trial_conf(conf) -> PyBulletBackend:
-    """The backend a validated :class:`admitsim.config.TrialConf` describes."""
-    return PyBulletBackend(conf.backend, conf.payload, conf.task)
+def from_trial_conf(conf, run_dir=None) -> PyBulletBackend:
+    """The factory of :data:`admitsim.backends.BACKENDS` (``backend=pybullet``): the scene a
+    validated :class:`admitsim.config.TrialConf` describes (it writes nothing to ``run_dir``)."""
+    return PyBulletBackend(conf.backend, conf.payload, conf.task, visuals=False)

@@ -43,29 +43,194 @@ have sent to ``dry_run_commands.jsonl`` in the run folder (or to the logger).
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
+import queue
 import socket
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Optional
 
 import numpy as np
 
 from admitsim.backends.base import (
     Backend,
+    BackendConf,
     BackendError,
     GripperCommand,
     GripperState,
     Observation,
     SafetyStop,
 )
-from admitsim.config import RtdeConf, TrialConf
+from admitsim.backends.sim import check_reachable
 from admitsim.frames import G, rotvec_to_matrix
+from admitsim.params import ParamError, flag, param
 from admitsim.robotiq import GripperError, ObjectStatus, RobotiqGripper, opening_m
-from admitsim.safety import EnvelopeParams, SafetyEnvelope, Violation, check_robot_state
+from admitsim.core.sequencer import TaskConf
+from admitsim.safety import (
+    FORCE_CAP_N,
+    STOP_DISTANCE_M,
+    WORKSPACE_MARGIN_M,
+    EnvelopeParams,
+    FollowingMonitor,
+    FrozenSignal,
+    SafetyEnvelope,
+    Violation,
+    check_robot_state,
+    check_zeroed,
+    min_stop_deceleration,
+    workspace_around,
+    workspace_shortfall,
+)
 
-__all__ = ["RAW_WRENCH_FRAME", "UR_RTDE_VERSION", "RtdeBackend", "from_trial_conf"]
+if TYPE_CHECKING:
+    from admitsim.config import TrialConf
+
+__all__ = ["RAW_WRENCH_FRAME", "SCHEMA", "UR_RTDE_VERSION", "RtdeBackend", "RtdeConf",
+           "from_trial_conf"]
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.x.x.x, ::1 and localhost (the virtual UR binds only these)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+#: The default workspace: the default task's waypoints with WORKSPACE_MARGIN_M around them.
+_DEFAULT_BOX = workspace_around(TaskConf().waypoints, WORKSPACE_MARGIN_M)
+
+
+@dataclass
+class RtdeConf(BackendConf):
+    """``backend=rtde``: a real UR5e (or the virtual UR) over RTDE with ur_rtde."""
+
+    requires: ClassVar[tuple[str, str] | None] = ("rtde_control", "rtde")
+
+    name: str = param("rtde", help="the backend (a config group option: backend=NAME)")
+    host: Optional[str] = param(None, help="the robot's IP address (required)")
+    dry_run: Any = flag(False, help="read the sensors and log the commands, send none")
+    use_raw_wrench: Any = flag(False, help="getFtRawWrench instead of getActualTCPForce")
+    gripper_is_payload: Any = flag(True, help="the gripper is set as the controller's payload")
+    zero_ft_sensor: Any = flag(True, help="zeroFtSensor at reset (arm still, gripper open, "
+                               "no payload)")
+    gripper_cog: list[float] = param([0.0, 0.0, 0.1], unit="m", length=3,
+                                     help="gripper centre of mass, flange frame")
+    safety: Any = flag(True, help="the safety envelope (false keeps only the speed cap)")
+    force_cap: float = param(FORCE_CAP_N, unit="N", ge=1.0, le=FORCE_CAP_N,
+                             help="measured |F| that stops the arm (the FT sensor's range)")
+    tcp_speed_limit: float = param(0.75, unit="m/s", ge=1e-3, le=1.0,
+                                   help="measured TCP speed that stops the arm")
+    angular_speed_cap: float = param(1.0, unit="rad/s", ge=1e-3, le=3.2,
+                                     help="commanded angular speed cap")
+    workspace_min: list[float] = param(_DEFAULT_BOX[0], unit="m", length=3,
+                                       help="workspace box, lower corner, base frame (default: "
+                                       "the default task's waypoints, 0.1 m around)")
+    workspace_max: list[float] = param(_DEFAULT_BOX[1], unit="m", length=3,
+                                       help="workspace box, upper corner, base frame")
+    watchdog_hz: float = param(10.0, unit="Hz", ge=0.0,
+                               help="RTDE watchdog: the program stops if inputs come slower "
+                               "(0: off, dry run only)")
+    connection_timeout_s: float = param(0.1, unit="s", ge=0.01, le=5.0,
+                                        help="time without a new RTDE sample -> "
+                                        "connection_lost")
+    connect_timeout_s: float = param(3.0, unit="s", ge=0.1, le=30.0,
+                                     help="time to reach the robot before a one-line error")
+    stop_deceleration: float = param(10.0, unit="m/s²", ge=0.1, le=20.0,
+                                     help="speedStop's deceleration (at least what stops the "
+                                     "arm within 0.1 m from speed_cap)")
+    start_tolerance: float = param(0.01, unit="m", gt=0,
+                                   help="TCP distance to waypoint 1 accepted at reset")
+    dry_run_log: Optional[str] = param(None, help="dry run: command log path "
+                                       "(default: the run folder)")
+    gripper: Any = flag(True, help="a Robotiq 2F-140 on the URCap socket")
+    gripper_port: int = param(63352, ge=1, le=65535, help="the URCap's TCP port")
+    gripper_speed: int = param(255, ge=0, le=255, help="Robotiq speed, 0..255")
+    gripper_force: int = param(100, ge=0, le=255, help="Robotiq force, 0..255 (10-125 N)")
+    # Sensor health and following, checked on every sample.
+    ft_stale_s: float = param(0.05, unit="s", ge=0.004, le=1.0,
+                              help="an FT reading bit-identical for longer -> ft_frozen")
+    following_error_mps: float = param(0.1, unit="m/s", gt=0.0, le=1.0,
+                                       help="largest distance of the measured TCP velocity "
+                                       "from speedL's ramp to the command")
+    following_grace_s: float = param(0.2, unit="s", ge=0.0, le=5.0,
+                                     help="time the velocity may stay farther than "
+                                     "following_error_mps (then not_following)")
+    # Deadlines, one per kind of call to the robot: on expiry robot_timeout:<call>.
+    interface_timeout_s: float = param(5.0, unit="s", ge=0.5, le=60.0,
+                                       help="connecting each ur_rtde interface (receive, "
+                                       "control)")
+    upload_timeout_s: float = param(5.0, unit="s", ge=0.1, le=60.0,
+                                    help="uploading the control script until it runs")
+    setup_call_timeout_s: float = param(1.0, unit="s", ge=0.01, le=30.0,
+                                        help="setPayload, zeroFtSensor, setWatchdog")
+    command_timeout_s: float = param(0.1, unit="s", ge=0.004, le=1.0,
+                                     help="speedL and kickWatchdog, in the loop")
+    stop_timeout_s: float = param(1.0, unit="s", ge=0.1, le=10.0,
+                                  help="each call of the stop sequence (speedStop, the "
+                                  "dashboard's stop, stopScript, disconnect)")
+    gripper_timeout_s: float = param(1.0, unit="s", ge=0.05, le=10.0,
+                                     help="each request on the gripper's socket")
+    gripper_activation_timeout_s: float = param(10.0, unit="s", ge=0.5, le=60.0,
+                                                help="the gripper's activation (STA 3)")
+
+    def check(self, trial: "TrialConf") -> None:
+        super().check(trial)
+        check_reachable(trial)
+        if not self.host or not isinstance(self.host, str):
+            raise ParamError("backend.host", self.host, "required: the robot's IP address")
+        if any(a >= c for a, c in zip(self.workspace_min, self.workspace_max)):
+            raise ParamError("backend.workspace_max", self.workspace_max,
+                             "expected every coordinate > workspace_min's")
+        if self.tcp_speed_limit < self.speed_cap:
+            raise ParamError("backend.tcp_speed_limit", self.tcp_speed_limit,
+                             f"expected >= backend.speed_cap = {self.speed_cap:g}")
+        if 0 < self.watchdog_hz < 2:
+            raise ParamError("backend.watchdog_hz", self.watchdog_hz, "expected 0 (off) or >= 2")
+        if self.watchdog_hz == 0 and not self.dry_run:
+            raise ParamError("backend.watchdog_hz", self.watchdog_hz, "expected >= 2 on a "
+                             "moving arm (0 is allowed with backend.dry_run=true)")
+        least = min_stop_deceleration(self.speed_cap)
+        if self.stop_deceleration < least:
+            raise ParamError("backend.stop_deceleration", self.stop_deceleration,
+                             f"expected >= {least:g} m/s², what stops the arm within "
+                             f"{STOP_DISTANCE_M:g} m from backend.speed_cap = {self.speed_cap:g} "
+                             "m/s")
+        if self.command_timeout_s < 2 * self.control_period_s:
+            raise ParamError("backend.command_timeout_s", self.command_timeout_s,
+                             f"expected >= 2 control periods ({2 * self.control_period_s:g} s)")
+        short = workspace_shortfall(trial.task.waypoints, self.workspace_min, self.workspace_max)
+        if short is not None:
+            i, axis, face, room = short
+            key = f"workspace_{face}"
+            raise ParamError(f"backend.{key}", getattr(self, key),
+                             f"waypoint {i + 1} {list(trial.task.waypoints[i])} has "
+                             f"{room:.3f} m of room to the box's {face} {'xyz'[axis]}: keep "
+                             f"{WORKSPACE_MARGIN_M:g} m (the admittance moves the TCP off its "
+                             "waypoints)")
+        if trial.faults.active() and not is_loopback(self.host):
+            raise ParamError("faults", "active", "injected faults are for simulation and the "
+                             f"virtual UR (127.x.x.x), not a real robot at {self.host}")
+        from admitsim.disturbances import configured_pushes
+
+        pushes = configured_pushes(trial)
+        if pushes:
+            i = next((i for i, q in enumerate(trial.disturbance.pushes) if q is pushes[0]), None)
+            key = "push.force_N" if i is None else f"disturbance.pushes[{i}].force_N"
+            why = ("the virtual UR does not apply them yet" if is_loopback(self.host) else
+                   f"a real robot at {self.host} is pushed by a person, not by the config")
+            raise ParamError(key, list(pushes[0].force_N),
+                             f"configured pushes need a simulated backend: {why}")
+
+
+#: The schema registered for ``backend=rtde`` (:data:`admitsim.backends.BACKENDS`).
+SCHEMA = RtdeConf
 
 log = logging.getLogger("admitsim.rtde")
 
@@ -82,7 +247,146 @@ RECEIVE_VARIABLES = [
     "ft_raw_wrench", "actual_tool_accelerometer", "robot_mode", "safety_mode",
     "safety_status_bits", "runtime_state", "robot_status_bits",
 ]
-PORT_RTDE, PORT_DASHBOARD = 30004, 29999
+PORT_RTDE, PORT_DASHBOARD, PORT_SCRIPT = 30004, 29999, 30003
+#: RTDE robot_mode of an arm powered on with its brakes released.
+ROBOT_MODE_RUNNING = 7
+#: s of samples the at-rest checks average (accelerometer, the zeroed FT reading).
+REST_WINDOW_S = 0.1
+#: s the arm is left after setPayload before zeroFtSensor (the controller applies the payload
+#: and the zeroing averages what follows).
+SETTLE_S = 0.15
+
+
+# ---------------------------------------------------------------------------- bounded calls
+
+
+class RobotTimeout(Exception):
+    """A call to the robot did not return within its deadline."""
+
+    def __init__(self, call: str, timeout_s: float) -> None:
+        super().__init__(f"{call} did not return within {timeout_s:g} s")
+        self.call, self.timeout_s = call, timeout_s
+
+
+class _Job:
+    __slots__ = ("name", "fn", "done", "result", "error")
+
+    def __init__(self, name: str, fn) -> None:
+        self.name, self.fn = name, fn
+        self.done = threading.Event()
+        self.result = self.error = None
+
+
+class _Calls:
+    """The calls into ur_rtde that may block, one at a time, each bounded by a deadline.
+
+    ur_rtde blocks inside its calls (``setPayload`` waits up to 300 s for the script's "done",
+    ``speedL`` up to 3 s for its "ready", a constructor up to minutes for a socket) and gives
+    no way to cancel them; it releases the GIL while it waits. So each call runs in one worker
+    thread (the interfaces are not thread-safe: one call at a time) while the caller waits on
+    an event with the call's deadline. That wait is interruptible: Ctrl-C and SIGTERM reach
+    the caller at once. A call past its deadline keeps its worker; :attr:`busy` then names it
+    and no other call is started (the stop sequence goes by the dashboard instead).
+
+    ``speedL``, every 2 ms, does not come here: a hand-over to a thread costs 0.1-4 ms on a
+    loaded machine. :class:`_Watch` bounds it instead.
+    """
+
+    def __init__(self) -> None:
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._current: _Job | None = None
+        threading.Thread(target=self._work, daemon=True, name="rtde-calls").start()
+
+    def _work(self) -> None:
+        while True:
+            job = self._jobs.get()
+            try:
+                job.result = job.fn()
+            except BaseException as err:  # noqa: BLE001 - handed to the caller
+                job.error = err
+            finally:
+                job.done.set()
+
+    @property
+    def busy(self) -> str | None:
+        """The call still running in the worker (past its deadline, or interrupted), or None."""
+        job = self._current
+        return job.name if job is not None and not job.done.is_set() else None
+
+    def run(self, name: str, fn, timeout_s: float):
+        """``fn()`` in the worker, its result or its exception; RobotTimeout after
+        ``timeout_s`` (or at once if an earlier call still runs)."""
+        busy = self.busy
+        if busy is not None:
+            raise RobotTimeout(busy, 0.0)
+        job = _Job(name, fn)
+        self._current = job
+        self._jobs.put(job)
+        if not job.done.wait(timeout_s):
+            raise RobotTimeout(name, timeout_s)
+        if job.error is not None:
+            raise job.error
+        return job.result
+
+
+class _Watch:
+    """A deadline on a call the control loop makes itself (``speedL``): past it, ``expired``
+    runs once, from this thread, while the call may still block (it stops the arm by the
+    dashboard; ur_rtde's ``speedL`` returns by itself within 3 s). Arming and disarming cost
+    two attribute writes; the thread looks every 5 ms."""
+
+    def __init__(self, expired) -> None:
+        self._expired_fn = expired
+        self._name: str | None = None
+        self._until = 0.0
+        self._timeout = 0.0
+        self.expired: str | None = None
+        self._stop = threading.Event()
+        threading.Thread(target=self._run, daemon=True, name="rtde-watch").start()
+
+    def arm(self, name: str, timeout_s: float) -> None:
+        self._until, self._timeout = time.monotonic() + timeout_s, timeout_s
+        self._name = name
+
+    def disarm(self) -> str | None:
+        """End of the call: the name of the call if it overran its deadline, else None."""
+        self._name = None
+        return self.expired
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.005):
+            name = self._name
+            if name is not None and self.expired is None and time.monotonic() > self._until:
+                self.expired = name
+                log.error("%s did not return within %g s: stopping the arm by the dashboard",
+                          name, self._timeout)
+                try:
+                    self._expired_fn()
+                except Exception:  # noqa: BLE001 - the watchdog is the stop of last resort
+                    log.exception("stop after %s's timeout failed", name)
+
+    def close(self) -> None:
+        self._stop.set()
+
+
+def _bounded(fn, timeout_s: float):
+    """``fn()`` in a helper thread of its own, at most ``timeout_s``; None if it did not
+    return or raised (for the receive interface's disconnect, outside :class:`_Calls`)."""
+    out: list = []
+
+    def run() -> None:
+        try:
+            out.append(fn())
+        except Exception as err:  # noqa: BLE001
+            out.append(err)
+
+    th = threading.Thread(target=run, daemon=True, name="rtde-bounded")
+    th.start()
+    th.join(timeout_s)
+    return None if not out or isinstance(out[0], Exception) else out[0]
+
+
+# ---------------------------------------------------------------------------- read-only checks
 
 
 def _dashboard_query(host: str, line: str, timeout_s: float) -> str:
@@ -95,9 +399,11 @@ def _dashboard_query(host: str, line: str, timeout_s: float) -> str:
         return f.readline().decode(errors="replace").strip()
 
 
-def preflight(host: str, timeout_s: float) -> None:
-    """Fail fast, with one line, if the robot is unreachable or not in remote control."""
-    for port in (PORT_DASHBOARD, PORT_RTDE):
+def preflight(host: str, timeout_s: float, ports: tuple[int, ...] = (PORT_DASHBOARD, PORT_RTDE)
+              ) -> None:
+    """Read-only: every port reachable, and the robot in remote control (the dashboard's
+    exact answer ``true``). Fails with one line; sends nothing that acts."""
+    for port in ports:
         try:
             socket.create_connection((host, port), timeout=timeout_s).close()
         except OSError as err:
@@ -109,25 +415,39 @@ def preflight(host: str, timeout_s: float) -> None:
         remote = _dashboard_query(host, "is in remote control", timeout_s)
     except OSError as err:
         raise BackendError(f"dashboard server at {host}:29999 did not answer: {err}") from None
-    if remote.lower() == "false":
-        raise BackendError(f"robot at {host} is not in remote control: switch the pendant to "
+    if remote != "true":
+        # Only the exact answer: anything else (false, an error text, an empty line from a
+        # dashboard that is still starting) is not remote control.
+        raise BackendError(f"robot at {host} is not in remote control (the dashboard answered "
+                           f"{remote!r} to 'is in remote control'): switch the pendant to "
                            "Remote Control (Settings > System > Remote Control)")
+
+
+# ---------------------------------------------------------------------------- the backend
 
 
 class RtdeBackend(Backend):
     """A UR e-Series arm over RTDE (see the module docstring).
+
+    Set-up comes in two phases, so that a failed check sends nothing:
+
+    1. The constructor only reads: the ports, remote control (exact answer), the receive
+       interface, robot and safety mode, the gripper's socket, the accelerometer at rest
+       (+g), the start pose, a live FT reading.
+    2. The first :meth:`reset` takes over: uploads the control script, sets the payload,
+       zeroes the FT sensor (and checks the zeroed reading at rest), activates the gripper.
 
     Parameters
     ----------
     conf : RtdeConf
     task_start : (3,) array
         Waypoint 1, base frame, m: at reset the TCP must be within ``backend.start_tolerance``.
+    run_dir : path, optional
+        The trial's run folder (the dry run's command log).
     """
 
     def __init__(self, conf: RtdeConf, task_start: np.ndarray | None = None,
                  run_dir: Path | str | None = None) -> None:
-        import rtde_receive  # imported here: the rest of admitsim must not need ur_rtde
-
         self.conf = conf
         self.dt = float(conf.control_period_s)
         self.gripper_mass_kg = float(conf.gripper_mass)
@@ -143,9 +463,15 @@ class RtdeBackend(Backend):
                            workspace_min=tuple(conf.workspace_min),
                            workspace_max=tuple(conf.workspace_max)),
             enabled=conf.safety)
+        self._frozen = FrozenSignal(conf.ft_stale_s)
+        self._following = FollowingMonitor(conf.acceleration, conf.following_error_mps,
+                                           conf.following_grace_s)
+        self._calls = _Calls()
+        self._watch = _Watch(self._dashboard_stop)
         self._closed = False
-        self._stopped_link = False  # the receive stream went stale (connection_lost)
-        self._hung: threading.Thread | None = None  # a control call that has not returned
+        self._taken_over = False  # the control script was sent: from now on stops are due
+        self._link_lost = False  # no call into the control interface any more
+        self._program_stopped = False  # the dashboard's stop ended the program
         self._periods: list[float] = []
         self._overruns = 0
         self._t_last_tick: float | None = None
@@ -156,40 +482,142 @@ class RtdeBackend(Backend):
         self._n_commands = 0
         self._watchdog_pending = False
         self._watchdog_armed = False  # setWatchdog has been sent: pauses must kick it
+        self._last_kick = 0.0
         self._dry_log = None
+        self.dry_run_log_path = None
         self._gripper: _GripperPoller | None = None
         self.rtde_c = None
         self.rtde_r = None
-
-        preflight(conf.host, conf.connect_timeout_s)
         try:
-            self.rtde_r = rtde_receive.RTDEReceiveInterface(
-                conf.host, 1.0 / self.dt, RECEIVE_VARIABLES)
-            if not self._dry:
-                import rtde_control
-
-                self.rtde_c = rtde_control.RTDEControlInterface(conf.host, 1.0 / self.dt)
-                if not self.rtde_c.isProgramRunning():
-                    raise BackendError("the ur_rtde control script did not start on the robot")
-                payload = conf.gripper_mass if conf.gripper_is_payload else 0.0
-                if not self.rtde_c.setPayload(payload, list(conf.gripper_cog)):
-                    raise BackendError(f"setPayload({payload} kg) was refused by the robot")
-            else:
-                self._open_dry_log(run_dir)
-            if conf.gripper:
-                self._gripper = _GripperPoller(conf.host, conf.gripper_port, dry=self._dry,
-                                               speed=conf.gripper_speed, force=conf.gripper_force)
-        except BackendError:
+            self._read_only_checks(run_dir)
+        except BaseException:  # Ctrl-C included: whatever was opened is closed
             self.close()
             raise
-        except RuntimeError as err:
-            self.close()
-            raise BackendError(f"ur_rtde: {str(err).splitlines()[0] if str(err) else err}") from None
-        except GripperError as err:
-            self.close()
-            raise BackendError(str(err)) from None
 
-    # ------------------------------------------------------------------ lifecycle
+    # ------------------------------------------------------------------ set-up
+
+    def _call(self, name: str, fn, timeout_s: float):
+        """A bounded call (:class:`_Calls`); past its deadline the stop sequence runs and
+        SafetyStop ``robot_timeout:<name>``; ur_rtde's own exceptions become one line."""
+        try:
+            return self._calls.run(name, fn, timeout_s)
+        except RobotTimeout as err:
+            self._safety_stop(Violation(f"robot_timeout:{err.call}", str(err)))
+        except (BackendError, GripperError):
+            raise
+        except (RuntimeError, ValueError, OSError) as err:  # ur_rtde's (std::logic_error...)
+            raise BackendError(f"ur_rtde: {name}: {_first_line(err)}") from None
+
+    def _read_only_checks(self, run_dir) -> None:
+        import rtde_receive  # imported here: the rest of admitsim must not need ur_rtde
+
+        c = self.conf
+        ports = [PORT_DASHBOARD, PORT_RTDE] + ([] if self._dry else [PORT_SCRIPT])
+        preflight(c.host, c.connect_timeout_s, tuple(ports + ([c.gripper_port] if c.gripper
+                                                                else [])))
+        self.rtde_r = self._call(
+            "RTDEReceiveInterface",
+            lambda: rtde_receive.RTDEReceiveInterface(c.host, 1.0 / self.dt, RECEIVE_VARIABLES),
+            c.interface_timeout_s)
+        self._last_sample_wall = time.monotonic()
+        self._sample(wait_new=True)  # protective / emergency stop, safety mode, a live stream
+        mode = int(self.rtde_r.getRobotMode())
+        if mode != ROBOT_MODE_RUNNING:
+            raise BackendError(f"robot mode is {mode}, not {ROBOT_MODE_RUNNING} (running): power "
+                               "the arm on and release its brakes on the pendant")
+        if c.gripper:
+            try:
+                self._gripper = _GripperPoller(c.host, c.gripper_port, dry=self._dry,
+                                               speed=c.gripper_speed, force=c.gripper_force,
+                                               timeout_s=c.gripper_timeout_s)
+            except GripperError as err:  # its own message, not "ur_rtde: ..."
+                raise BackendError(f"gripper: {err}") from None
+        self._check_at_rest()
+        if self._dry:
+            self._open_dry_log(run_dir)
+
+    def _rest_samples(self, seconds: float) -> list[Observation]:
+        """Fresh samples over ``seconds`` (each one checked as every sample is), the watchdog
+        kept fed meanwhile."""
+        out = []
+        for _ in range(max(2, int(round(seconds / self.dt)))):
+            out.append(self._sample(wait_new=True))
+            self._keep_alive()
+        return out
+
+    def _keep_alive(self) -> None:
+        """Kick the watchdog if it is armed and the last input is 10 ms old: set-up steps
+        between commands (a second reset) must not be taken for a frozen client."""
+        if not self._watchdog_armed or self.rtde_c is None:
+            return
+        now = time.monotonic()
+        if now - self._last_kick >= 0.01:
+            self._call("kickWatchdog", self.rtde_c.kickWatchdog, self.conf.command_timeout_s)
+            self._last_kick = now
+
+    def _check_at_rest(self) -> None:
+        """Read-only: the FT reading is alive, the accelerometer reads +g, the TCP is at
+        waypoint 1. Each fails with one line."""
+        # Long enough for the frozen-FT check to see a frozen reading.
+        samples = self._rest_samples(max(REST_WINDOW_S, 2.0 * self.conf.ft_stale_s))
+        accel = np.mean([o.accel_base for o in samples], axis=0)
+        # The arm is still: the tool accelerometer, rotated into the base frame with the
+        # TCP's rotation, must read +g up. Anything else means the frames do not hold (a TCP
+        # offset with a rotation, a robot mounted other than upright) and Eq. 12-13 would be
+        # wrong.
+        if float(np.linalg.norm(accel - np.array([0.0, 0.0, G]))) > ACCEL_REST_TOLERANCE:
+            raise BackendError(
+                f"accelerometer at rest reads {np.round(accel, 2).tolist()} m/s² in the "
+                f"base frame, expected [0, 0, {G:.2f}]: the TCP offset must have no rotation and "
+                "the robot must stand upright")
+        if self._start is not None:
+            d = float(np.linalg.norm(samples[-1].tcp_pose[:3] - self._start))
+            if d > self.conf.start_tolerance:
+                raise BackendError(
+                    f"TCP is {d * 1000:.0f} mm from waypoint 1 {self._start.tolist()} "
+                    f"(> backend.start_tolerance = {self.conf.start_tolerance * 1000:.0f} mm): "
+                    "jog the arm there first")
+
+    def _take_over(self) -> None:
+        """Upload the control script and set the payload (after every read-only check)."""
+        import rtde_control
+
+        c = self.conf
+        RTDEControl = rtde_control.RTDEControlInterface
+        # No FLAG_UPLOAD_SCRIPT: ur_rtde reconnects by itself after a socket error (in its
+        # receive thread and inside any command; 1.6.5 has no setting against it), and with
+        # the flag it would then upload and start its script again. Without it a reconnect
+        # re-opens sockets and never restarts a program; the script is uploaded here, once.
+        # FLAG_NO_WAIT: do not wait for a program to be started from the pendant.
+        self.rtde_c = self._call("RTDEControlInterface",
+                                 lambda: RTDEControl(c.host, 1.0 / self.dt, RTDEControl.FLAG_NO_WAIT),
+                                 c.interface_timeout_s)
+        self._taken_over = True
+        t0 = time.monotonic()
+        if not self._call("reuploadScript", self.rtde_c.reuploadScript, c.upload_timeout_s):
+            raise BackendError("the control script could not be sent to the robot (port 30003)")
+        while not self.rtde_c.isProgramRunning():  # read from the RTDE stream: returns at once
+            if time.monotonic() - t0 > c.upload_timeout_s:
+                self._safety_stop(Violation(
+                    "robot_timeout:isProgramRunning", f"the control script was not running "
+                    f"{c.upload_timeout_s:g} s after its upload"))
+            time.sleep(0.005)
+        payload = c.gripper_mass if c.gripper_is_payload else 0.0
+        if not self._call("setPayload", lambda: self.rtde_c.setPayload(payload, list(c.gripper_cog)),
+                          c.setup_call_timeout_s):
+            raise BackendError(f"setPayload({payload} kg) was refused by the robot")
+
+    def _zero(self) -> None:
+        """zeroFtSensor, then the zeroed reading at rest must be within the sensor's accuracy."""
+        self._pause(SETTLE_S)  # let the new payload setting and the arm settle first
+        if not self._call("zeroFtSensor", self.rtde_c.zeroFtSensor, self.conf.setup_call_timeout_s):
+            raise BackendError("zeroFtSensor was refused by the robot")
+        if self.conf.use_raw_wrench:
+            return  # ft_raw_wrench is never zeroed
+        samples = self._rest_samples(REST_WINDOW_S)
+        v = check_zeroed(np.mean([o.wrench_base for o in samples], axis=0))
+        if v is not None:
+            self._safety_stop(v)
 
     def _open_dry_log(self, run_dir) -> None:
         path = None
@@ -198,19 +626,15 @@ class RtdeBackend(Backend):
         elif run_dir is not None:
             path = Path(run_dir) / "dry_run_commands.jsonl"
         else:
-            try:
-                from hydra.core.hydra_config import HydraConfig
-
-                path = Path(HydraConfig.get().runtime.output_dir) / "dry_run_commands.jsonl"
-            except Exception:  # noqa: BLE001 - outside a Hydra app: the logger only
-                path = None
+            path = None  # no run folder (a backend made outside a trial): the logger only
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._dry_log = path.open("w")
         self.dry_run_log_path = path
 
     def reset(self, seed: int | None = None) -> Observation:
-        """Take the first sample, zero the FT sensor, check the TCP is at waypoint 1.
+        """Check the arm at rest at waypoint 1, then (the first time) take over the robot,
+        zero the FT sensor and activate the gripper.
 
         A real arm cannot be teleported: the TCP must already be within
         ``backend.start_tolerance`` of waypoint 1 (jog it there), else BackendError. ``seed``
@@ -218,35 +642,25 @@ class RtdeBackend(Backend):
         """
         if self._closed:
             raise BackendError("reset() on a closed RTDE backend")
+        if self._n_commands and not self._dry:
+            self.stop()  # a second reset: the arm comes to rest before the checks
+            self._pause(SETTLE_S)
         self._last_sample_wall = time.monotonic()
-        obs = self._sample(wait_new=True)
-        if self.rtde_c is not None and self.conf.zero_ft_sensor:
-            self._pause(0.15)  # let the new payload setting and the arm settle first
-            if not self.rtde_c.zeroFtSensor():
-                raise BackendError("zeroFtSensor was refused by the robot")
-            obs = self._sample(wait_new=True)
-        # The arm is still: the tool accelerometer, rotated into the base frame with the TCP's
-        # rotation, must read +g up. Anything else means the frames do not hold (a TCP offset
-        # with a rotation, a robot mounted other than upright) and Eq. 12-13 would be wrong.
-        err = np.asarray(obs.accel_base) - np.array([0.0, 0.0, G])
-        if float(np.linalg.norm(err)) > ACCEL_REST_TOLERANCE:
-            raise BackendError(
-                f"accelerometer at rest reads {np.round(obs.accel_base, 2).tolist()} m/s² in the "
-                f"base frame, expected [0, 0, {G:.2f}]: the TCP offset must have no rotation and "
-                "the robot must stand upright")
-        if self._start is not None:
-            d = float(np.linalg.norm(obs.tcp_pose[:3] - self._start))
-            if d > self.conf.start_tolerance:
-                raise BackendError(
-                    f"TCP is {d * 1000:.0f} mm from waypoint 1 {self._start.tolist()} "
-                    f"(> backend.start_tolerance = {self.conf.start_tolerance * 1000:.0f} mm): "
-                    "jog the arm there first")
+        self._check_at_rest()
+        if not self._dry:
+            if not self._taken_over:
+                self._take_over()
+            if self.conf.zero_ft_sensor:
+                self._zero()
         if self._gripper is not None:
             # Only now that the arm is where it should be: activation may move the fingers.
-            self._gripper.activate(wait=self._pause)
+            self._gripper.activate(self.conf.gripper_activation_timeout_s, wait=self._pause)
         self._t_period_start = None
-        self._watchdog_pending = self.rtde_c is not None and self.conf.watchdog_hz > 0
-        return obs
+        self._following = FollowingMonitor(self.conf.acceleration, self.conf.following_error_mps,
+                                           self.conf.following_grace_s)
+        self._watchdog_pending = self.rtde_c is not None and self.conf.watchdog_hz > 0 \
+            and not self._watchdog_armed
+        return self._sample(wait_new=True)
 
     def _pause(self, seconds: float) -> None:
         """Wait without sending commands, kicking the watchdog if it is armed (a second
@@ -256,30 +670,74 @@ class RtdeBackend(Backend):
             left = end - time.monotonic()
             if left <= 0:
                 return
-            if self._watchdog_armed and self.rtde_c is not None:
-                self.rtde_c.kickWatchdog()
-            time.sleep(min(0.01, left))
+            self._keep_alive()
+            time.sleep(min(0.005, left))
+
+    # ------------------------------------------------------------------ ending
 
     def close(self) -> None:
+        """The stop sequence, then every connection closed; each step bounded in time, and
+        no call into the control interface while an earlier one hangs or the link is lost."""
         if self._closed:
             return
         self._closed = True
         try:
             self.stop()
         except Exception:  # noqa: BLE001 - close must go on
-            pass
+            log.exception("stop in close failed")
         if self._gripper is not None:
             self._gripper.close()
-        # Even on a lost link: the receive stream may be stale while the control socket still
-        # works. Each stop call is bounded in time, and none is made while an earlier one
-        # hangs (the interface is not thread-safe): a dead link costs seconds, not minutes.
-        if self.rtde_c is not None:
-            self._control_call(self.rtde_c.stopScript, 2.0, "stopScript")
-            self._control_call(self.rtde_c.disconnect, 3.0, "disconnect")
+        t = self.conf.stop_timeout_s
+        if self.rtde_c is not None and self._calls.busy is None:
+            if self._taken_over and not self._link_lost:
+                self._quiet_call("stopScript", self.rtde_c.stopScript, t)
+            # Also on a lost link: it ends ur_rtde's own receive thread (and its reconnects).
+            self._quiet_call("disconnect", self.rtde_c.disconnect, t)
         if self.rtde_r is not None:
-            _bounded(self.rtde_r.disconnect, 3.0)
+            _bounded(self.rtde_r.disconnect, t)
+        self._watch.close()
         if self._dry_log is not None:
             self._dry_log.close()
+
+    def _quiet_call(self, name: str, fn, timeout_s: float):
+        """A bounded call whose failure is only logged (the stop sequence goes on)."""
+        try:
+            return self._calls.run(name, fn, timeout_s)
+        except RobotTimeout as err:
+            log.warning("%s; the controller's watchdog stops the arm", err)
+        except Exception as err:  # noqa: BLE001
+            log.warning("%s failed: %s", name, _first_line(err))
+        return None
+
+    def stop(self) -> None:
+        """Bring the arm to rest now, bounded in time: ``speedStop`` where the control
+        interface can take it, else (or if it is refused) the dashboard's ``stop``, which
+        ends the program; where neither gets through, the controller's watchdog stops the
+        arm. Before the take-over nothing was sent, and nothing is."""
+        if self._dry:
+            if self._dry_log is not None and not self._dry_log.closed:
+                self._dry_log.write(json.dumps({"cmd": "speedStop"}) + "\n")
+            return
+        if not self._taken_over or self.rtde_c is None or self._program_stopped:
+            return  # nothing sent yet, or the program already ended by the dashboard
+        sent = False
+        if not self._link_lost and self._calls.busy is None:
+            sent = bool(self._quiet_call(
+                "speedStop", lambda: self.rtde_c.speedStop(self.conf.stop_deceleration),
+                self.conf.stop_timeout_s))
+        if not sent:
+            self._dashboard_stop()
+
+    def _dashboard_stop(self) -> None:
+        """``stop`` on the dashboard port: its own socket, independent of ur_rtde's."""
+        try:
+            answer = _dashboard_query(self.conf.host, "stop", self.conf.stop_timeout_s)
+            log.warning("dashboard stop: %s", answer)
+            # "Stopped", or "Failed to execute: stop" for a program already stopped: either
+            # way no program runs, nothing can move the arm, no further stop is needed.
+            self._program_stopped = answer.startswith(("Stopped", "Failed to execute"))
+        except OSError as err:
+            log.error("dashboard stop failed (%s); the controller's watchdog stops the arm", err)
 
     def info(self) -> dict:
         return {"backend": type(self).__name__, "host": self.conf.host, "ur_rtde": UR_RTDE_VERSION,
@@ -314,14 +772,18 @@ class RtdeBackend(Backend):
             if not wait_new or now > deadline:
                 break
             time.sleep(0.0002)
+        # Either interface may find its socket closed (the control interface then reconnects
+        # by itself: that must end the trial, not go on unnoticed).
+        connected = bool(r.isConnected()) and (self.rtde_c is None
+                                               or bool(self.rtde_c.isConnected()))
         v = check_robot_state(
-            connected=bool(r.isConnected()),
+            connected=connected,
             seconds_since_sample=time.monotonic() - self._last_sample_wall,
             timeout_s=self.conf.connection_timeout_s,
             protective_stopped=bool(r.isProtectiveStopped()),
             emergency_stopped=bool(r.isEmergencyStopped()),
             safety_mode=int(r.getSafetyMode()),
-            runtime_state=None if self._dry else int(r.getRuntimeState()),
+            runtime_state=int(r.getRuntimeState()) if self._taken_over else None,
         )
         if v is not None:
             self._safety_stop(v)
@@ -336,8 +798,10 @@ class RtdeBackend(Backend):
             else:
                 wrench_base = raw
                 wrench_tool = np.concatenate([rot.T @ raw[:3], rot.T @ raw[3:]])
+            ft = raw
         else:
-            wrench_base = np.asarray(r.getActualTCPForce(), dtype=float)
+            ft = np.asarray(r.getActualTCPForce(), dtype=float)
+            wrench_base = ft
             wrench_tool = np.concatenate([rot.T @ wrench_base[:3], rot.T @ wrench_base[3:]])
         accel_tool = np.asarray(r.getActualToolAccelerometer(), dtype=float)
         accel_base = rot @ accel_tool
@@ -347,6 +811,10 @@ class RtdeBackend(Backend):
             wrench_tool=wrench_tool, accel_base=accel_base, accel_tool=accel_tool,
             gripper=grip, q=np.asarray(r.getActualQ(), dtype=float))
         v = self.envelope.check(pose, twist, wrench_base)
+        if v is None:
+            v = self._frozen.check(ts, ft)  # the values as the controller sent them
+        if v is None and self._n_commands and not self._dry:
+            v = self._following.check(ts, twist)
         if v is not None:
             self._safety_stop(v)
         return self._obs
@@ -370,19 +838,22 @@ class RtdeBackend(Backend):
             # Armed with the first command, not before: the controller stops the program as
             # soon as the inputs come slower than watchdog_hz, setup pauses included.
             self._watchdog_pending = False
-            if not self.rtde_c.setWatchdog(self.conf.watchdog_hz):
+            if not self._call("setWatchdog", lambda: self.rtde_c.setWatchdog(self.conf.watchdog_hz),
+                              self.conf.setup_call_timeout_s):
                 self._refused("setWatchdog")
             self._watchdog_armed = True
         if self._dry:
             self._log_dry(twist, gripper)
-        elif not self.rtde_c.speedL(twist.tolist(), self.conf.acceleration, self.dt):
-            self._refused("speedL")
+        else:
+            self._speedl(twist)
         if gripper is not None and self._gripper is not None:
             self._gripper.request(gripper)
         self._n_commands += 1
         # The period runs from one command to the next, the controller's own computation
         # included: wait for the end of the period begun by the previous command, then begin
-        # the next one (initPeriod) and take its sample.
+        # the next one (initPeriod) and take its sample. initPeriod and waitPeriod are ur_rtde's
+        # local clock (a steady_clock read, a sleep of at most one period): no socket, no
+        # robot, nothing that can hang, so they are called directly.
         if self._dry:
             if self._t_period_start is not None:
                 time.sleep(max(0.0, self._t_period_start + self.dt - time.perf_counter()))
@@ -392,6 +863,31 @@ class RtdeBackend(Backend):
                 self.rtde_c.waitPeriod(self._t_period_start)
             self._t_period_start = self.rtde_c.initPeriod()
         self._sample(wait_new=True)  # never run the controller twice on one sample
+
+    def _speedl(self, twist: np.ndarray) -> None:
+        """speedL, watched by :class:`_Watch`: past ``backend.command_timeout_s`` the arm is
+        stopped by the dashboard at once; the call itself returns within ur_rtde's own 3 s
+        (its wait for the script's "ready"), and the trial then ends as
+        ``robot_timeout:speedL``. (ur_rtde reads that answer, output_int_register_0, from its
+        own stream; its receive interface refuses to, so no check can come first.)"""
+        c = self.conf
+        if not (self.rtde_c.isConnected() and self.rtde_r.isConnected()):
+            # A socket closed since the last sample: a speedL now would have ur_rtde
+            # reconnect from inside the call. No call; the link is lost.
+            self._safety_stop(Violation("connection_lost", "an RTDE interface lost its "
+                                                           "connection"))
+        self._watch.arm("speedL", c.command_timeout_s)
+        try:
+            ok = self.rtde_c.speedL(twist.tolist(), c.acceleration, self.dt)
+        finally:
+            expired = self._watch.disarm()
+        if expired:
+            self._safety_stop(Violation(f"robot_timeout:{expired}", (
+                f"{expired} did not return within backend.command_timeout_s = "
+                f"{c.command_timeout_s:g} s")))
+        if not ok:
+            self._refused("speedL")
+        self._following.commanded(twist)
 
     def _log_dry(self, twist: np.ndarray, gripper: GripperCommand) -> None:
         entry = {"t": self._obs.t, "cmd": "speedL", "xd": np.round(twist, 6).tolist(),
@@ -403,33 +899,6 @@ class RtdeBackend(Backend):
         elif self._n_commands % 250 == 0 or gripper is not None:
             log.info("dry run: would send %s", entry)
 
-    def stop(self) -> None:
-        """``speedStop`` now, bounded in time. Sent on a lost link too: the receive stream can
-        be stale while commands still get through; if they do not, the call times out and the
-        controller's watchdog stops the arm."""
-        if self._dry:
-            if self._dry_log is not None and not self._dry_log.closed:
-                self._dry_log.write(json.dumps({"cmd": "speedStop"}) + "\n")
-            return
-        if self.rtde_c is None:
-            return
-        self._control_call(lambda: self.rtde_c.speedStop(self.conf.stop_deceleration), 1.0,
-                           "speedStop")
-
-    def _control_call(self, fn, timeout_s: float, what: str):
-        """``fn()`` on the control interface, bounded in time; skipped while an earlier call
-        still hangs in it. Returns its result, or None."""
-        if self._hung is not None and self._hung.is_alive():
-            log.warning("%s not sent: an earlier call to the robot has not returned (the "
-                        "controller's watchdog stops the arm)", what)
-            return None
-        out, th = _bounded(fn, timeout_s, return_thread=True)
-        if th.is_alive():
-            self._hung = th
-            log.warning("%s did not return within %g s%s; the controller's watchdog stops the "
-                        "arm", what, timeout_s, " (link lost)" if self._stopped_link else "")
-        return out
-
     def _refused(self, what: str) -> None:
         """A command the robot refused: its state says why (a protective or emergency stop
         shows in the next samples, up to ~20 ms later); else the program has stopped."""
@@ -439,7 +908,7 @@ class RtdeBackend(Backend):
 
     def _safety_stop(self, v: Violation) -> None:
         if v.reason == "connection_lost":
-            self._stopped_link = True
+            self._link_lost = True
         log.error("safety stop: %s (%s)", v.reason, v.detail)
         try:
             self.stop()
@@ -459,39 +928,29 @@ class RtdeBackend(Backend):
         return stats
 
 
-def _bounded(fn, timeout_s: float, return_thread: bool = False):
-    """Call ``fn`` in a helper thread and wait at most ``timeout_s``; None if it did not return
-    or raised (ur_rtde releases the GIL in its calls, so a stuck call blocks only its thread).
-    With ``return_thread``, ``(result, thread)``: a live thread is a call still hanging."""
-    out: list = []
-
-    def run() -> None:
-        try:
-            out.append(fn())
-        except Exception as err:  # noqa: BLE001
-            out.append(err)
-
-    th = threading.Thread(target=run, daemon=True, name="rtde-bounded")
-    th.start()
-    th.join(timeout_s)
-    result = None if not out or isinstance(out[0], Exception) else out[0]
-    return (result, th) if return_thread else result
+def _first_line(err: BaseException) -> str:
+    text = str(err)
+    return text.splitlines()[0] if text else type(err).__name__
 
 
 class _GripperPoller:
-    """Owns the Robotiq socket in a background thread: polls POS and OBJ at about 50 Hz and
-    sends queued open/close requests, so that the 2 ms control tick never waits on it."""
+    """Owns the Robotiq socket in a background thread: polls POS, PRE and OBJ at about 50 Hz
+    and sends queued open/close requests, so that the 2 ms control tick never waits on it.
+    Every request on the socket is bounded (``timeout_s``); until :meth:`activate` it only
+    reads."""
 
-    def __init__(self, host: str, port: int, *, dry: bool, speed: int, force: int) -> None:
-        self._g = RobotiqGripper(host, port).connect()
+    def __init__(self, host: str, port: int, *, dry: bool, speed: int, force: int,
+                 timeout_s: float = 1.0) -> None:
+        self._g = RobotiqGripper(host, port, timeout_s=timeout_s).connect()
         self._dry = dry
         self.speed, self.force = speed, force
         self._activated = threading.Event()
         self._lock = threading.Lock()
         self._pending: str | None = None
         self._last_cmd: str | None = None
-        self._state = self._poll_once()
+        self._requested: int | None = None  # the POS last asked for
         self._error: str | None = None
+        self._state = self._poll_once()
         self._stop = threading.Event()
         self._th = threading.Thread(target=self._run, daemon=True, name="robotiq-poller")
         self._th.start()
@@ -499,6 +958,8 @@ class _GripperPoller:
     def _poll_once(self) -> GripperState:
         pos = self._g.position()
         obj = self._g.object_status()
+        if self._requested is not None and self._g.get("PRE") != self._requested:
+            obj = ObjectStatus.MOVING  # OBJ still describes the previous motion (manual)
         closing = self._last_cmd == "close"
         closed = closing and obj in (ObjectStatus.DETECTED_CLOSING, ObjectStatus.AT_POSITION)
         detected = obj in (ObjectStatus.DETECTED_OPENING, ObjectStatus.DETECTED_CLOSING)
@@ -516,7 +977,9 @@ class _GripperPoller:
                     if self._dry:
                         log.info("dry run: would %s the gripper", cmd)
                     else:
-                        self._g.move(255 if cmd == "close" else 0, self.speed, self.force)
+                        target = 255 if cmd == "close" else 0
+                        self._g.move(target, self.speed, self.force)
+                        self._requested = target
                     self._last_cmd = cmd
                 state = self._poll_once()
                 with self._lock:
@@ -560,8 +1023,10 @@ class _GripperPoller:
         self._th.join(timeout=1.0)
 
 
-def from_trial_conf(conf: TrialConf) -> RtdeBackend:
-    """The factory of :data:`admitsim.backends.BACKENDS` (``backend=rtde``)."""
+def from_trial_conf(conf: "TrialConf", run_dir: Path | str | None = None) -> RtdeBackend:
+    """The factory of :data:`admitsim.backends.BACKENDS` (``backend=rtde``): the arm a
+    validated config describes; ``run_dir`` is the trial's run folder (the dry-run log)."""
     if not isinstance(conf.backend, RtdeConf):
         raise BackendError(f"backend=rtde needs an RtdeConf, got {type(conf.backend).__name__}")
-    return RtdeBackend(conf.backend, task_start=np.asarray(conf.task.waypoints[0], dtype=float))
+    return RtdeBackend(conf.backend, task_start=np.asarray(conf.task.waypoints[0], dtype=float),
+                       run_dir=run_dir)

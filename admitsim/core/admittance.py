@@ -1,9 +1,20 @@
 """Cartesian admittance rule (paper Eq. 4, 6, 9).
 
 Per axis i, with virtual mass M_i, damping B_i, stiffness K_i and the error
-``e = p_a - p0`` against the reference ``p0`` (static between waypoints, so ``p0' = 0``):
+``e = p_a - p0`` against the reference ``p0``, Eq. (4)
+``M (p_a'' - p0'') + B (p_a' - p0') + K (p_a - p0) = F`` reads
 
     M e'' + B e' + K e = F_ext + F_exc                          # Eq. (9)
+
+for a moving reference as for a static one: the reference's motion is not in the error's
+dynamics at all. Two kinds of reference (:mod:`admitsim.core.reference`):
+
+* static between waypoints (the paper; ``v0`` not given): ``p0' = p0'' = 0`` and a new
+  waypoint replaces ``p0`` at once, so ``p_a`` is continuous and ``e`` jumps by the step;
+* moving (``v0``, ``a0`` given, a jerk-limited profile): ``p0`` is continuous, so ``e`` is.
+  The step starts from the error against the *previous* sample of the reference (kept in the
+  state) and ends on this one: ``p_a = p0 + e``, ``p_a' = p0' + e'``,
+  ``p_a'' = p0'' + e''``.
 
 Discretisation: **exact zero-order hold**. Over one control period the force is held
 constant (it is one filtered FT sample), and the linear state ``x = (e, e')`` is advanced with
@@ -16,7 +27,22 @@ every dt, has the exact static gain (a constant force settles at exactly F/K), a
 damped rule never overshoots. Explicit Euler, by contrast, is only conditionally stable and
 adds numerical damping errors of order ``omega dt`` (0.05 at K = 2500 N/m, M = 4 kg, dt = 2 ms).
 Phi and Gamma are computed once per (axis, dt) and cached, so a step is two small mat-vec
-products.
+products. Because the error's dynamics do not contain the reference, the step stays exact for
+a moving reference: it needs only the reference's samples, not a model of its motion.
+
+Anti-windup (optional, :class:`MotionLimits`): the arm executes a velocity command like UR's
+``speedL``, capped in speed and ramped at a limited acceleration. When the rule asks for more
+(a 0.195 m step at K = 1000 N/m asks for 1.13 m/s against a 0.5 m/s cap), the TCP falls behind
+``p_a``, and an unlimited rule would keep integrating a motion the arm never makes: ``p_a``
+runs up to 86 mm ahead, and its spring and damper then act on a state that is not the arm's.
+With limits given, the rule's velocity is held to the same envelope as speedL's (speed cap
+first, then the acceleration ramp, both on the Euclidean norm), and while a limit acts the
+position integrates the limited velocity (trapezoidal: exact for the constant-acceleration
+ramp). This is clamping ("conditional integration"), chosen over back-calculation because it
+has no gain of its own to choose, it never lets the state outside what the arm can do (back-
+calculation corrects it only after the fact, with its time constant), and while no limit acts
+it leaves the exact step above untouched. ``p_a`` is then always a motion the arm can follow,
+and the error ``e = p_a - p0`` the next step starts from is the one of that motion.
 
 The rule is pure: it knows nothing of robots or simulators. Its whole state is
 :class:`AdmittanceState`.
@@ -28,7 +54,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["AdmittanceParams", "AdmittanceRule", "AdmittanceState", "critical_damping"]
+from admitsim.frames import cap_norm
+
+__all__ = ["AdmittanceParams", "AdmittanceRule", "AdmittanceState", "MotionLimits",
+           "critical_damping"]
 
 
 def critical_damping(m: float, k: float, damping_ratio: float = 1.0) -> float:
@@ -62,6 +91,20 @@ class AdmittanceParams:
             raise ValueError("admittance needs m > 0, b >= 0, k >= 0")
 
 
+@dataclass(frozen=True)
+class MotionLimits:
+    """The arm's envelope for a velocity command (speedL's): Euclidean speed cap, m/s, and
+    acceleration of the ramp toward the commanded velocity, m/s²."""
+
+    speed: float
+    accel: float
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.speed) and self.speed > 0 and np.isfinite(self.accel)
+                and self.accel > 0):
+            raise ValueError(f"motion limits must be > 0, got {self.speed}, {self.accel}")
+
+
 @dataclass
 class AdmittanceState:
     """Integrator state of the ideal admittance system, base frame (lists of 3 floats)."""
@@ -69,6 +112,11 @@ class AdmittanceState:
     p_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m
     v_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s
     a_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s², last Eq. (6) value
+    # The reference sample (m, m/s) that p_a, v_a were last stated against: where a moving
+    # reference's next step starts its error from.
+    p0: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    v0: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    limited: bool = False  # a motion limit acted in the last step
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
@@ -104,6 +152,9 @@ class AdmittanceRule:
     ----------
     params : AdmittanceParams
         Diagonal M, B, K.
+    limits : MotionLimits, optional
+        Anti-windup: hold the rule's motion to the arm's speed and acceleration (see the
+        module docstring). None: the rule is the unlimited Eq. (9), as in the paper.
 
     Examples
     --------
@@ -112,17 +163,22 @@ class AdmittanceRule:
     >>> v = rule.step(0.002, np.array([0.0, 0.0, -14.7]), np.zeros(3))
     """
 
-    def __init__(self, params: AdmittanceParams) -> None:
+    def __init__(self, params: AdmittanceParams, limits: MotionLimits | None = None) -> None:
         self.params = params
+        self.limits = limits
         self.state = AdmittanceState()
         self._dt = -1.0
         self._coef: tuple = ()
 
-    def reset(self, p_a, v_a=None) -> None:
-        """Start the ideal system at ``p_a`` (usually the measured TCP position), at rest."""
+    def reset(self, p_a, v_a=None, p0=None) -> None:
+        """Start the ideal system at ``p_a`` (usually the measured TCP position, m), with
+        velocity ``v_a`` (m/s, default at rest), against a reference at rest at ``p0``
+        (default ``p_a``: the system starts on its reference)."""
+        p = [float(x) for x in p_a]
         self.state = AdmittanceState(
-            p_a=[float(x) for x in p_a],
+            p_a=p,
             v_a=[0.0, 0.0, 0.0] if v_a is None else [float(x) for x in v_a],
+            p0=list(p) if p0 is None else [float(x) for x in p0],
         )
 
     def _discretise(self, dt: float) -> None:
@@ -135,7 +191,7 @@ class AdmittanceRule:
         self._coef = tuple(coef)
         self._dt = dt
 
-    def step(self, dt: float, wrench_base, p0, f_exc=None, v0=None) -> list:
+    def step(self, dt: float, wrench_base, p0, f_exc=None, v0=None, a0=None) -> list:
         """Advance the ideal system by ``dt`` and return its velocity ``p_a'`` (Eq. 7).
 
         Parameters
@@ -150,7 +206,11 @@ class AdmittanceRule:
         f_exc : (3,) sequence of float, optional
             Excitation force (Eq. 13), N. Zero when compensation is off.
         v0 : (3,) sequence of float, optional
-            Reference velocity ``p0'``, m/s; zero for static waypoints.
+            Reference velocity ``p0'``, m/s, of a moving reference sampled at the step's end;
+            None for the paper's static waypoints (``p0' = 0``, a new ``p0`` replaces the old
+            one at once).
+        a0 : (3,) sequence of float, optional
+            Reference acceleration ``p0''``, m/s², with ``v0`` (enters only ``p_a''``).
 
         Returns
         -------
@@ -160,15 +220,54 @@ class AdmittanceRule:
         if dt != self._dt:
             self._discretise(dt)
         s = self.state
-        pa, va, aa = s.p_a, s.v_a, s.a_a
+        pa, va, aa, rp, rv = s.p_a, s.v_a, s.a_a, s.p0, s.v0
+        lim = self.limits
+        if lim is not None:
+            p_old, v_old = (pa[0], pa[1], pa[2]), (va[0], va[1], va[2])
         for i in range(3):
             pe, pv, gp, ve, vv, gv, m, b, k = self._coef[i]
             u = wrench_base[i] if f_exc is None else wrench_base[i] + f_exc[i]
-            e = pa[i] - p0[i]
-            ed = va[i] if v0 is None else va[i] - v0[i]
+            if v0 is None:  # static reference: the error against the current waypoint
+                e = pa[i] - p0[i]
+                ed = va[i]
+            else:  # moving: from the error against the previous sample
+                e = pa[i] - rp[i]
+                ed = va[i] - rv[i]
             e_new = pe * e + pv * ed + gp * u
             ed_new = ve * e + vv * ed + gv * u
             aa[i] = (u - b * ed_new - k * e_new) / m  # Eq. (6), at the end of the step
             pa[i] = p0[i] + e_new
-            va[i] = ed_new if v0 is None else ed_new + v0[i]
+            rp[i] = p0[i]
+            if v0 is None:
+                va[i] = ed_new
+                rv[i] = 0.0
+            else:
+                va[i] = ed_new + v0[i]
+                rv[i] = v0[i]
+                if a0 is not None:
+                    aa[i] += a0[i]
+        if lim is not None:
+            self._limit(dt, p_old, v_old)
         return va
+
+    def _limit(self, dt: float, p_old: tuple, v_old: tuple) -> None:
+        """Anti-windup: hold the new velocity to speedL's envelope (speed cap, then the
+        acceleration ramp from the last velocity); where it acts, integrate the position from
+        the held velocity (see the module docstring)."""
+        s, lim = self.state, self.limits
+        pa, va, aa = s.p_a, s.v_a, s.a_a
+        tx, ty, tz = cap_norm(va[0], va[1], va[2], lim.speed)
+        dx, dy, dz = tx - v_old[0], ty - v_old[1], tz - v_old[2]
+        step = lim.accel * dt
+        over_accel = dx * dx + dy * dy + dz * dz > step * step
+        # Compared on the limits themselves, not on the results: v_old + (v - v_old) need not
+        # give v back to the last bit, and an unlimited step must stay the exact one.
+        s.limited = over_accel or (tx, ty, tz) != (va[0], va[1], va[2])
+        if not s.limited:
+            return
+        if over_accel:
+            dx, dy, dz = cap_norm(dx, dy, dz, step)
+        for i, v in enumerate((v_old[0] + dx, v_old[1] + dy, v_old[2] + dz)):
+            pa[i] = p_old[i] + 0.5 * dt * (v_old[i] + v)
+            aa[i] = (v - v_old[i]) / dt
+            va[i] = v

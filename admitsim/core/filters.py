@@ -1,4 +1,5 @@
-"""O(1) filters of the control tick: moving averages, windowed statistics, an outlier gate.
+"""O(1) filters of the control tick: moving averages, windowed statistics, an outlier gate, and
+the force conditioner that chains them.
 
 They work on plain Python floats: at three components, a float expression costs a fraction of
 a NumPy call, and the whole control tick must fit well inside the real robot's 2 ms (see
@@ -10,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-__all__ = ["MovingAverage", "OutlierGate", "RunningStats"]
+__all__ = ["ForceConditioner", "MovingAverage", "OutlierGate", "RunningStats"]
 
 #: Running sums are recomputed from their buffer once every this many wraps of the ring, so
 #: floating-point round-off cannot accumulate (and the cost of recomputing stays off the p99).
@@ -152,3 +153,104 @@ class OutlierGate:
         self._primed = True
         last[0], last[1], last[2] = x0, x1, x2
         return last
+
+
+class ForceConditioner:
+    """The paper's one shared filter: FT force and accelerometer in, smoothed signals out.
+
+    "The smoothed force ... [is] fed into the admittance controller and mass estimator"
+    (paper Sec. 3): one conditioner serves both, so the admittance's ``F_ext`` (Eq. 9) and the
+    estimator's ``f`` (Eq. 12) are the same numbers. The controller owns it; the estimator only
+    sees its output (:class:`admitsim.core.estimator.EstimatorSample`).
+
+    Each sample goes through three stages:
+
+    1. Stale samples: a real FT sensor's noise never repeats a reading exactly, so a force
+       equal to the previous one is a dropout (a stale value re-sent). It is not fed to the
+       filters: :attr:`force` and :attr:`specific_force` hold, and :attr:`fresh` is False.
+    2. Outlier gates (:class:`OutlierGate`) on force and acceleration: one-tick FT spikes and
+       accelerometer glitches are replaced by the last good sample.
+    3. Moving averages (:class:`MovingAverage`) of ``force_window`` and ``accel_window``
+       samples.
+
+    Parameters
+    ----------
+    force_window, accel_window : int
+        Moving-average windows, samples.
+    force_gate_N : float
+        Outlier gate on the force, N (Euclidean jump from the last good sample).
+    accel_gate_mps2 : float
+        Outlier gate on the specific force, m/s².
+    gate_max_hold : int
+        Outliers in a row after which a jump is believed (0: gates off).
+
+    Attributes
+    ----------
+    force : (3,) list of float
+        Filtered force the tool side exerts on the robot, base frame, N (updated in place;
+        :meth:`reset` makes a new list).
+    specific_force : (3,) list of float
+        Filtered accelerometer specific force ``p'' - g``, base frame, m/s².
+    fresh : bool
+        The last sample was new (not stale).
+    settled : bool
+        Both moving averages hold only samples taken since the last stale one: their windows
+        are full of fresh data, not half of it from before a dropout.
+    stale : int
+        Stale samples skipped since :meth:`reset`.
+    """
+
+    def __init__(self, force_window: int, accel_window: int, force_gate_N: float,
+                 accel_gate_mps2: float, gate_max_hold: int) -> None:
+        self.force_gate = OutlierGate(force_gate_N, gate_max_hold)
+        self.accel_gate = OutlierGate(accel_gate_mps2, gate_max_hold)
+        self.force_filter = MovingAverage(force_window, 3)
+        self.accel_filter = MovingAverage(accel_window, 3)
+        self._full = max(int(force_window), int(accel_window))
+        self.reset()
+
+    @classmethod
+    def from_conf(cls, conf) -> "ForceConditioner":
+        """The conditioner of an :class:`admitsim.core.estimator.EstimatorConf` (its filter
+        keys: ``force_window``, ``accel_window``, ``force_gate_N``, ``accel_gate_mps2``,
+        ``gate_max_hold``)."""
+        return cls(conf.force_window, conf.accel_window, conf.force_gate_N,
+                   conf.accel_gate_mps2, conf.gate_max_hold)
+
+    def reset(self) -> None:
+        self.force_gate.reset()
+        self.accel_gate.reset()
+        self.force_filter.reset()
+        self.accel_filter.reset()
+        self.force = self.force_filter.value
+        self.specific_force = self.accel_filter.value
+        self._last = [math.nan, math.nan, math.nan]  # NaN: the first sample is never stale
+        self.fresh = False
+        self.settled = False
+        self.stale = 0
+        self._run = 0  # fresh samples since the last stale one
+
+    def update(self, force: Sequence[float], specific_force: Sequence[float]) -> bool:
+        """Take one sample; return :attr:`fresh`.
+
+        Parameters
+        ----------
+        force : (3,) sequence of float
+            Force on the robot, base frame, N, as read (including the gripper's weight).
+        specific_force : (3,) sequence of float
+            Accelerometer ``p'' - g``, base frame, m/s².
+        """
+        last = self._last
+        f0, f1, f2 = force
+        if f0 == last[0] and f1 == last[1] and f2 == last[2]:
+            self.stale += 1
+            self._run = 0
+            self.fresh = self.settled = False
+            return False
+        last[0], last[1], last[2] = f0, f1, f2
+        self._run += 1
+        self.force_filter.update(self.force_gate.update(last))
+        self.accel_filter.update(self.accel_gate.update(specific_force))
+        self.fresh = True
+        self.settled = self._run >= self._full
+        return True

@@ -13,6 +13,39 @@ payload sag. So two errors are computed over the same segment:
   payload, the contacts and the compensation do, and equals Eq. (15) once ``p_ref`` has
   settled on ``p_0``.
 * ``rmse_z_p0``: Eq. (15) taken literally, ``p_a,z - p_0,z``, for comparison.
+
+A run's ``metrics.json`` (these, with its setting and how it ended) is assembled in one place,
+:func:`admitsim.summary.run_metrics`, which the trial and the aggregator both call.
+
+Compliance (past the paper: pushes of :mod:`admitsim.disturbances`, which also times them, and
+the contact scenario's ``task.contact_waypoints``). ``metrics.json`` has ``pushes``, a list
+with one entry per configured push (:func:`push_metrics`):
+
+* A push's *rows* are the ticks at which it acts; its *steady part* is the last 30 % of them
+  (:data:`STEADY_FRACTION`; for a ``half_sine``, which has no steady end, the middle 30 %
+  around its peak). ``d`` is the TCP's displacement from the *pose before the push*: the mean
+  TCP position over the 0.1 s before its first row, base frame.
+* ``force_N`` (3): the push's configured peak force, base frame, N; ``F_hat`` its direction.
+* ``displacement_mm`` (3): the mean of ``d`` over the steady part, mm.
+* ``stiffness_N_per_m``: ``|F| / |d_steady . F_hat|``, the stiffness the arm shows along the
+  push, N/m (an admittance spring shows K; an arm that does not yield, far more; None if it
+  did not move along the push at all).
+* ``peak_displacement_mm``: the largest ``d . F_hat`` while the push acts, mm.
+* ``return_error_mm``: ``|d|`` 1 s after the push's last row, mm (None when the run ended, or
+  the reference moved on, by then).
+* ``peak_force_N``: the largest change of the conditioned external force along the push,
+  ``(F_ext - F_ext,before) . F_hat`` (the ``fext_*`` columns: what the admittance felt;
+  ``F_ext,before`` its mean over the same 0.1 s as the pose before), N.
+* ``mass_estimate_kg``: the mean estimate over the steady part (a push absorbed as "mass"
+  shows here).
+* ``t_start_s``, ``t_end_s``: the times of the push's first and last rows, s.
+
+and, for the contact scenario (:func:`contact_metrics`, None without a contact waypoint):
+
+* ``contact_force_peak_N``, ``contact_force_steady_N``: while the first contact waypoint is
+  the reference, the largest conditioned ``F_ext,z`` and its mean over the steady part (the
+  last 30 %), N; the surface pushing the gripper up is positive. An admittance arm sent
+  ``d`` below a rigid surface presses with ``K d`` once still.
 """
 
 from __future__ import annotations
@@ -21,7 +54,12 @@ import math
 
 import numpy as np
 
-__all__ = ["METRIC_COLUMNS", "mass_stats", "rmse", "sag", "segment", "trial_metrics"]
+from admitsim.core.sequencer import Phase
+from admitsim.frames import G
+
+__all__ = ["COMPLIANCE_COLUMNS", "METRIC_COLUMNS", "STEADY_FRACTION", "contact_metrics", "mass_stats", "overshoot",
+           "push_metrics", "rmse", "sag", "segment", "spring_sag_mm", "steady_slice",
+           "task_time", "time_at_cap", "tracking_lag", "tracking_metrics", "trial_metrics"]
 
 
 def segment(start: int | None, steps: int, n: int) -> slice | None:
@@ -46,6 +84,12 @@ def sag(p0_z: np.ndarray, tcp_z: np.ndarray) -> float:
     return float(np.mean(np.asarray(p0_z) - np.asarray(tcp_z)))
 
 
+def spring_sag_mm(mass_kg, k_n_per_m):
+    """Static sag of the virtual spring under a payload with no compensation, mm: m g / K
+    (Eq. 4 at rest). 49.0 mm for 1.5 kg at K = 300 N/m. Scalars or arrays."""
+    return 1000.0 * np.asarray(mass_kg, dtype=float) * G / np.asarray(k_n_per_m, dtype=float)
+
+
 def mass_stats(mass_kg: np.ndarray) -> tuple[float, float]:
     """Mean and standard deviation of a mass-estimate segment, kg."""
     mass_kg = np.asarray(mass_kg, dtype=float)
@@ -54,8 +98,119 @@ def mass_stats(mass_kg: np.ndarray) -> tuple[float, float]:
     return float(np.mean(mass_kg)), float(np.std(mass_kg))
 
 
-#: The time-series columns :func:`trial_metrics` reads.
-METRIC_COLUMNS = ("t_s", "carrying", "pa_z_m", "pref_z_m", "p0_z_m", "tcp_z_m", "mass_est_kg")
+def tracking_lag(p_a: np.ndarray, p_tcp: np.ndarray) -> float:
+    """Largest ``|p_a - p_tcp|`` over a run, m: how far the arm was from the admittance it
+    was told to follow. ``p_a``, ``p_tcp``: ``(n, 3)``, base frame, m. NaN when empty."""
+    d = np.asarray(p_a, dtype=float) - np.asarray(p_tcp, dtype=float)
+    return float(np.sqrt(np.max(np.sum(d * d, axis=1)))) if len(d) else math.nan
+
+
+def time_at_cap(v_cmd: np.ndarray, speed_cap: float, dt: float) -> float:
+    """Time the linear command spent at the speed cap, s: ticks with ``|v_cmd| >= speed_cap``
+    (to a relative 1e-9, the cap's own rounding) times the period ``dt`` (s). ``v_cmd``:
+    ``(n, 3)``, m/s."""
+    v = np.asarray(v_cmd, dtype=float)
+    if not len(v):
+        return 0.0
+    speed = np.sqrt(np.sum(v * v, axis=1))
+    return float(np.count_nonzero(speed >= speed_cap * (1.0 - 1e-9)) * dt)
+
+
+#: Coordinate changes smaller than this between waypoints are not a move along that axis
+#: (so that the start's sub-millimetre offset from waypoint 1 defines no direction), m.
+MOVE_MIN_M = 1e-3
+
+
+def overshoot(p_a: np.ndarray, index: np.ndarray, waypoints, p_start) -> float:
+    """Largest overshoot of ``p_a`` past a waypoint along the move toward it, m (0 if none).
+
+    Per axis: while waypoint ``w`` is the target, its coordinate was last approached from
+    one side (the sign of the last change of that coordinate, of at least
+    :data:`MOVE_MIN_M`, along ``p_start``, waypoint 1, ..., waypoint ``w``); the overshoot
+    is how far ``p_a`` is past it on the other side. A coordinate that later waypoints keep
+    (the lift's height on the way to the shelf) is watched until it changes, so the lift's
+    overshoot counts while the arm already moves in x; a target further along the same
+    direction ends the previous one's overshoot (passing it is progress, not overshoot).
+
+    Parameters
+    ----------
+    p_a : (n, 3) array
+        Admittance position, base frame, m.
+    index : (n,) int array
+        0-based index of the target waypoint at each tick.
+    waypoints : (w, 3) array-like
+        The task's waypoints, base frame, m.
+    p_start : (3,) array-like
+        Where the run began (the first TCP position), m.
+    """
+    pa = np.asarray(p_a, dtype=float)
+    if not len(pa):
+        return math.nan
+    wp = np.asarray(waypoints, dtype=float)
+    # direction[w, j]: the side from which coordinate j of waypoint w was last approached.
+    direction = np.zeros_like(wp)
+    prev, last = np.asarray(p_start, dtype=float), np.zeros(3)
+    for w in range(len(wp)):
+        step = wp[w] - prev
+        moved = np.abs(step) >= MOVE_MIN_M
+        last = np.where(moved, np.sign(step), last)
+        direction[w] = last
+        prev = np.where(moved, wp[w], prev)
+    idx = np.asarray(index, dtype=int)
+    past = direction[idx] * (pa - wp[idx])
+    return float(max(0.0, np.max(past)))
+
+
+def task_time(t_s: np.ndarray, phase: np.ndarray, done: int) -> float:
+    """Time from the first tick to the first tick in phase ``done``, s (NaN: never done)."""
+    hit = np.flatnonzero(np.asarray(phase) == done)
+    return float(t_s[hit[0]] - t_s[0]) if hit.size else math.nan
+
+
+#: The time-series columns :func:`tracking_metrics` reads.
+TRACKING_COLUMNS = ("waypoint", "phase", "pa_x_m", "pa_y_m", "tcp_x_m", "tcp_y_m",
+                    "vcmd_x_mps", "vcmd_y_mps", "vcmd_z_mps")
+
+
+def tracking_metrics(data: dict, waypoints, speed_cap: float) -> dict:
+    """How well the arm followed the admittance, from a run's time series.
+
+    * ``max_tracking_lag_mm``: :func:`tracking_lag`, the largest ``|p_a - p_tcp|``.
+    * ``overshoot_mm``: :func:`overshoot`, the largest overshoot of ``p_a`` past a waypoint.
+    * ``time_at_speed_cap_s``: :func:`time_at_cap` at ``speed_cap`` (m/s, the backend's).
+    * ``task_time_s``: :func:`task_time`, from the start until the task is done (NaN when it
+      was not: a failed run has no task time).
+
+    ``data`` maps column names to arrays (:data:`METRIC_COLUMNS`); ``waypoints`` are the
+    task's, base frame, m. Everything is NaN for an empty run.
+    """
+    nan = math.nan
+    out = {"max_tracking_lag_mm": nan, "overshoot_mm": nan, "time_at_speed_cap_s": nan,
+           "task_time_s": nan}
+    if not data or len(data.get("t_s", ())) == 0:
+        return out
+    t = np.asarray(data["t_s"], dtype=float)
+    pa = np.column_stack([data["pa_x_m"], data["pa_y_m"], data["pa_z_m"]])
+    tcp = np.column_stack([data["tcp_x_m"], data["tcp_y_m"], data["tcp_z_m"]])
+    vcmd = np.column_stack([data["vcmd_x_mps"], data["vcmd_y_mps"], data["vcmd_z_mps"]])
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    out["max_tracking_lag_mm"] = 1000.0 * tracking_lag(pa, tcp)
+    out["overshoot_mm"] = 1000.0 * overshoot(pa, np.asarray(data["waypoint"]) - 1, waypoints,
+                                             tcp[0])
+    out["time_at_speed_cap_s"] = time_at_cap(vcmd, speed_cap, dt)
+    out["task_time_s"] = task_time(t, data["phase"], int(Phase.DONE))
+    return out
+
+
+#: The time-series columns :func:`push_metrics` and :func:`contact_metrics` read.
+COMPLIANCE_COLUMNS = ("t_s", "waypoint", "tcp_x_m", "tcp_y_m", "tcp_z_m", "fext_x_N",
+                      "fext_y_N", "fext_z_N", "mass_est_kg")
+
+#: The time-series columns :func:`trial_metrics`, :func:`tracking_metrics` and the compliance
+#: metrics read (each once).
+METRIC_COLUMNS = tuple(dict.fromkeys(("t_s", "carrying", "pa_z_m", "pref_z_m", "p0_z_m",
+                                      "tcp_z_m", "mass_est_kg") + TRACKING_COLUMNS
+                                     + COMPLIANCE_COLUMNS))
 
 #: Length of the window over which the sag is averaged, s.
 SAG_WINDOW_S = 0.5
@@ -99,9 +254,104 @@ def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500) -> d
     end = min(settle_s, float(rel[-1])) if rel.size else 0.0
     if end >= SAG_WINDOW_S:
         idx = np.flatnonzero((rel >= end - SAG_WINDOW_S) & (rel <= end)) + i0
-        out["sag_mm"] = 1000.0 * sag(np.asarray(data["p0_z_m"])[idx], np.asarray(data["tcp_z_m"])[idx])
+        out["sag_mm"] = 1000.0 * sag(np.asarray(data["p0_z_m"])[idx],
+                                     np.asarray(data["tcp_z_m"])[idx])
     est = np.flatnonzero(rel >= 0.5) + i0
     if est.size:
         out["mass_estimate_kg"], out["mass_estimate_std_kg"] = mass_stats(
             np.asarray(data["mass_est_kg"])[est])
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Compliance: pushes and contacts (the definitions are in the module docstring)
+# ---------------------------------------------------------------------------------------------
+
+#: The fraction of a push (or a contact) at its end that is its steady part.
+STEADY_FRACTION = 0.3
+#: The pose before a push is the mean TCP position over this long before it, s.
+BEFORE_PUSH_S = 0.1
+#: The return error is taken this long after a push's last row, s.
+RETURN_S = 1.0
+
+
+def steady_slice(n: int, centred: bool = False) -> slice:
+    """The steady part of ``n`` rows: the last :data:`STEADY_FRACTION` of them, or the middle
+    one when ``centred`` (a half-sine's peak). At least one row."""
+    m = min(n, max(1, round(STEADY_FRACTION * n)))
+    start = (n - m) // 2 if centred else n - m
+    return slice(start, start + m)
+
+
+def _finite(x) -> float | None:
+    """A float for JSON: None when it is not finite."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _xyz(data: dict, name: str) -> np.ndarray:
+    """``(n, 3)`` from the columns ``name_x_*``, ``name_y_*``, ``name_z_*``."""
+    cols = {"tcp": ("tcp_x_m", "tcp_y_m", "tcp_z_m"), "fext": ("fext_x_N", "fext_y_N", "fext_z_N")}
+    return np.column_stack([np.asarray(data[c], dtype=float) for c in cols[name]])
+
+
+def push_metrics(data: dict, force_N, window: slice | None, steady: slice | None = None) -> dict:
+    """The compliance under one push (definitions in the module docstring).
+
+    Parameters
+    ----------
+    data : dict
+        The run's time series, column -> array: ``t_s``, ``waypoint``, ``tcp_*_m``,
+        ``fext_*_N``, ``mass_est_kg``.
+    force_N : (3,) sequence of float
+        The push's peak force, base frame, N.
+    window : slice or None
+        The rows in which the push acts (None: it never began; every value is then None).
+    steady : slice, optional
+        Its steady part, relative to ``window`` (default :func:`steady_slice`).
+    """
+    f = np.asarray(force_N, dtype=float)
+    out = {"force_N": f.tolist(), "displacement_mm": None, "stiffness_N_per_m": None,
+           "peak_displacement_mm": None, "return_error_mm": None, "peak_force_N": None,
+           "mass_estimate_kg": None, "t_start_s": None, "t_end_s": None}
+    f_abs = float(np.linalg.norm(f))
+    if window is None or f_abs == 0.0 or window.stop <= window.start:
+        return out
+    u = f / f_abs
+    t = np.asarray(data["t_s"], dtype=float)
+    tcp = _xyz(data, "tcp")
+    k0, k1 = window.start, window.stop
+    before = np.flatnonzero((t >= t[k0] - BEFORE_PUSH_S) & (t < t[k0]))
+    if not before.size:
+        before = np.array([k0])
+    p_before = tcp[before].mean(axis=0)
+    fext = _xyz(data, "fext")
+    rows = np.arange(k0, k1)[steady if steady is not None else steady_slice(k1 - k0)]
+    d = tcp[rows].mean(axis=0) - p_before
+    along = float(d @ u)
+    out.update(
+        displacement_mm=(1000.0 * d).tolist(),
+        stiffness_N_per_m=_finite(f_abs / abs(along)) if along != 0.0 else None,
+        peak_displacement_mm=_finite(1000.0 * np.max((tcp[k0:k1] - p_before) @ u)),
+        peak_force_N=_finite(np.max((fext[k0:k1] - fext[before].mean(axis=0)) @ u)),
+        mass_estimate_kg=_finite(np.mean(np.asarray(data["mass_est_kg"], float)[rows])),
+        t_start_s=float(t[k0]), t_end_s=float(t[k1 - 1]),
+    )
+    j = int(np.searchsorted(t, t[k1 - 1] + RETURN_S))
+    waypoint = np.asarray(data["waypoint"])
+    if j < len(t) and waypoint[j] == waypoint[k0]:
+        out["return_error_mm"] = _finite(1000.0 * np.linalg.norm(tcp[j] - p_before))
+    return out
+
+
+def contact_metrics(data: dict, window: slice | None) -> dict:
+    """``contact_force_peak_N`` and ``contact_force_steady_N`` over the rows ``window`` in
+    which a contact waypoint is the reference (None: there were none), from the ``fext_z_N``
+    column (definitions in the module docstring)."""
+    out = {"contact_force_peak_N": None, "contact_force_steady_N": None}
+    if window is None or window.stop <= window.start:
+        return out
+    fz = np.asarray(data["fext_z_N"], dtype=float)[window]
+    out["contact_force_peak_N"] = _finite(np.max(fz))
+    out["contact_force_steady_N"] = _finite(np.mean(fz[steady_slice(len(fz))]))
     return out

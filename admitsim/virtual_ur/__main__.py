@@ -17,7 +17,27 @@ import logging
 import signal
 import sys
 
-__all__ = ["main"]
+from admitsim.virtual_ur.faults import FAULT_KINDS, parse_fault
+
+__all__ = ["main", "make_from_conf"]
+
+
+def make_from_conf(overrides: list[str], robot: str = "pybullet"):
+    """Build the virtual UR's arm: the PyBullet scene (``robot='pybullet'``) or any
+    ``module:factory`` taking a TrialConf, from ``conf/`` with Hydra overrides.
+
+    Returns ``(backend, trial_conf)``.
+    """
+    from importlib import import_module
+
+    from admitsim.cli import compose
+    from admitsim.config import validate
+
+    conf = validate(compose(["backend=pybullet", *overrides]))
+    spec = "admitsim.backends.pybullet_backend:from_trial_conf" if robot == "pybullet" else robot
+    module, _, factory = spec.partition(":")
+    fn = getattr(import_module(module), factory)
+    return fn(conf), conf
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -32,8 +52,9 @@ def _parser() -> argparse.ArgumentParser:
                          "tests.fakes:FakeBackend)")
     ap.add_argument("--seed", type=int, default=None, help="scene seed (default: conf seed)")
     ap.add_argument("--fault", action="append", default=[],
-                    help="KIND[@DELAY][:MAGNITUDE[:DURATION]] after the control script starts; "
-                         "KIND: protective_stop, estop, drop_connection, force_spike")
+                    help="KIND[=TARGET][@DELAY][:MAGNITUDE[:DURATION]], DELAY s after the "
+                         "control script starts ('boot': at once); KIND: "
+                         + ", ".join(FAULT_KINDS) + " (see admitsim/virtual_ur/faults.py)")
     ap.add_argument("--local-control", action="store_true",
                     help="answer 'is in remote control' with false (a pendant in local mode)")
     ap.add_argument("--log-dir", default=None, help="keep uploaded control scripts here")
@@ -46,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s virtual_ur %(message)s", stream=sys.stderr)
     from admitsim.config import ConfigError
-    from admitsim.virtual_ur.server import VirtualUR, check_loopback, make_from_conf, parse_fault
+    from admitsim.virtual_ur.constants import check_loopback
+    from admitsim.virtual_ur.controller import VirtualUR
 
     sys.setswitchinterval(0.0005)  # the 2 ms cycle must not wait 5 ms for the GIL
     try:
@@ -70,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"virtual_ur: cannot bind {args.host}: {err.strerror} (is another controller "
               f"running there? try --host 127.0.0.2)", file=sys.stderr)
         return 1
-    signal.signal(signal.SIGTERM, lambda *_: vur._stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: vur.request_stop())
     print(f"virtual UR ready on {args.host}: RTDE 30004, dashboard 29999, script 30003, "
           f"gripper 63352 (Ctrl-C stops)", flush=True)
     try:

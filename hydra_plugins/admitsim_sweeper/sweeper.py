@@ -1,14 +1,12 @@
-"""Hydra's basic sweeper, minus the serial re-composition of jobs that are already checked.
+"""admitsim's sweeper: Hydra's basic sweeper, which checks every job before anything runs.
 
-Before it launches a batch, Hydra's ``BasicSweeper`` composes every job of it once more in the
-parent process (``validate_batch_is_legal``), one after another: about 0.2 s a job, all of it
-before the first trial starts, however many workers the launcher has. admitsim's entry point
-(:func:`admitsim.cli.check_command_line`) has just composed exactly these jobs from the same
-config tree with the same overrides, and validated them more strictly than Hydra does. This
-sweeper skips those, and only those, jobs: anything the entry point did not compose in this
-process (a Hydra app started without it, jobs beyond its cap, ``hydra.sweeper.params``, another
-config tree) is still composed by Hydra's own check. Everything else (the expansion of the
-sweep, batches, the launcher) is the basic sweeper's, so every launcher works with it.
+Before it makes the sweep folder, this sweeper expands the sweep exactly as the basic sweeper
+does and checks every job with :func:`admitsim.cli.check_sweep`: a bad value anywhere in the
+sweep is one line and exit code 2, and no folder is made. ``check_sweep`` composes once per
+distinct set of config-group choices (usually once), not once per job, so a 1,000-job sweep
+starts in seconds. The basic sweeper's own check before each batch (a serial composition of
+every job) is then skipped; everything else (batches, the launcher) is the basic sweeper's, so
+every launcher works with it.
 
 Selected in conf/config.yaml (``override hydra/sweeper: admitsim``); its options are the basic
 sweeper's (``hydra.sweeper.max_batch_size``, ``hydra.sweeper.params``).
@@ -17,12 +15,16 @@ sweeper's (``hydra.sweeper.max_batch_size``, ``hydra.sweeper.params``).
 # No `from __future__ import annotations`: Hydra executes this module before it is in
 # sys.modules, where dataclasses cannot resolve string annotations.
 import logging
-import sys
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, List
 
+# Hydra's basic sweeper is the class to extend for a sweeper that keeps its behaviour; Hydra
+# exports it only from this module.
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper, BasicSweeperConf
 from hydra.core.config_store import ConfigStore
+from hydra.core.override_parser.overrides_parser import OverridesParser
 
 log = logging.getLogger(__name__)
 
@@ -37,25 +39,31 @@ ConfigStore.instance().store(group="hydra/sweeper", name="admitsim", node=Admits
 
 
 class AdmitsimSweeper(BasicSweeper):
-    """:class:`BasicSweeper` whose check before a batch skips the jobs admitsim's entry point
-    composed and validated in this process."""
+    """:class:`BasicSweeper` that checks the whole sweep before it starts."""
+
+    def sweep(self, arguments: List[str]) -> Any:
+        from admitsim.cli import UsageError, check_sweep
+
+        assert self.config is not None and self.hydra_context is not None
+        params = self._parse_config()
+        params.extend(arguments)
+        parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
+        overrides = parser.parse_overrides(params)
+        for o in overrides:
+            if o.is_sweep_override() and o.is_hydra_override():
+                raise UsageError(f"override {o.input_line!r}: Hydra's own settings cannot be "
+                                 "swept")
+            if o.is_sweep_override() and not o.is_discrete_sweep():
+                raise UsageError(f"override {o.input_line!r}: a sweep lists its values "
+                                 "(a,b,c) or is a range(start,stop,step)")
+        (jobs,) = self.split_arguments(overrides, max_batch_size=None)
+        loader = self.hydra_context.config_loader
+        tic = time.perf_counter()
+        check = check_sweep(self.config, jobs,
+                            lambda job: loader.load_sweep_config(self.config, job))
+        log.debug(f"checked {len(check.jobs)} jobs with {check.compositions} compositions in "
+                  f"{time.perf_counter() - tic:.2f} s")
+        return super().sweep(arguments)
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
-        unchecked = [job for job in batch if not self._entry_point_checked(job)]
-        log.debug(f"{len(batch) - len(unchecked)} of {len(batch)} jobs already checked by "
-                  "admitsim's entry point")
-        if unchecked:
-            super().validate_batch_is_legal(unchecked)
-
-    def _entry_point_checked(self, job: Sequence[str]) -> bool:
-        """The entry point composed this job as Hydra's ``load_sweep_config`` will: the same
-        primary config folder and config name, and the same overrides in the same order (the
-        Hydra overrides of the command line, then the job's)."""
-        # Not imported: a process that never loaded admitsim.cli has checked nothing.
-        cli = sys.modules.get("admitsim.cli")
-        if cli is None or self.config is None:
-            return False
-        hydra = self.config.hydra
-        main = [s.path for s in hydra.runtime.config_sources if s.provider == "main"]
-        overrides = [*hydra.overrides.hydra, *job]
-        return len(main) == 1 and cli.was_checked(main[0], hydra.job.config_name, overrides)
+        """Every job was checked by :meth:`sweep`: nothing to compose again."""

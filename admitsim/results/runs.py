@@ -1,0 +1,275 @@
+"""Reading run folders: what the trials wrote, and the folders that could not be used.
+
+Everything here reads only what trials wrote (``metrics.json``, ``timeseries.parquet`` or its
+chunks, ``.hydra/overrides.yaml`` and ``.hydra/config.yaml``); nothing is re-run and nothing
+imports a simulator. :func:`collect` walks folders (single runs ``outputs/runs/*``, sweeps
+``outputs/multirun/<time>/<job>/``, or any tree of them) and returns the runs it could read
+and the folders it skipped, each with its reason.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from admitsim.recorder import CHUNKS_DIR, TIMESERIES, read_timeseries
+from admitsim.results.paper import match_paper
+
+__all__ = ["NUMERIC_METRICS", "Collection", "Run", "Skipped", "collect", "find_run_dirs",
+           "read_run", "runs_frame"]
+
+#: Overrides that define a paper setting (or name a seed) and so never make a variant.
+_SETTING_KEYS = {"exp", "k", "compensation", "payload.mass", "seed", "backend"}
+#: Files or folders whose presence makes a folder a run folder.
+_RUN_MARKERS = ("metrics.json", ".hydra", TIMESERIES, CHUNKS_DIR)
+#: Names the tables command writes; a folder with only these is not a run.
+_OUR_OUTPUTS = {"figures"}
+#: metrics.json keys a run cannot be placed in any table without.
+_REQUIRED = ("k", "compensation", "payload_mass_kg", "completed")
+#: Metrics that are numbers (averaged in the tables, NaN in :func:`runs_frame` when missing).
+NUMERIC_METRICS = ["sag_mm", "sag_theory_mm", "rmse_z_mm", "rmse_z_p0_mm", "mass_estimate_kg",
+                   "mass_estimate_std_kg", "t_lift_s", "sim_time_s", "wall_time_s",
+                   "max_tracking_lag_mm", "overshoot_mm", "time_at_speed_cap_s", "task_time_s"]
+
+
+@dataclass
+class Run:
+    """One run folder as read from disk.
+
+    ``metrics`` is metrics.json (or, for a run killed before writing it, the metrics
+    recomputed from its time-series chunks), with ``k`` the stiffness along z, N/m (and
+    ``k_axes`` the three when it was given per axis); ``swept`` the command-line overrides from
+    ``.hydra/overrides.yaml`` (key -> value as typed, Hydra's own keys left out); ``config``
+    the resolved ``.hydra/config.yaml`` (None when there is none).
+    """
+
+    path: Path
+    metrics: dict
+    swept: dict[str, str] = field(default_factory=dict)
+    config: dict | None = None
+    partial: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def paper_exp(self) -> int | None:
+        """The paper experiment whose setting this run ran, or None."""
+        return match_paper(self)
+
+    @property
+    def engine(self) -> str:
+        """The backend that ran it: ``backend.name`` of its ``.hydra/config.yaml``
+        (``pybullet``, the default, for a run without one)."""
+        backend = (self.config or {}).get("backend")
+        return str(backend.get("name", "pybullet")) if isinstance(backend, dict) else "pybullet"
+
+    @property
+    def variant(self) -> str:
+        """Overrides other than the setting and the seed (e.g. ``max_duration_s=4``)."""
+        return " ".join(f"{k}={v}" for k, v in sorted(self.swept.items())
+                        if k not in _SETTING_KEYS)
+
+    def timeseries(self) -> pd.DataFrame | None:
+        """The run's time series (joined file or, for a partial run, its chunks)."""
+        df, _ = read_timeseries(self.path)
+        return df
+
+
+@dataclass
+class Skipped:
+    """A folder that looked like a run but could not be used, and why."""
+
+    path: Path
+    reason: str
+
+
+@dataclass
+class Collection:
+    """The runs read under ``roots`` and the folders skipped there."""
+
+    runs: list[Run]
+    skipped: list[Skipped]
+    roots: list[Path]
+
+
+def find_run_dirs(roots: Iterable[Path | str]) -> list[Path]:
+    """Every run folder under ``roots`` (a root may itself be one), sorted, deduplicated.
+
+    A run folder holds ``metrics.json``, ``.hydra/``, ``timeseries.parquet`` or
+    ``timeseries.chunks/``. Run folders are not searched further, nor are hidden folders
+    (``.hydra``, ``.submitit``).
+    """
+    found: list[Path] = []
+    seen: set[Path] = set()
+    for root in roots:
+        for dirpath, dirnames, filenames in os.walk(Path(root)):
+            here = Path(dirpath)
+            names = set(filenames) | set(dirnames)
+            if any(m in names for m in _RUN_MARKERS) and _is_run(names):
+                rp = here.resolve()
+                if rp not in seen:
+                    seen.add(rp)
+                    found.append(here)
+                dirnames[:] = []
+                continue
+            dirnames[:] = sorted(d for d in dirnames
+                                 if not d.startswith(".") and d not in _OUR_OUTPUTS)
+    return sorted(found, key=_natural_key)
+
+
+def _is_run(names: set[str]) -> bool:
+    # A sweep's root holds multirun.yaml and job folders, never a run's files.
+    return not ("multirun.yaml" in names and "metrics.json" not in names)
+
+
+def _natural_key(p: Path) -> list:
+    """Sort key in which ``job10`` comes after ``job9``: digit runs compare as numbers."""
+    import re
+
+    return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", str(p)) if s]
+
+
+def _read_overrides(path: Path) -> tuple[dict[str, str], str | None]:
+    f = path / ".hydra" / "overrides.yaml"
+    if not f.exists():
+        return {}, None
+    import yaml
+
+    try:
+        items = yaml.safe_load(f.read_text()) or []
+        if not isinstance(items, list):
+            raise TypeError("not a list")
+    except Exception as err:  # noqa: BLE001 - any broken file is a note, not a stop
+        return {}, f"overrides.yaml unreadable ({type(err).__name__})"
+    swept: dict[str, str] = {}
+    for item in items:
+        key, sep, value = str(item).partition("=")
+        key = key.lstrip("+~")
+        if not sep or key.startswith("hydra"):  # hydra.sweep.dir, hydra/launcher=...
+            continue
+        swept[key] = value
+    return swept, None
+
+
+def _read_config(path: Path) -> tuple[dict | None, str | None]:
+    f = path / ".hydra" / "config.yaml"
+    if not f.exists():
+        return None, None
+    from omegaconf import OmegaConf
+
+    try:
+        cfg = OmegaConf.load(f)
+        return OmegaConf.to_container(cfg, resolve=True), None  # resolves k: ${oc.select:...}
+    except Exception as err:  # noqa: BLE001
+        return None, f"config.yaml unreadable ({type(err).__name__})"
+
+
+def read_run(path: Path | str) -> Run | Skipped:
+    """Read one run folder; a folder that cannot be used comes back as :class:`Skipped`."""
+    path = Path(path)
+    swept, note_o = _read_overrides(path)
+    config, note_c = _read_config(path)
+    notes = [n for n in (note_o, note_c) if n]
+    has_final = (path / TIMESERIES).exists()
+    chunks = path / CHUNKS_DIR
+    has_chunks = chunks.is_dir() and any(chunks.glob("part-*.parquet"))
+    mfile = path / "metrics.json"
+    if not mfile.exists():
+        if has_chunks and config is not None:
+            return _run_from_chunks(path, swept, config, notes)
+        return Skipped(path, "no metrics.json" + (" (time-series chunks but no .hydra/config.yaml)"
+                                                   if has_chunks else ""))
+    try:
+        metrics = json.loads(mfile.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        first = str(err).splitlines()[0][:80] if str(err) else ""
+        return Skipped(path, f"metrics.json unreadable: {type(err).__name__}: {first}".rstrip(": "))
+    if not isinstance(metrics, dict):
+        return Skipped(path, f"metrics.json is a {type(metrics).__name__}, not an object")
+    missing = [k for k in _REQUIRED if metrics.get(k) is None]
+    if missing:
+        return Skipped(path, f"metrics.json lacks {', '.join(missing)}")
+    try:
+        k = metrics["k"]
+        if isinstance(k, list):
+            # Per axis: the tables' K is the z axis's, the one every metric measures; the
+            # three are kept for the paper's rule and the sweep table.
+            metrics["k_axes"] = [float(v) for v in k]
+            k = metrics["k_axes"][2]
+        metrics["k"] = float(k)
+        metrics["payload_mass_kg"] = float(metrics["payload_mass_kg"])
+    except (TypeError, ValueError, IndexError):
+        return Skipped(path, "metrics.json: k or payload_mass_kg is not a number")
+    partial = bool(metrics.get("partial")) or (has_chunks and not has_final)
+    if partial:
+        notes.append("partial: time series incomplete")
+    if not has_final and not has_chunks:
+        notes.append("no time series")
+    return Run(path, metrics, swept, config, partial, notes)
+
+
+def _run_from_chunks(path: Path, swept: dict, config: dict, notes: list[str]) -> Run | Skipped:
+    """A run killed before it wrote metrics.json (or still running): its metrics computed
+    from the chunks it finished by the function the trial uses (:func:`admitsim.summary.
+    run_metrics`), with its validated config. Marked partial, not completed."""
+    from omegaconf import OmegaConf
+
+    from admitsim.config import ConfigError, validate
+    from admitsim.summary import run_metrics
+
+    try:
+        conf = validate(OmegaConf.create(config))
+    except ConfigError as err:
+        return Skipped(path, f"no metrics.json, and its .hydra/config.yaml does not validate "
+                             f"today ({err})")
+    # Unreadable chunks raise here, and collect() reports the folder as unreadable.
+    df, _ = read_timeseries(path)
+    if df is None or df.empty:
+        return Skipped(path, "no metrics.json and empty time series")
+    try:
+        t = df["t_s"].to_numpy()
+        metrics = run_metrics(conf, path, failure="no_metrics (killed or still running)",
+                              waypoints_reached=int(df["waypoint"].max()) - 1,
+                              sim_time_s=float(t[-1] - t[0]), wall_time_s=None)
+    except (KeyError, TypeError, ValueError) as err:  # a column missing from older data
+        return Skipped(path, f"no metrics.json and chunks unusable ({type(err).__name__})")
+    return Run(path, metrics, swept, config, True,
+               notes + ["partial: no metrics.json, metrics recomputed from time-series chunks"])
+
+
+def collect(roots: Sequence[Path | str]) -> Collection:
+    """Read every run folder under ``roots``; a folder that raises is skipped, not fatal."""
+    runs: list[Run] = []
+    skipped: list[Skipped] = []
+    for d in find_run_dirs(roots):
+        try:
+            r = read_run(d)
+        except Exception as err:  # noqa: BLE001 - a broken folder must never stop the tables
+            first = str(err).splitlines()[0] if str(err) else ""
+            r = Skipped(d, f"unreadable run data ({type(err).__name__}: {first[:160]})")
+        (runs if isinstance(r, Run) else skipped).append(r)
+    return Collection(runs, skipped, [Path(r) for r in roots])
+
+
+def runs_frame(runs: Sequence[Run]) -> pd.DataFrame:
+    """One row per run: its metrics, its swept keys (prefixed ``swept:``) and its folder."""
+    rows = []
+    for r in runs:
+        row = {"path": str(r.path), "paper_exp": r.paper_exp, "engine": r.engine,
+               "variant": r.variant, "partial": r.partial}
+        for key in ("exp", "label", "k", "compensation", "payload_mass_kg", "completed",
+                    "failure_reason", "waypoints_reached", "waypoints_total", "seed", "ticks"):
+            row[key] = r.metrics.get(key)
+        for key in NUMERIC_METRICS:
+            v = r.metrics.get(key)
+            row[key] = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) \
+                else np.nan
+        for key, v in r.swept.items():
+            row[f"swept:{key}"] = v
+        rows.append(row)
+    return pd.DataFrame(rows)

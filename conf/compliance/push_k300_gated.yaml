@@ -1,0 +1,8 @@
+# @package _global_
+# Compliance study (docs/compliance.md): the push scenario at K = 300 N/m, compensation with the gated estimator.
+defaults:
+  - /scenario: push
+k: 300.0
+compensation: true
+estimator:
+  mode: gated

@@ -1,0 +1,2 @@
+# No disturbance (the default): the paper's experiments.
+pushes: []

@@ -1,0 +1,86 @@
+"""Compliance in simulation: pushes on the payload during the hold after the lift, the empty
+gripper pressed into the table, and the gated estimator's mass error (short PyBullet trials).
+
+Each push trial is experiment 3's task (K = 300 N/m, 1.5 kg) holding waypoint 4 for 5 s once
+reached, pushed 3.5 s after the lift (after the sag window) and stopped soon after the push:
+about 7 s of simulated time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from admitsim.cli import compose
+from admitsim.config import validate
+from admitsim.trial import run_trial
+
+pytestmark = pytest.mark.sim
+
+K = 300.0
+HOLD = "task.dwell_s=[0,0,0,5,0,0]"
+
+
+def push_trial(tmp_path, pushes: str, *overrides, stop_s: float = 7.5):
+    conf = validate(compose(["exp=3", HOLD, f"disturbance.pushes={pushes}",
+                             f"max_duration_s={stop_s}", *overrides]))
+    return run_trial(conf, tmp_path, quiet=True)
+
+
+DOWN = "[{force_N:[0,0,-10],after_waypoint:4,delay_s:3.5,duration_s:1.5}]"
+
+
+@pytest.mark.parametrize("over", [["estimator.mode=gated"], ["estimator.mode=latched"],
+                                  ["compensation=false"]],
+                         ids=["gated", "latched", "no_compensation"])
+def test_push_moves_the_arm_by_f_over_k(tmp_path, over):
+    """A 10 N push down on the payload's centre of mass moves the TCP by F / K = 33.3 mm
+    (within 10 %) where the vertical axis is compliant: the gated and latched estimates hold
+    through the push, and no compensation feels it as a plain force; the arm comes back
+    within 2 mm of where it was."""
+    m = push_trial(tmp_path, DOWN, *over)
+    (push,) = m["pushes"]
+    assert push["displacement_mm"][2] == pytest.approx(-1000 * 10.0 / K, rel=0.1)
+    assert push["stiffness_N_per_m"] == pytest.approx(K, rel=0.1)
+    if over != ["compensation=false"]:
+        assert push["mass_estimate_kg"] == pytest.approx(1.5, rel=0.02)  # not taken as mass
+
+
+def test_continuous_is_rigid_along_z_and_compliant_in_x(tmp_path):
+    """The paper's continuous estimate absorbs a vertical push as "mass" (F_ext,z + F_exc,z
+    = -m_g p''_z): the arm shows more than 20 K along z, and the estimate rises by about
+    F / g = 1 kg; a push along x meets the spring: 33.3 mm within 10 %."""
+    both = ("[{force_N:[0,0,-10],after_waypoint:4,delay_s:3.5,duration_s:1.5},"
+            "{force_N:[10,0,0],after_waypoint:4,delay_s:5.5,duration_s:1.5}]")
+    m = push_trial(tmp_path, both, "estimator.mode=continuous", stop_s=9.5)
+    z, x = m["pushes"]
+    assert z["stiffness_N_per_m"] > 20 * K
+    assert z["mass_estimate_kg"] == pytest.approx(1.5 + 10.0 / 9.81, rel=0.05)
+    assert x["displacement_mm"][0] == pytest.approx(1000 * 10.0 / K, rel=0.1)
+
+
+def test_contact_scenario_gated_leaves_the_empty_gripper_uncompensated(tmp_path):
+    """Sent 20 mm below the table top with an empty gripper, the gated mode forms no
+    excitation force at all (its estimate is zero until the payload is carried), and the
+    gripper really pressed the table: its peak force is at least K x 0.02 m = 6 N.
+    (PyBullet's rigid table and stiff velocity-controlled arm make the press bounce, so the
+    steady force is not K x 0.02 m here: docs/compliance.md; the spring's press is tested
+    against a compliant surface in test_compliance_units.py.)"""
+    conf = validate(compose(["+compliance=contact_k300_gated", "max_duration_s=7"]))
+    m = run_trial(conf, tmp_path, quiet=True)
+    df = pd.read_parquet(tmp_path / "timeseries.parquet", columns=["waypoint", "f_exc_z_N"])
+    assert np.all(df["f_exc_z_N"][df["waypoint"] <= 5] == 0.0)
+    assert m["contact_force_peak_N"] >= K * 0.02
+
+
+@pytest.mark.parametrize("mass, k", [(0.3, 300.0), (4.0, 2500.0)])
+def test_gated_mass_error_within_two_percent(tmp_path, mass, k):
+    """Over the paper's task the gated estimate recovers 0.3 kg at K = 300 N/m and 4 kg at
+    K = 2500 N/m within 2 % (seed 0), and the sag stays under 1 mm."""
+    conf = validate(compose(["exp=3", f"k={k}", f"payload.mass={mass}",
+                             "estimator.mode=gated"]))
+    m = run_trial(conf, tmp_path, quiet=True)
+    assert m["completed"], m["failure_reason"]
+    assert m["mass_estimate_kg"] == pytest.approx(mass, rel=0.02)
+    assert abs(m["sag_mm"]) < 1.0

@@ -1,0 +1,367 @@
+"""The real-robot path's faults (issue 13), played by the virtual UR against the real ur_rtde
+client and the RTDE backend: a call that never returns, a frozen FT sensor, a zeroing that
+does not zero, a stalled arm with a live RTDE stream, a closed socket, Ctrl-C and SIGTERM
+during set-up, and the read-only checks that must send nothing.
+
+Each trial test checks four things: the reason in ``metrics.json``; the time from the fault
+to the arm's stop (controller time, from the virtual UR's event log) and to the end of the
+trial (wall time); that the arm's last command is a stop (the event log: a stop after the
+fault, no motion after it, the arm at rest); and the data kept (``metrics.json`` on disk,
+the time series up to the fault).
+
+Wall-clock bounds map the fault's controller time to the wall clock at the trial's start:
+the virtual UR's clock falls behind the wall clock on a loaded machine, never ahead of it, so
+the delay measured this way is an upper bound of the true one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+pytest.importorskip("rtde_control", reason="ur_rtde is not installed (pip install .[rtde])")
+
+from test_rtde_virtual_ur import REPO, VirtualURProcess, _conf  # noqa: E402
+
+from admitsim.backends.base import BackendError, SafetyStop  # noqa: E402
+
+pytestmark = pytest.mark.slow  # starts controller processes: seconds per test
+
+
+@pytest.fixture
+def vur_factory():
+    started: list[VirtualURProcess] = []
+
+    def make(*args: str, **kw) -> VirtualURProcess:
+        v = VirtualURProcess(*args, **kw)
+        started.append(v)
+        return v
+
+    yield make
+    for v in started:
+        v.stop()
+
+
+@dataclass
+class Outcome:
+    metrics: dict
+    events: list  # (controller time s, what, detail)
+    status: dict
+    t_fault: float | None  # controller time of the fault
+    end_after_fault_s: float | None  # wall time from the fault to run_trial's return (bound)
+
+    def after_fault(self) -> list[tuple[float, str, str]]:
+        return [e for e in self.events if self.t_fault is not None and e[0] >= self.t_fault]
+
+    def first_stop(self, kinds) -> float:
+        """Controller time of the first stop of one of ``kinds`` ((what, detail prefix))
+        after the fault."""
+        for t, what, detail in self.after_fault():
+            if any(what == w and detail.startswith(d) for w, d in kinds):
+                return t
+        raise AssertionError(f"no stop {kinds} after the fault: {self.after_fault()[-15:]}")
+
+
+def _trial(v: VirtualURProcess, out: Path, *overrides: str) -> Outcome:
+    from admitsim.trial import run_trial
+
+    conf = _conf(v.host, *overrides)
+    ct0, w0 = v.status()["t"], time.monotonic()
+    m = run_trial(conf, out, quiet=True)
+    w1 = time.monotonic()
+    events = v.events()
+    t_fault = next((t for t, what, _ in events if what == "fault"), None)
+    end = None if t_fault is None else w1 - (w0 + (t_fault - ct0))
+    return Outcome(m, events, v.status(), t_fault, end)
+
+
+def _assert_arm_stopped(o: Outcome, stop_at: float) -> None:
+    """The last command is a stop: no motion starts after it, the arm is at rest."""
+    later = [what for t, what, _ in o.events if t >= stop_at]
+    assert "speedl_start" not in later, f"motion after the stop: {o.events[-15:]}"
+    assert not o.status["speeding"] and o.status["commanded_speed"] == 0.0, o.status
+
+
+def _assert_data_kept(out: Path, o: Outcome, reason: str, loop: bool) -> None:
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["failure_reason"] == o.metrics["failure_reason"] == reason, on_disk
+    assert "\n" not in (on_disk.get("error") or "")
+    if loop:
+        df = pd.read_parquet(out / "timeseries.parquet")
+        assert len(df) == on_disk["ticks"] > 100, "the data up to the fault is kept"
+        # The rows run up to the fault (the stop comes within its bound after it).
+        assert o.t_fault - 0.01 <= df["t_s"].iloc[-1] <= o.t_fault + 0.5
+    else:
+        assert on_disk["ticks"] <= 1  # it ended in set-up: no loop ran
+
+
+# ---------------------------------------------------------------------------- in the loop
+
+
+# fault, reason, (stop kinds), bound on fault -> stop (controller time, s), least time
+LOOP_FAULTS = [
+    pytest.param("ft_frozen@2", "ft_frozen", [("speed_stop", "")], 0.10, 0.05,
+                 id="ft_frozen"),
+    pytest.param("stall@2", "not_following", [("speed_stop", "")], 0.35, 0.2, id="stall"),
+    pytest.param("close_socket@2", "connection_lost",
+                 [("halt", "dashboard stop"), ("halt", "RTDE watchdog")], 0.20, 0.0,
+                 id="close_socket"),
+    pytest.param("hang=speedL@2", "robot_timeout:speedL",
+                 [("halt", "dashboard stop"), ("halt", "RTDE watchdog")], 0.20, 0.0,
+                 id="hang_speedL"),
+]
+
+
+@pytest.mark.parametrize("fault, reason, stops, bound_s, least_s", LOOP_FAULTS)
+def test_a_fault_in_the_loop_stops_the_arm_in_time(vur_factory, tmp_path, fault, reason, stops,
+                                                   bound_s, least_s):
+    """The fault two seconds after the control script starts: the arm is told to stop
+    within its bound (ft_frozen: 50 ms of a bit-identical reading and a sample; stall: the
+    0.2 s grace after the expected speed passes 0.1 m/s, never sooner; a closed socket or a
+    hung speedL: at once, by the dashboard's stop or the controller's watchdog), the trial
+    ends with the reason, the data up to the fault is kept."""
+    v = vur_factory("--fault", fault)
+    o = _trial(v, tmp_path)
+    assert o.metrics["failure_reason"] == reason, o.metrics
+    t_stop = o.first_stop(stops)
+    assert least_s <= t_stop - o.t_fault <= bound_s, (t_stop - o.t_fault, o.after_fault())
+    _assert_arm_stopped(o, t_stop)
+    _assert_data_kept(tmp_path, o, reason, loop=True)
+    # ur_rtde's own speedL waits up to 4 s (its 3 s "ready" timeout, counted in whole
+    # seconds) before it returns; every other fault ends the trial within a second.
+    assert o.end_after_fault_s < (6.0 if reason == "robot_timeout:speedL" else 2.5)
+
+
+def test_a_closed_socket_is_no_silent_reconnect(vur_factory, tmp_path):
+    """The controller ends every RTDE session: the trial ends connection_lost, and whatever
+    ur_rtde's own threads reconnect (1.6.5 cannot be told not to) never brings a program or a
+    motion back: one script in all, no speedL after the fault, no RTDE session left open."""
+    v = vur_factory("--fault", "close_socket@2")
+    o = _trial(v, tmp_path)
+    assert o.metrics["failure_reason"] == "connection_lost", o.metrics
+    assert len(o.status["scripts"]) == 1, "the control script was uploaded again"
+    assert "script_started" not in [what for _, what, _ in o.after_fault()]
+    assert "speedl_start" not in [what for _, what, _ in o.after_fault()]
+    time.sleep(0.5)
+    assert v.status()["open_rtde_connections"] == 0
+
+
+# ---------------------------------------------------------------------------- in set-up
+
+
+# fault, overrides, reason, stop kinds after the fault (None: nothing ran to stop), bound on
+# the end of the trial after the fault (wall, s)
+SETUP_FAULTS = [
+    pytest.param("hang=setPayload", (), "robot_timeout:setPayload",
+                 [("halt", "dashboard stop")], 3.0, id="hang_setPayload"),
+    pytest.param("hang=zeroFtSensor", (), "robot_timeout:zeroFtSensor",
+                 [("halt", "dashboard stop")], 3.5, id="hang_zeroFtSensor"),
+    pytest.param("hang=setWatchdog", (), "robot_timeout:setWatchdog",
+                 [("halt", "dashboard stop")], 4.5, id="hang_setWatchdog"),
+    pytest.param("hang=isProgramRunning", ("backend.upload_timeout_s=2",),
+                 "robot_timeout:isProgramRunning", None, 4.5, id="hang_isProgramRunning"),
+    pytest.param("zero_ignored", (), "ft_zeroing", [("speed_stop", "")], 3.0,
+                 id="zero_ignored"),
+]
+
+
+@pytest.mark.parametrize("fault, overrides, reason, stops, bound_s", SETUP_FAULTS)
+def test_a_fault_in_set_up_ends_the_trial_in_time(vur_factory, tmp_path, fault, overrides,
+                                                  reason, stops, bound_s):
+    """A call the control script never acknowledges ends set-up at its deadline
+    (backend.setup_call_timeout_s = 1 s; the upload's 2 s here) as robot_timeout:<call>, and
+    the stop sequence ends the program by the dashboard; a zeroing that left 14.7 N is
+    refused (ft_zeroing) after speedStop. No motion command is ever sent."""
+    v = vur_factory("--fault", fault)
+    o = _trial(v, tmp_path, *overrides)
+    assert o.metrics["failure_reason"] == reason, o.metrics
+    assert o.end_after_fault_s < bound_s, o.end_after_fault_s
+    if stops is not None:
+        _assert_arm_stopped(o, o.first_stop(stops))
+    else:  # the program never ran: there is nothing to stop, and nothing ran
+        assert o.status["runtime_state"] != 2, o.status
+    assert o.status["speedl_count"] == 0
+    _assert_data_kept(tmp_path, o, reason, loop=False)
+
+
+def test_a_hung_kick_of_the_watchdog_is_bounded(vur_factory):
+    """A second reset kicks the armed watchdog while it checks the arm at rest; a script that
+    never acknowledges the kick ends it as robot_timeout:kickWatchdog within
+    backend.command_timeout_s (0.1 s) of the hang, and the dashboard stops the program."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    v = vur_factory("--fault", "hang=kickWatchdog")
+    b = from_trial_conf(_conf(v.host))
+    try:
+        b.reset(0)
+        for _ in range(20):
+            b.command(np.zeros(6))
+        t0 = time.monotonic()
+        with pytest.raises(SafetyStop) as err:
+            b.reset(0)
+        assert err.value.reason == "robot_timeout:kickWatchdog"
+        assert time.monotonic() - t0 < 2.0
+    finally:
+        b.close()
+    events = v.events()
+    t_hung = next(t for t, what, d in events if what == "script_hung" and d == "kick_watchdog")
+    t_stop = next(t for t, what, d in events if t >= t_hung and what == "halt")
+    assert t_stop - t_hung <= 0.3
+
+
+# ---------------------------------------------------------------------------- read-only checks
+
+
+@pytest.mark.parametrize("args, overrides, match", [
+    (("--fault", "ft_frozen@boot"), (), "ft_frozen"),
+    ((), ("backend.gripper_port=63353",), "unreachable on port 63353"),
+    ((), ("task.waypoints=[[0.40,-0.15,0.20],[0.40,-0.15,0.12],[0.40,-0.15,0.025],"
+          "[0.40,-0.15,0.22],[0.58,-0.15,0.22],[0.72,-0.15,0.22]]",), "from waypoint 1"),
+    (("--local-control",), (), "not in remote control"),
+])
+def test_a_failed_check_sends_nothing(vur_factory, args, overrides, match):
+    """A frozen FT sensor, an unreachable gripper socket, a TCP 50 mm from waypoint 1, a
+    pendant in local mode: refused in one line before the control script is uploaded, so
+    nothing was sent that acts (no script, no payload, no command)."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    v = vur_factory(*args)
+    with pytest.raises(BackendError, match=match) as err:
+        from_trial_conf(_conf(v.host, *overrides))
+    assert "\n" not in str(err.value)
+    st = v.status()
+    assert st["scripts"] == [] and st["payload_mass"] == 0.0
+    assert st["motion_commands_received"] == 0
+
+
+def test_a_powered_off_arm_is_refused_before_anything_is_sent(vur_factory):
+    """Robot mode POWER_OFF (3): one line naming the robot mode; no script."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    v = vur_factory()
+    assert v.dashboard("power off") == "Powering off"
+    with pytest.raises(BackendError, match="robot mode is 3") as err:
+        from_trial_conf(_conf(v.host))
+    assert "\n" not in str(err.value) and v.status()["scripts"] == []
+
+
+def test_remote_control_accepts_only_the_exact_true(monkeypatch):
+    """The dashboard's answer must be exactly "true": "True", an error text or an empty line
+    (a dashboard still starting) are refused with the answer named."""
+    from admitsim.backends import rtde_backend
+
+    for answer in ("True", "could not understand: 'is in remote control'", "", "true false"):
+        monkeypatch.setattr(rtde_backend, "_dashboard_query", lambda *a, _ans=answer: _ans)
+        monkeypatch.setattr(rtde_backend.socket, "create_connection", _FakeSocket)
+        with pytest.raises(BackendError, match="not in remote control") as err:
+            rtde_backend.preflight("127.0.0.1", 0.1)
+        assert repr(answer) in str(err.value)
+    monkeypatch.setattr(rtde_backend, "_dashboard_query", lambda *a: "true")
+    rtde_backend.preflight("127.0.0.1", 0.1)
+
+
+class _FakeSocket:
+    def __init__(self, *a, **kw) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_validation_refuses_a_stop_deceleration_that_stops_too_late():
+    """At the 0.5 m/s speed cap, 1.0 m/s² would stop the arm in 0.125 m: refused, naming the
+    key and the 1.25 m/s² it needs; 1.25 m/s² is accepted."""
+    from admitsim.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"backend.stop_deceleration=1.0 .*>= 1.25") as err:
+        _conf("127.0.0.1", "backend.stop_deceleration=1.0")
+    assert "\n" not in str(err.value)
+    assert _conf("127.0.0.1", "backend.stop_deceleration=1.25").backend.stop_deceleration == 1.25
+
+
+def test_validation_checks_the_workspace_against_the_waypoints():
+    """A waypoint with less than 0.1 m of room to the box is refused, naming the key, the
+    waypoint and the room left."""
+    from admitsim.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"backend.workspace_min=.*waypoint 3 .*0.025 m") as err:
+        _conf("127.0.0.1", "backend.workspace_min=[0.3,-0.25,0.0]")
+    assert "\n" not in str(err.value)
+
+
+# ---------------------------------------------------------------------------- the process
+
+
+def _run_py(host: str, out: Path, *overrides: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen(
+        [sys.executable, str(REPO / "run.py"), "exp=3", "backend=rtde", f"backend.host={host}",
+         f"hydra.run.dir={out}", *overrides],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_event(v: VirtualURProcess, what: str, proc: subprocess.Popen, timeout: float = 60.0):
+    """Wall time at which the virtual UR's log first shows ``what``."""
+    t0 = time.monotonic()
+    while True:
+        if any(e[1] == what for e in v.events()):
+            return time.monotonic()
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < timeout, f"no {what!r} event"
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_set_up_ends_it_at_once(vur_factory, tmp_path, sig):
+    """setPayload never acknowledged, with a 30 s deadline: Ctrl-C (or SIGTERM) while the
+    call hangs ends the process within 3 s as interrupted, the program stopped by the
+    dashboard, metrics.json written. (Before: two Ctrl-C and a SIGTERM did nothing for
+    303 s.)"""
+    v = vur_factory("--fault", "hang=setPayload")
+    proc = _run_py(v.host, tmp_path, "backend.setup_call_timeout_s=30")
+    try:
+        t_hung = _wait_event(v, "script_hung", proc)
+        time.sleep(0.3)
+        t_sig = time.monotonic()
+        proc.send_signal(sig)
+        proc.wait(timeout=10)
+        took = time.monotonic() - t_sig
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert took < 3.0, took
+    assert t_sig - t_hung < 5.0  # the 30 s deadline had not run out
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["failure_reason"] == "interrupted", m
+    events = v.events()
+    t_h = next(t for t, what, _ in events if what == "script_hung")
+    assert any(what == "halt" and d == "dashboard stop" for t, what, d in events if t > t_h)
+    assert v.status()["runtime_state"] != 2 and v.status()["speedl_count"] == 0
+
+
+def test_a_robot_timeout_exits_the_process_within_seconds(vur_factory, tmp_path):
+    """setPayload never acknowledged (1 s deadline): the command exits within 3.5 s of the
+    hang with robot_timeout:setPayload in metrics.json, its hung ur_rtde thread left behind."""
+    v = vur_factory("--fault", "hang=setPayload")
+    proc = _run_py(v.host, tmp_path)
+    try:
+        t_hung = _wait_event(v, "script_hung", proc)
+        proc.wait(timeout=30)
+        took = time.monotonic() - t_hung
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # _wait_event polls every 50 ms (plus a dashboard round trip): the hang came earlier.
+    assert took < 3.5, took
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["failure_reason"] == "robot_timeout:setPayload", m

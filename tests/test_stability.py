@@ -1,0 +1,405 @@
+"""The stability model of the loop (admitsim.stability): its poles against analytic ones, its
+fast margin against every pole, the estimator's linearisation against the estimator, the
+identification of R, and (sim) a predicted-unstable setting in a trial."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from admitsim.core.estimator import excitation_force_z
+from admitsim.frames import G
+from admitsim.stability import (
+    MODES,
+    ArmModel,
+    LoopSetting,
+    ModeModel,
+    fit_lag_delay,
+    loops,
+    predict_setting,
+    register_mode,
+    remark1,
+    spectral_radius,
+)
+from admitsim.stability.model import outermost_root
+from admitsim.stability.modes import Estimate, OperatingPoint, excitation
+
+DT = 0.002
+IDEAL = ArmModel()  # gain 1, no lag, no delay: R(z) = 1/z, the read after the command
+
+
+def setting(**kw) -> LoopSetting:
+    kw.setdefault("arm", IDEAL)
+    return LoopSetting(**kw)
+
+
+def loop_of(s: LoopSetting, label: str):
+    """The loop whose labels include ``label``."""
+    return next(lp for lp in loops(s) if any(lab.startswith(label) for lab in lp.labels))
+
+
+def nonzero(poles, tol=1e-6):
+    return poles[np.abs(poles) > tol]
+
+
+# ------------------------------------------------------------------------------ the model
+
+
+@pytest.mark.parametrize("zeta", [0.3, 1.0])
+def test_massless_tool_leaves_the_rules_exact_zoh_poles(zeta):
+    """With no mass on the sensor nothing is fed back: the loop is the rule alone, whose poles
+    are its exact ZOH ones exp(lambda dt), lambda the roots of M s² + B s + K, and the TCP
+    feedback's pole 1 - k_track dt (forward Euler: the arm answers one tick late). All other
+    poles are the window's delay line, at 0."""
+    m, k, kt = 4.0, 300.0, 10.0
+    s = setting(m=m, k=k, damping_ratio=zeta, tracking_gain=kt, payload_mass=0.0,
+                gripper_mass=0.0)
+    (lp,) = loops(s)
+    poles = nonzero(lp.poles())
+    b = 2 * zeta * math.sqrt(m * k)
+    expected = np.concatenate([np.exp(np.roots([m, b, k]) * DT), [1.0 - kt * DT]])
+    tol = 1e-9 if zeta < 1 else 1e-6  # a double pole moves by sqrt(round-off)
+    assert len(poles) == 3
+    for z in expected:
+        assert np.min(np.abs(poles - z)) < tol
+    assert lp.margin() == pytest.approx(np.max(np.abs(expected)), abs=tol)
+
+
+@pytest.mark.parametrize("mode", ["continuous", "latched", "gated"])
+def test_inertia_compensation_leaves_the_virtual_system_alone(mode):
+    """With inertia compensation and equal windows f_ext + F_exc vanishes in free space
+    (excitation_force_inertia): every loop, on every axis and in every phase, is the rule's
+    alone, with the poles of the massless tool."""
+    massless = loops(setting(payload_mass=0.0, gripper_mass=0.0))[0].poles()
+    for lp in loops(setting(inertia_compensation=True, mode=mode)):
+        assert np.allclose(lp.taps, 0.0, atol=1e-12)
+        assert np.allclose(np.sort_complex(lp.poles()), np.sort_complex(massless), atol=1e-6)
+
+
+@pytest.mark.parametrize("zeta,kt", [(0.3, 10.0), (1.0, 10.0), (1.0, 50.0)])
+def test_tool_mass_adds_to_the_virtual_mass(zeta, kt):
+    """A tool of mass m read by the force sensor (unfiltered, 1-tick windows) acts as inertia:
+    the dominant pair is that of (M + m) s² + B s + K (DESIGN: "the payload's inertia along x
+    adds m to M"), within 1 % once mapped back to s = ln(z) / dt."""
+    m, k, tool = 4.0, 300.0, 2.5
+    s = setting(m=m, k=k, damping_ratio=zeta, tracking_gain=kt, force_window=1,
+                accel_window=1, payload_mass=1.5, gripper_mass=1.0)
+    p = loop_of(s, "x, carrying").poles()
+    b = 2 * zeta * math.sqrt(m * k)
+    lam = np.roots([m + tool, b, k])
+    top = np.log(p[:2].astype(complex)) / DT
+    for want in lam:
+        assert np.min(np.abs(top - want)) < 0.01 * abs(want)
+
+
+@pytest.mark.parametrize("virtual_mass", [5.0, 3.2, 2.0, 1.25])
+def test_unfiltered_inertial_feedback_has_a_pole_near_minus_m_over_M(virtual_mass):
+    """With 1-tick windows the tool's inertia is fed back a tick late: M (v[k+1] - v[k]) =
+    -m (v[k] - v[k-1]) at high frequency, a pole near z = -m / M (tick-to-tick alternation,
+    250 Hz). The loop is unstable exactly when the tool (2.5 kg) outweighs the virtual mass."""
+    tool = 2.5
+    s = setting(m=virtual_mass, force_window=1, accel_window=1, payload_mass=1.5,
+                gripper_mass=1.0)
+    lp = loop_of(s, "x, carrying")
+    poles = lp.poles()
+    negative = poles[(np.abs(poles.imag) < 1e-9) & (poles.real < -0.1)]
+    assert len(negative) == 1
+    assert negative[0].real == pytest.approx(-tool / virtual_mass, rel=0.05)
+    assert (lp.margin() < 1.0) == (tool < virtual_mass)
+
+
+def test_latency_destabilises_at_the_tcp_loops_delay_margin():
+    """The TCP feedback k_track (p_a - p) is an integrator loop crossing over at k_track: its
+    phase margin of 90° is used up by a delay of pi / (2 k_track). With no tool mass the
+    margin grows with the latency and crosses 1 there (latency plus the arm's one tick),
+    within 3 %."""
+    kt = 10.0
+    base = setting(tracking_gain=kt, payload_mass=0.0, gripper_mass=0.0)
+
+    def margin(n):
+        return predict_setting(base.replace(latency_ticks=n)).margin
+
+    margins = [margin(n) for n in (0, 40, 80, 120)]
+    # Flat while the rule's pole is the largest (its double pole splits by ~1e-7), then rising.
+    assert all(b >= a - 1e-6 for a, b in zip(margins, margins[1:]))
+    assert margins[0] < 1.0 < margins[-1]
+    lo, hi = 0, 120  # stable at lo, unstable at hi: bisect to the first unstable latency
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if margin(mid) >= 1.0 else (mid, hi)
+    first_unstable = hi
+    expected = math.pi / (2 * kt * DT) - 1
+    assert first_unstable == pytest.approx(expected, rel=0.03)
+
+
+def test_latency_also_destabilises_the_paper_setting():
+    """Experiment 3 as configured (payload, gripper, 100-tick windows, PyBullet's R) is stable
+    without latency and unstable with 100 ticks of it; the margin grows on the way."""
+    base = LoopSetting()
+    margins = [predict_setting(base.replace(latency_ticks=n)).margin for n in (0, 25, 50, 100)]
+    assert margins[0] < 0.995 and margins[-1] > 1.0
+    assert all(b > a for a, b in zip(margins, margins[1:]))
+
+
+@pytest.mark.parametrize("kw", [
+    {}, {"m": 0.5}, {"latency_ticks": 60}, {"force_window": 5, "accel_window": 5, "m": 0.5},
+    {"mode": "latched", "force_window": 50}, {"mode": "gated", "accel_window": 1, "m": 1.0},
+    {"inertia_compensation": True, "accel_window": 50}, {"tracking_gain": 0.0},
+    {"k": [300.0, 1000.0, 2500.0]}, {"compensation": False, "accel_window": 1, "m": 0.5},
+])
+def test_fast_margin_is_the_largest_of_all_poles(kw):
+    """The margin from counting roots in circles equals the largest magnitude of the poles of
+    the state-space loop python-control builds (an independent construction), to 1e-6 (the
+    critically damped rule's double pole splits by the square root of round-off); and
+    the characteristic polynomial is exactly the denominator of control.feedback."""
+    for lp in loops(setting(**kw)):
+        ss_poles = lp.poles()
+        assert lp.margin() == pytest.approx(np.max(np.abs(ss_poles)), abs=1e-6)
+        # Equal up to roots at 0 (python-control drops a zero feedback's denominator).
+        den = np.trim_zeros(np.asarray(lp.closed.den_array[0, 0]), "b")
+        assert np.allclose(np.trim_zeros(lp.characteristic, "b"), den, rtol=1e-12, atol=1e-15)
+
+
+def test_spectral_radius_of_polynomials_with_a_ring_of_roots(rng):
+    """Polynomials shaped like a window's loop (a ring of 100 roots and a few outside it):
+    the fast radius equals the largest root magnitude, including a root just outside the
+    unit circle and a pair just inside, to 1e-9."""
+    for outer in (0.999, 1.0004, 1.3):
+        # z^100 - r^100 has its roots on a ring of radius r (and its coefficients are exact:
+        # a ring built from its roots with np.poly is not, and its roots move by 50 %).
+        radius = 0.9 + 0.08 * rng.random()
+        ring = np.zeros(101)
+        ring[0], ring[-1] = 1.0, -radius**100
+        pair = outer * np.exp(1j * np.array([0.3, -0.3]))
+        coef = np.polymul(ring, np.real(np.poly(np.concatenate([pair, [0.98, 0.5]]))))
+        assert spectral_radius(coef) == pytest.approx(outer, abs=1e-9)
+        z = outermost_root(coef)
+        assert abs(abs(z) - outer) < 1e-9 and abs(abs(math.atan2(z.imag, z.real)) - 0.3) < 1e-6
+
+
+# ------------------------------------------------------------------------- the estimator
+
+
+def test_linearisation_against_the_estimator_and_the_controllers_f_exc(rng):
+    """The real chain (ForceConditioner, ContinuousEstimator, the controller's F_exc) under a
+    perturbed free-space motion: Eq. (13) gives f̄_z + F_exc = -m_g ā_z for any valid sample,
+    which the registry's linearisation (dF/df̄ = -1, dF/dā = -m_g) predicts to round-off; the
+    inertia extension's F_exc on x is predicted to second order in the perturbation."""
+    from admitsim.core.estimator import (
+        ContinuousEstimator,
+        EstimatorConf,
+        EstimatorSample,
+        excitation_force_inertia,
+    )
+    from admitsim.core.filters import ForceConditioner
+
+    m_g, m_u, n = 1.0, 1.5, 25
+    m = m_g + m_u
+    cond = ForceConditioner(n, n, 1e9, 1e9, 0)
+    est = ContinuousEstimator(EstimatorConf(force_window=n, accel_window=n), m_g, DT)
+    for k in range(400):  # p'' in x and z, m/s²
+        px = 0.3 * math.sin(0.04 * k) + 0.05 * rng.standard_normal()
+        pz = 0.3 * math.sin(0.05 * k) + 0.05 * rng.standard_normal()
+        a = [px, 0.0, G + pz]
+        fresh = cond.update([-m * v for v in a], a)
+        out = est.update(EstimatorSample(cond.force, cond.specific_force, True, fresh,
+                                         cond.settled))
+    f_bar, a_bar = cond.force, cond.specific_force
+    op = OperatingPoint(m_g, m_u, carrying=True)
+    ((_, estimate),) = MODES["continuous"].phases(op)
+
+    eq13 = excitation_force_z(out.mass_kg, a_bar[2])
+    exc = excitation(setting(), 2, op, estimate)
+    assert (exc.d_force, exc.d_accel) == pytest.approx((-1.0, -m_g))
+    linear = exc.d_force * (f_bar[2] + m * G) + exc.d_accel * (a_bar[2] - G) + m_u * G
+    assert eq13 == pytest.approx(linear, abs=1e-9)
+    assert f_bar[2] + eq13 == pytest.approx(-m_g * a_bar[2], abs=1e-9)
+
+    inertia = excitation_force_inertia(out.mass_kg, m_g, a_bar, True)
+    exc_x = excitation(setting(inertia_compensation=True), 0, op, estimate)
+    first_order = exc_x.d_force * f_bar[0] + exc_x.d_accel * a_bar[0]
+    assert abs(first_order) > 0.1
+    assert inertia[0] == pytest.approx(first_order, rel=0.02)
+    assert f_bar[0] + inertia[0] == pytest.approx(0.0, abs=0.02 * abs(first_order))
+
+
+def test_continuous_mode_cancels_the_payload_from_the_z_loop():
+    """In continuous mode the payload's inertia is cancelled: the z loop is the same for any
+    payload and, with equal windows, the same as the empty gripper's x loop; with
+    compensation off the z loop carries the whole tool like x."""
+    light = [lp.labels for lp in loops(setting(payload_mass=0.5))]
+    heavy = loops(setting(payload_mass=3.0))
+    for labels in light:
+        assert any(lab.startswith("x, empty gripper") for lab in labels) == any(
+            lab.startswith("z, carrying") for lab in labels)
+    z_taps = loop_of(setting(payload_mass=3.0), "z, carrying").taps
+    assert np.allclose(z_taps, loop_of(setting(payload_mass=0.5), "z, carrying").taps)
+    assert np.allclose(z_taps, -1.0 / 100)  # -m_g / window, kg
+    off = loop_of(setting(payload_mass=3.0, compensation=False), "z, carrying")
+    assert any(lab.startswith("x, carrying") for lab in off.labels)
+    assert len(heavy) == 2
+
+
+def test_a_new_estimator_mode_is_one_registry_entry():
+    """A mode added to the registry is modelled without touching anything else; a mode
+    without an entry is a KeyError that names it."""
+    def frozen(op):  # an estimate held at zero: F_exc = 0
+        return [("held at zero", Estimate(0.0))]
+
+    def no_estimate(force_window_s, accel_window_s):
+        return control.tf([0.0], [1.0])
+
+    register_mode("test-frozen", ModeModel(phases=frozen, estimate_response=no_estimate))
+    try:
+        with_mode = predict_setting(setting(mode="test-frozen"))
+        off = predict_setting(setting(compensation=False))
+        assert with_mode.margin == pytest.approx(off.margin, abs=1e-12)
+        assert "held at zero" in " ".join(label for label, _ in with_mode.loops)
+    finally:
+        del MODES["test-frozen"]
+    with pytest.raises(KeyError, match="nosuchmode"):
+        predict_setting(setting(mode="nosuchmode"))
+
+
+def test_remark1_as_printed():
+    """Remark 1's polynomial: with compensation off it is (M s² + B s + K) M_u s + R(s), a
+    cubic whose roots are checked against the formula; a latched estimate makes
+    M_u - M̂_u vanish, leaving R(s) = 0 (no roots: the condition holds)."""
+    s = setting(compensation=False)
+    r = remark1(s)
+    b = s.damping(2)
+    expected = np.roots(np.polyadd(np.polymul([4.0, b, 300.0], [1.5, 0.0]), [1.0]))
+    assert np.allclose(np.sort_complex(r.roots), np.sort_complex(expected))
+    assert r.holds == bool(np.all(expected.real < 0))
+    latched = remark1(setting(mode="latched"))
+    assert latched.holds and len(latched.roots) == 0
+
+
+def test_predict_from_a_config_in_one_line():
+    """predict() on a validated config: experiment 3 is stable with a margin of about 0.99
+    (the carrying x loop), 100 ticks of latency are not; summaries are one line."""
+    from admitsim.cli import compose
+    from admitsim.config import validate
+    from admitsim.stability import predict
+
+    ok = predict(validate(compose(["exp=3"])))
+    assert ok.stable and 0.98 < ok.margin < 1.0 and "\n" not in ok.summary
+    assert "stable" in ok.summary and "carrying" in ok.worst
+    late = predict(validate(compose(["exp=3", "faults.command_latency_ticks=100"])))
+    assert not late.stable and late.margin > 1.0 and "UNSTABLE" in late.summary
+
+
+# ---------------------------------------------------------------------- identification
+
+
+def _lag_delay_response(u, gain, lag_s, delay_ticks, dt):
+    """The sampled response of gain exp(-delay s) / (lag s + 1) to the held input u."""
+    sys = control.c2d(control.tf([gain], [lag_s, 1.0]), dt, method="zoh")
+    y = control.forced_response(sys, U=u).outputs
+    return np.concatenate([np.zeros(delay_ticks), y[: len(u) - delay_ticks]])
+
+
+@pytest.mark.parametrize("signal", ["step", "chirp"])
+def test_identification_recovers_a_lag_plus_delay(rng, signal):
+    """A known first-order lag (15 ms) plus delay (3 ticks), gain 0.97, with 1 % noise: the
+    fit recovers the delay exactly, the lag within 5 % and the gain within 1 %, and its
+    RMS error is the noise's (within 30 %)."""
+    from admitsim.stability.arm import _input
+
+    amplitude, n, noise = 0.005, 400, 0.01
+    u = _input(signal, amplitude, n, DT)
+    y = _lag_delay_response(u, 0.97, 0.015, 3, DT) + noise * amplitude * rng.standard_normal(n)
+    fit = fit_lag_delay(u, y, DT)
+    assert fit.delay_ticks == 3
+    assert fit.model.lag_s == pytest.approx(0.015, rel=0.05)
+    assert fit.model.gain == pytest.approx(0.97, rel=0.01)
+    assert fit.rms_error == pytest.approx(noise, rel=0.3)
+
+
+def test_identification_of_an_arm_faster_than_a_tick():
+    """A velocity loop that settles within a tick reads as R(z) = 1/z: lag 0, delay 0; and
+    the discrete model of that fit is exactly 1/z."""
+    u = np.full(100, 0.005)
+    y = np.concatenate([[0.0], u[:-1]])
+    fit = fit_lag_delay(u, y, DT)
+    assert fit.delay_ticks == 0 and fit.model.lag_s < 1e-4 and fit.rms_error < 1e-9
+    r = fit.model.discrete(DT)
+    assert np.allclose(r.num_array[0, 0], [1.0]) and np.allclose(r.den_array[0, 0], [1.0, 0.0])
+
+
+def test_identification_refuses_a_zero_input():
+    """Nothing can be identified from a zero command: a one-line ValueError."""
+    with pytest.raises(ValueError, match="zero"):
+        fit_lag_delay(np.zeros(50), np.zeros(50), DT)
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+def _fluctuation(run_dir, t_from, t_to, window_s=0.02):
+    """Accelerometer RMS (mean removed, largest axis) per window between two times."""
+    from admitsim.recorder import read_timeseries
+
+    df, _ = read_timeseries(run_dir)
+    t = df["t_s"].to_numpy()
+    acc = df[["acc_x_mps2", "acc_y_mps2", "acc_z_mps2"]].to_numpy()
+    rows = (t >= t_from) & (t < t_to)
+    acc = acc[rows]
+    n = int(round(window_s / DT))
+    m = len(acc) // n
+    pieces = acc[: m * n].reshape(m, n, 3)
+    return np.sqrt(np.mean((pieces - pieces.mean(axis=1, keepdims=True)) ** 2, axis=1)).max(1), \
+        acc
+
+
+@pytest.mark.sim
+def test_predicted_unstable_setting_oscillates_with_growing_amplitude(tmp_path):
+    """Unfiltered windows with M = 0.5 kg, half the gripper's mass: predicted unstable at
+    250 Hz (a pole near -m_g / M = -2). In a 1 s trial the accelerometer's fluctuation grows
+    from the sensor's noise (0.05 m/s²) by more than 20 times, to speedL's acceleration limit
+    (5 m/s²), in an oscillation at 250 Hz; the same trial with M = 4 kg, predicted stable,
+    stays below 1 m/s² (the unfiltered force noise's 1 N / M)."""
+    from admitsim.cli import compose
+    from admitsim.config import validate
+    from admitsim.stability import predict
+    from admitsim.trial import run_trial
+
+    common = ["exp=3", "estimator.force_window=1", "estimator.accel_window=1",
+              "max_duration_s=1.0"]
+    unstable = validate(compose(common + ["m=0.5"]))
+    pred = predict(unstable)
+    assert not pred.stable and pred.margin > 1.5
+    run_trial(unstable, tmp_path / "unstable", quiet=True)
+    rms, acc = _fluctuation(tmp_path / "unstable", 0.0, 1.0)
+    assert rms[0] < 0.5 and rms.max() > 20 * rms[0] and rms.max() > 3.0
+    spectrum = np.abs(np.fft.rfft((acc[:, 0] - acc[:, 0].mean()) * np.hanning(len(acc))))
+    assert np.fft.rfftfreq(len(acc), DT)[np.argmax(spectrum)] == pytest.approx(250.0, abs=3.0)
+
+    stable = validate(compose(common))
+    assert predict(stable).stable
+    run_trial(stable, tmp_path / "stable", quiet=True)
+    rms_ok, _ = _fluctuation(tmp_path / "stable", 0.0, 1.0)
+    assert rms_ok.max() < 1.0
+
+
+@pytest.mark.sim
+def test_identified_pybullet_arm_is_the_stored_one():
+    """A speedL step of 5 mm/s on the PyBullet arm identifies the R that the model uses
+    (IDENTIFIED["pybullet"]): gain within 0.5 %, no lag (under 0.5 ms), no delay, and a fit
+    error under 1 % of the step."""
+    from admitsim.backends import make_backend
+    from admitsim.cli import compose
+    from admitsim.config import validate
+    from admitsim.stability import IDENTIFIED, identify
+
+    stored = IDENTIFIED["pybullet"]
+    with make_backend(validate(compose(["exp=3"]))) as backend:
+        for axis in ("x", "z"):
+            fit = identify(backend, axis, amplitude=0.005).fit
+            assert fit.model.gain == pytest.approx(stored.gain, rel=0.005)
+            assert fit.model.lag_s < 5e-4 and stored.lag_s < 5e-4
+            assert fit.delay_ticks == stored.delay_ticks(DT) == 0
+            assert fit.rms_error < 0.01
