@@ -112,14 +112,39 @@ def check_job(cfg: DictConfig, dir_key: str = "hydra.run.dir") -> TrialConf:
     return validate(cfg)
 
 
+def stability_verdict(tc: TrialConf) -> str | None:
+    """The loop's predicted stability as ``stability_check`` asks (:mod:`admitsim.stability`):
+    None when it is off or the loop is predicted stable, else the one line to warn with.
+
+    Raises
+    ------
+    ConfigError
+        With ``stability_check=refuse``, for a loop predicted unstable.
+    """
+    if tc.stability_check == "off":
+        return None
+    from admitsim.stability import predict
+
+    p = predict(tc)
+    if p.stable:
+        return None
+    if tc.stability_check == "refuse":
+        raise ConfigError("stability_check", "refuse",
+                          f"{p.summary}; stability_check=warn runs it anyway")
+    return f"admitsim: warning: {p.summary} (stability_check=off silences this)"
+
+
 class CheckConfig(Callback):
-    """Hydra callback: validate a single run's config before Hydra makes its run folder."""
+    """Hydra callback: validate a single run's config before Hydra makes its run folder, and
+    predict its loop's stability (``stability_check``)."""
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         try:
-            check_job(config, "hydra.run.dir")
+            warning = stability_verdict(check_job(config, "hydra.run.dir"))
         except ConfigError as err:
             raise Refusal(f"admitsim: {err}") from None
+        if warning:
+            print(warning, file=sys.stderr, flush=True)
 
 
 @dataclass
@@ -188,6 +213,10 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
             for p in fast:
                 _assign(tc, p.key_or_group, p.value())
             checked.append(validate(tc))
+            if tc.stability_check == "refuse":
+                # Refusing must happen before anything runs; a warning is each job's own
+                # (admitsim.commands.run), so that a large sweep does not wait for them.
+                stability_verdict(tc)
         except ConfigError as err:
             raise _in_job(err, job) from None
     return SweepCheck(jobs=checked, compositions=len(composed))

@@ -106,6 +106,10 @@ class TrialConf:
     orientation_gain: float = param(2.0, unit="1/s", ge=0.0, le=100.0,
                                     help="holds the tool's start orientation")
     seed: int = param(0, ge=0, lt=2**32, help="seed of the sensor noise and faults")
+    stability_check: str = param(
+        "warn", choices=("off", "warn", "refuse"),
+        help="predict the loop's stability before a trial (admitsim.stability): off, warn "
+        "(one line, the trial runs), or refuse (exit 2)")
     max_duration_s: float = param(60.0, unit="s", gt=0,
                                   help="simulated time before a trial is stopped")
     settle_s: float = param(3.0, unit="s", gt=0,

@@ -28,8 +28,9 @@ definition of "when a push acts", online and offline.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -103,7 +104,7 @@ class DisturbanceConf:
     pushes: list[PushConf] = param([], help="the pushes, each as push.* (a config group "
                                    "file lists them)")
 
-    def check(self, trial: "TrialConf") -> None:
+    def check(self, trial: TrialConf) -> None:
         """Every push's bounds and rules (a list's elements are not reached by the generic
         checker), and the single ``push``'s rules."""
         n = len(trial.task.waypoints)
@@ -115,7 +116,7 @@ class DisturbanceConf:
             trial.push.check("push.", n)
 
 
-def configured_pushes(trial: "TrialConf") -> list[PushConf]:
+def configured_pushes(trial: TrialConf) -> list[PushConf]:
     """The pushes a trial applies: ``disturbance.pushes``, then ``push`` when it has a force
     (pushes of zero force are left out)."""
     pushes = [p for p in trial.disturbance.pushes if p.active()]
@@ -199,7 +200,7 @@ class DisturbedBackend(Backend):
         self.inner = inner
         self.schedule = PushSchedule(pushes)
         self.task = task
-        self._limits = dict(speed_cap=float(speed_cap), acceleration=float(acceleration))
+        self._limits = {"speed_cap": float(speed_cap), "acceleration": float(acceleration)}
         self.dt = inner.dt
         self.wrench_includes_gripper = inner.wrench_includes_gripper
         self.gripper_mass_kg = inner.gripper_mass_kg
@@ -255,7 +256,7 @@ class DisturbedBackend(Backend):
         return {**self.inner.run_stats(), "push_ticks": list(self._ticks)}
 
 
-def compliance_metrics(trial: "TrialConf", data: dict) -> dict:
+def compliance_metrics(trial: TrialConf, data: dict) -> dict:
     """The compliance metrics of a run (:mod:`admitsim.core.metrics`): ``pushes`` (one entry
     per configured push), ``contact_force_peak_N`` and ``contact_force_steady_N`` (the first
     of ``task.contact_waypoints``; None without one).

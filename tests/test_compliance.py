@@ -2,8 +2,8 @@
 gripper pressed into the table, and the gated estimator's mass error (short PyBullet trials).
 
 Each push trial is experiment 3's task (K = 300 N/m, 1.5 kg) holding waypoint 4 for 5 s once
-reached, pushed 3.5 s after the lift (after the sag window) and stopped soon after the push:
-about 7 s of simulated time.
+reached (8 s for two pushes), pushed 3.5 s after the lift (after the sag window) and stopped
+soon after the push: 7.5-9.5 s of simulated time.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ K = 300.0
 HOLD = "task.dwell_s=[0,0,0,5,0,0]"
 
 
-def push_trial(tmp_path, pushes: str, *overrides, stop_s: float = 7.5):
-    conf = validate(compose(["exp=3", HOLD, f"disturbance.pushes={pushes}",
+def push_trial(tmp_path, pushes: str, *overrides, stop_s: float = 7.5, hold: str = HOLD):
+    conf = validate(compose(["exp=3", hold, f"disturbance.pushes={pushes}",
                              f"max_duration_s={stop_s}", *overrides]))
     return run_trial(conf, tmp_path, quiet=True)
 
@@ -37,8 +37,8 @@ DOWN = "[{force_N:[0,0,-10],after_waypoint:4,delay_s:3.5,duration_s:1.5}]"
 def test_push_moves_the_arm_by_f_over_k(tmp_path, over):
     """A 10 N push down on the payload's centre of mass moves the TCP by F / K = 33.3 mm
     (within 10 %) where the vertical axis is compliant: the gated and latched estimates hold
-    through the push, and no compensation feels it as a plain force; the arm comes back
-    within 2 mm of where it was."""
+    through the push (within 2 % of the true 1.5 kg), and no compensation feels it as a
+    plain force."""
     m = push_trial(tmp_path, DOWN, *over)
     (push,) = m["pushes"]
     assert push["displacement_mm"][2] == pytest.approx(-1000 * 10.0 / K, rel=0.1)
@@ -53,7 +53,8 @@ def test_continuous_is_rigid_along_z_and_compliant_in_x(tmp_path):
     F / g = 1 kg; a push along x meets the spring: 33.3 mm within 10 %."""
     both = ("[{force_N:[0,0,-10],after_waypoint:4,delay_s:3.5,duration_s:1.5},"
             "{force_N:[10,0,0],after_waypoint:4,delay_s:5.5,duration_s:1.5}]")
-    m = push_trial(tmp_path, both, "estimator.mode=continuous", stop_s=9.5)
+    m = push_trial(tmp_path, both, "estimator.mode=continuous", stop_s=9.5,
+                   hold="task.dwell_s=[0,0,0,8,0,0]")
     z, x = m["pushes"]
     assert z["stiffness_N_per_m"] > 20 * K
     assert z["mass_estimate_kg"] == pytest.approx(1.5 + 10.0 / 9.81, rel=0.05)

@@ -14,7 +14,7 @@ from admitsim.config import validate
 from admitsim.core.metrics import contact_metrics, push_metrics, steady_slice
 from admitsim.core.sequencer import Phase, WaypointSequencer
 from admitsim.disturbances import DisturbedBackend, PushConf, PushSchedule, configured_pushes
-from admitsim.frames import GRAVITY_BASE, G
+from admitsim.frames import GRAVITY_BASE
 from admitsim.params import ParamError
 from admitsim.trial import run_trial
 
@@ -170,7 +170,7 @@ def test_contact_waypoint_is_left_after_its_dwell_without_being_reached():
     ("task.dwell_s=[1,2]", "task.dwell_s"),
     ("task.dwell_s=-1", "task.dwell_s"),
     ("task.contact_waypoints=[3]", "task.contact_waypoints[0]"),
-    ("push.after_waypoint=9", "push.after_waypoint"),
+    ("push.after_waypoint=9 push.force_N=[0,0,-1]", "push.after_waypoint"),
     ("push.body=arm", "push.body"),
     ("push.force_N=[0,0]", "push.force_N"),
     ("disturbance.pushes=[{force_N:[0,0,1],delay_s:-1}]", "disturbance.pushes[0].delay_s"),
@@ -178,8 +178,17 @@ def test_contact_waypoint_is_left_after_its_dwell_without_being_reached():
 def test_bad_compliance_keys_are_one_line_errors(override, key):
     """A mistake in a push or the dwell is a ParamError naming its key, in one line."""
     with pytest.raises(ParamError) as err:
-        validate(compose(["exp=3", override]))
+        validate(compose(["exp=3", *override.split()]))
     assert err.value.key == key and "\n" not in str(err.value)
+
+
+def test_an_unconfigured_push_does_not_constrain_a_short_task():
+    """The single push is off until it has a force: a task of three waypoints is accepted
+    although push.after_waypoint defaults to 4."""
+    three = "task.waypoints=[[0.4,-0.15,0.25],[0.4,-0.15,0.025],[0.4,-0.15,0.2]]"
+    conf = validate(compose(["exp=3", three, "task.grasp_waypoint=2",
+                             "task.release_waypoint=3"]))
+    assert configured_pushes(conf) == []
 
 
 def test_the_default_config_pushes_nothing():

@@ -343,3 +343,21 @@ def test_a_bad_value_anywhere_in_a_sweep_is_its_one_line(tmp_path):
     assert "payload.mass=9.0" in line
     assert "kk=1" in refusal(["-m", "kk=1,2", f"hydra.sweep.dir={tmp_path}/s"])
     assert not (tmp_path / "s").exists()
+
+
+UNSTABLE = ["exp=3", "m=0.5", "estimator.force_window=1", "estimator.accel_window=1"]
+
+
+def test_stability_check_warns_refuses_or_stays_quiet():
+    """The loop is predicted before a trial: the paper's exp 3 passes silently; a virtual mass
+    below the gripper's with unfiltered signals (poles far outside the unit circle) gets one
+    warning line and runs with the default, and is refused in one line with 'refuse'."""
+    from admitsim.cli import stability_verdict
+
+    assert stability_verdict(validate(compose(["exp=3"]))) is None
+    line = stability_verdict(validate(compose(UNSTABLE)))
+    assert line.startswith("admitsim: warning: predicted UNSTABLE") and "\n" not in line
+    assert stability_verdict(validate(compose([*UNSTABLE, "stability_check=off"]))) is None
+    refused = refusal([*UNSTABLE, "stability_check=refuse"])
+    assert "stability_check='refuse'" in refused and "UNSTABLE" in refused
+    assert "stability_check" in refusal(["-m", "seed=0,1", *UNSTABLE, "stability_check=refuse"])

@@ -156,7 +156,7 @@ def test_latch_waits_for_a_quiet_window(rng):
     """A burst of accelerometer noise in the latch window is not latched: the window slides on
     until the spread of its estimates is under latch_max_std_kg, then latches the true mass."""
     est = MassEstimator(M_G, DT, mode="latched", latch_delay_s=0.1, latch_window_s=0.2)
-    noisy = lambda: run(est, 1, rng, 1.5, a_noise=3.0)  # noqa: E731
+    noisy = lambda: run(est, 1, rng, 1.5, a_noise=3.0)
     for _ in range(300):
         out = noisy()
     assert not out.latched
@@ -211,9 +211,10 @@ def test_running_stats(rng):
 
 def test_every_mode_is_registered_and_offered():
     """estimator.mode offers exactly the registered modes, and each builds from the config."""
+    from dataclasses import fields
+
     from admitsim.core.estimator import MODES
     from admitsim.params import info_of
-    from dataclasses import fields
 
     choices = info_of(next(f for f in fields(EstimatorConf) if f.name == "mode")).choices
     assert tuple(choices) == MODES == tuple(ESTIMATORS) == ("continuous", "latched", "gated")

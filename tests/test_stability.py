@@ -4,6 +4,7 @@ identification of R, and (sim) a predicted-unstable setting in a trial."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import control
@@ -124,7 +125,7 @@ def test_latency_destabilises_at_the_tcp_loops_delay_margin():
 
     margins = [margin(n) for n in (0, 40, 80, 120)]
     # Flat while the rule's pole is the largest (its double pole splits by ~1e-7), then rising.
-    assert all(b >= a - 1e-6 for a, b in zip(margins, margins[1:]))
+    assert all(b >= a - 1e-6 for a, b in itertools.pairwise(margins))
     assert margins[0] < 1.0 < margins[-1]
     lo, hi = 0, 120  # stable at lo, unstable at hi: bisect to the first unstable latency
     while hi - lo > 1:
@@ -141,7 +142,7 @@ def test_latency_also_destabilises_the_paper_setting():
     base = LoopSetting()
     margins = [predict_setting(base.replace(latency_ticks=n)).margin for n in (0, 25, 50, 100)]
     assert margins[0] < 0.995 and margins[-1] > 1.0
-    assert all(b > a for a, b in zip(margins, margins[1:]))
+    assert all(b > a for a, b in itertools.pairwise(margins))
 
 
 @pytest.mark.parametrize("kw", [
@@ -339,50 +340,35 @@ def test_identification_refuses_a_zero_input():
 # --------------------------------------------------------------------------- simulation
 
 
-def _fluctuation(run_dir, t_from, t_to, window_s=0.02):
-    """Accelerometer RMS (mean removed, largest axis) per window between two times."""
-    from admitsim.recorder import read_timeseries
-
-    df, _ = read_timeseries(run_dir)
-    t = df["t_s"].to_numpy()
-    acc = df[["acc_x_mps2", "acc_y_mps2", "acc_z_mps2"]].to_numpy()
-    rows = (t >= t_from) & (t < t_to)
-    acc = acc[rows]
-    n = int(round(window_s / DT))
-    m = len(acc) // n
-    pieces = acc[: m * n].reshape(m, n, 3)
-    return np.sqrt(np.mean((pieces - pieces.mean(axis=1, keepdims=True)) ** 2, axis=1)).max(1), \
-        acc
-
-
 @pytest.mark.sim
 def test_predicted_unstable_setting_oscillates_with_growing_amplitude(tmp_path):
-    """Unfiltered windows with M = 0.5 kg, half the gripper's mass: predicted unstable at
-    250 Hz (a pole near -m_g / M = -2). In a 1 s trial the accelerometer's fluctuation grows
-    from the sensor's noise (0.05 m/s²) by more than 20 times, to speedL's acceleration limit
-    (5 m/s²), in an oscillation at 250 Hz; the same trial with M = 4 kg, predicted stable,
-    stays below 1 m/s² (the unfiltered force noise's 1 N / M)."""
+    """Unfiltered windows with M = 2 kg, between the gripper's 1 kg and the tool's 2.5 kg:
+    predicted stable with the empty gripper, unstable at 250 Hz carrying (a pole near
+    -2.5 / 2). In a 5 s trial with a hold in each segment, the empty hold is settled (the
+    unfiltered force noise, about 1 N / M), and after the lift the accelerometer's fluctuation
+    grows to speedL's acceleration limit (5 m/s²): above 3 m/s² RMS, four times the empty
+    level or more, a line at 250 Hz (the check's judgement: oscillating)."""
     from admitsim.cli import compose
     from admitsim.config import validate
-    from admitsim.stability import predict
+    from admitsim.recorder import read_timeseries
+    from admitsim.stability.check import observe, segment_predictions
     from admitsim.trial import run_trial
 
-    common = ["exp=3", "estimator.force_window=1", "estimator.accel_window=1",
-              "max_duration_s=1.0"]
-    unstable = validate(compose(common + ["m=0.5"]))
-    pred = predict(unstable)
-    assert not pred.stable and pred.margin > 1.5
-    run_trial(unstable, tmp_path / "unstable", quiet=True)
-    rms, acc = _fluctuation(tmp_path / "unstable", 0.0, 1.0)
-    assert rms[0] < 0.5 and rms.max() > 20 * rms[0] and rms.max() > 3.0
-    spectrum = np.abs(np.fft.rfft((acc[:, 0] - acc[:, 0].mean()) * np.hanning(len(acc))))
-    assert np.fft.rfftfreq(len(acc), DT)[np.argmax(spectrum)] == pytest.approx(250.0, abs=3.0)
-
-    stable = validate(compose(common))
-    assert predict(stable).stable
-    run_trial(stable, tmp_path / "stable", quiet=True)
-    rms_ok, _ = _fluctuation(tmp_path / "stable", 0.0, 1.0)
-    assert rms_ok.max() < 1.0
+    conf = validate(compose(["exp=3", "m=2", "estimator.force_window=1",
+                             "estimator.accel_window=1", "task.dwell_s=[0,1.4,0,1.6,0,0]",
+                             "max_duration_s=5.0"]))
+    pred = segment_predictions(LoopSetting.from_conf(conf))
+    assert pred["empty gripper"].stable and not pred["carrying"].stable
+    assert pred["carrying"].frequency_hz == pytest.approx(250.0, abs=1.0)
+    metrics = run_trial(conf, tmp_path, quiet=True)
+    df, _ = read_timeseries(tmp_path)
+    data = {c: df[c].to_numpy() for c in df.columns}
+    empty = observe(data, "empty gripper", metrics["failure_reason"], DT)
+    carrying = observe(data, "carrying", metrics["failure_reason"], DT)
+    assert empty.verdict == "settled" and empty.accel_rms[1] < 1.0
+    assert carrying.verdict in ("oscillating", "growing"), carrying
+    assert carrying.accel_rms[1] > 3.0 and carrying.accel_rms[1] > 4 * empty.accel_rms[1]
+    assert carrying.frequency_hz == pytest.approx(250.0, abs=3.0)
 
 
 @pytest.mark.sim
@@ -403,3 +389,42 @@ def test_identified_pybullet_arm_is_the_stored_one():
             assert fit.model.lag_s < 5e-4 and stored.lag_s < 5e-4
             assert fit.delay_ticks == stored.delay_ticks(DT) == 0
             assert fit.rms_error < 0.01
+
+
+# ------------------------------------------------------------------------------ command
+
+
+@pytest.mark.parametrize("argv", [
+    ["--map", "k"], ["--map", "k,bogus"], ["--map", "k,m", "--range", "0:10,1:2"],
+    ["--grid", "1", "--map", "k,m"], ["--range", "1:2,3:4"], ["--check", "m=2"],
+    ["--arm", "1,2"], ["m=-1"], ["nosuchkey=1"], ["--amplitude", "0"], ["--reuse"],
+])
+def test_command_rejects_bad_arguments_in_one_line(argv, capsys):
+    """A user's mistake: exit code 2, one line on stderr, nothing on stdout."""
+    from admitsim.commands.stability import main
+
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.strip().splitlines()) == 1, err
+
+
+def test_command_rejects_an_unknown_flag_in_one_line(capsys):
+    """argparse's own errors are one line and exit code 2 too."""
+    from admitsim.commands.stability import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--bogus"])
+    assert exit_info.value.code == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_command_prints_poles_margin_and_remark1(capsys):
+    """The command on experiment 3: the loops with their poles, the margin and its verdict,
+    Remark 1 as printed and where it and the discrete model disagree."""
+    from admitsim.commands.stability import main
+
+    assert main(["exp=3"]) == 0
+    out = capsys.readouterr().out
+    assert "stability margin (largest pole magnitude): 0.99130" in out and "STABLE" in out
+    assert "x, carrying 1.5 kg" in out and "|z| 0.99130" in out
+    assert "Remark 1 as printed" in out and "DISAGREE" in out

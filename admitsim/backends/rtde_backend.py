@@ -26,15 +26,44 @@ ft_raw_wrench          any                  any                 yes (raw)
 
 So the controller (:mod:`admitsim.controller`) adds it back or removes it once, never twice.
 
+Set-up, in this order, so that a failed check sends nothing: the read-only checks in the
+constructor (every port reachable, remote control with the dashboard's exact answer
+``true``, the receive interface, robot mode running and a normal or reduced safety mode, the
+gripper's socket, a live FT reading, the accelerometer at rest reading +g, the TCP at
+waypoint 1); then, at the first :meth:`RtdeBackend.reset`, what takes the controller over:
+the control script's upload, ``setPayload``, ``zeroFtSensor`` (after which the reading at rest
+must be within the sensor's accuracy of zero, else ``ft_zeroing``), the gripper's activation.
+
 Commands: ``speedL(twist, acceleration, dt)`` once per period, timed by ``initPeriod`` /
 ``waitPeriod`` inside :meth:`RtdeBackend.command`; the measured period and the overruns are in
 :meth:`RtdeBackend.run_stats` (merged into ``metrics.json``). Every twist first passes the
-safety envelope (:mod:`admitsim.safety`); every sample is checked against it and against the
-robot's state; a violation stops the arm (``speedStop``) and raises
-:class:`~admitsim.backends.base.SafetyStop` with its reason. The controller's RTDE watchdog
-(``setWatchdog``) stops the program if the commands stop coming (a crashed or frozen client).
-``stop()`` and ``close()`` always send ``speedStop`` (bounded in time: on a dead link the
-watchdog has already stopped the arm).
+safety envelope (:mod:`admitsim.safety`); every sample is checked against it, against the
+robot's state, for a frozen FT reading (``ft_frozen``, bit-identical for longer than
+``backend.ft_stale_s``) and for an arm that does not follow its commands (``not_following``);
+a violation stops the arm and raises :class:`~admitsim.backends.base.SafetyStop` with its
+reason. The controller's RTDE watchdog (``setWatchdog``) stops the program if the commands stop
+coming (a crashed or frozen client).
+
+Every call to the robot has a deadline, a key per kind of call (``backend.*_timeout_s``: the
+interfaces' connection, the script's upload, the set-up calls, the loop's commands, the stop
+sequence, the gripper). ur_rtde cannot cancel a call, so a call past its deadline is left
+hanging in its thread (:class:`_Calls`) and the trial ends as ``robot_timeout:<call>``;
+Ctrl-C and SIGTERM reach a set-up call at once (the caller waits interruptibly). The stop
+sequence (:meth:`RtdeBackend.stop`, also in ``finally`` and in ``close()``) sends ``speedStop``
+where the control interface can take it and otherwise the dashboard's ``stop`` (its own
+socket: it ends the program, and with it any motion); where neither gets through, the
+controller's watchdog stops the arm. Nothing is sent to stop before the take-over, because
+nothing was sent that moves.
+
+Reconnection: ur_rtde 1.6.5 has no setting that turns its automatic reconnection off. Its
+control interface reconnects from its receive thread after any socket error and from inside a
+command; having reconnected once, it goes on reconnecting (its receive thread never clears
+the flag), and its ``disconnect()`` may then deadlock or crash. So the control interface is
+built without ``FLAG_UPLOAD_SCRIPT`` (the script is uploaded here, once: a reconnect re-opens
+sockets but never starts a program again) and with ``FLAG_NO_WAIT``; a lost link (the receive
+interface, which does not reconnect, reports it, or the stream goes stale) ends the trial as
+``connection_lost``, after which nothing is called on the control interface, not even its
+``disconnect``.
 
 A dry run (``backend.dry_run``) connects only the receive interface (no control script is
 uploaded, so nothing can move), reads and checks every sample, and logs each command it would
@@ -300,6 +329,8 @@ class _Calls:
     def _work(self) -> None:
         while True:
             job = self._jobs.get()
+            if job is None:
+                return
             try:
                 job.result = job.fn()
             except BaseException as err:  # noqa: BLE001 - handed to the caller
@@ -327,6 +358,10 @@ class _Calls:
         if job.error is not None:
             raise job.error
         return job.result
+
+    def close(self) -> None:
+        """End the worker once it is free (a hung call keeps it; it dies with the process)."""
+        self._jobs.put(None)
 
 
 class _Watch:
@@ -688,14 +723,21 @@ class RtdeBackend(Backend):
         if self._gripper is not None:
             self._gripper.close()
         t = self.conf.stop_timeout_s
-        if self.rtde_c is not None and self._calls.busy is None:
-            if self._taken_over and not self._link_lost:
-                self._quiet_call("stopScript", self.rtde_c.stopScript, t)
-            # Also on a lost link: it ends ur_rtde's own receive thread (and its reconnects).
-            self._quiet_call("disconnect", self.rtde_c.disconnect, t)
+        if self.rtde_c is not None:
+            if self._link_lost:
+                # ur_rtde 1.6.5's control interface reconnects by itself after a socket
+                # error, again and again (its receive thread never clears its "reconnect"
+                # flag), and its disconnect() then deadlocks or crashes now and then: it is
+                # left alone, and kept from its destructor (which calls disconnect()).
+                _abandon(self.rtde_c)
+            elif self._calls.busy is None:
+                if self._taken_over:
+                    self._quiet_call("stopScript", self.rtde_c.stopScript, t)
+                self._quiet_call("disconnect", self.rtde_c.disconnect, t)
         if self.rtde_r is not None:
             _bounded(self.rtde_r.disconnect, t)
         self._watch.close()
+        self._calls.close()
         if self._dry_log is not None:
             self._dry_log.close()
 
@@ -772,12 +814,12 @@ class RtdeBackend(Backend):
             if not wait_new or now > deadline:
                 break
             time.sleep(0.0002)
-        # Either interface may find its socket closed (the control interface then reconnects
-        # by itself: that must end the trial, not go on unnoticed).
-        connected = bool(r.isConnected()) and (self.rtde_c is None
-                                               or bool(self.rtde_c.isConnected()))
+        # The receive interface's view of the link: it never reconnects by itself, so a
+        # closed socket stays visible here. (The control interface's isConnected is not
+        # asked: it reconnects in its own thread, and a call into it meanwhile crashed the
+        # process in a test.)
         v = check_robot_state(
-            connected=connected,
+            connected=bool(r.isConnected()),
             seconds_since_sample=time.monotonic() - self._last_sample_wall,
             timeout_s=self.conf.connection_timeout_s,
             protective_stopped=bool(r.isProtectiveStopped()),
@@ -871,7 +913,7 @@ class RtdeBackend(Backend):
         ``robot_timeout:speedL``. (ur_rtde reads that answer, output_int_register_0, from its
         own stream; its receive interface refuses to, so no check can come first.)"""
         c = self.conf
-        if not (self.rtde_c.isConnected() and self.rtde_r.isConnected()):
+        if not self.rtde_r.isConnected():
             # A socket closed since the last sample: a speedL now would have ur_rtde
             # reconnect from inside the call. No call; the link is lost.
             self._safety_stop(Violation("connection_lost", "an RTDE interface lost its "
@@ -879,6 +921,9 @@ class RtdeBackend(Backend):
         self._watch.arm("speedL", c.command_timeout_s)
         try:
             ok = self.rtde_c.speedL(twist.tolist(), c.acceleration, self.dt)
+        except RuntimeError as err:  # a socket error (ur_rtde's reconnect inside the call failed)
+            self._watch.disarm()
+            self._safety_stop(Violation("connection_lost", f"speedL: {_first_line(err)}"))
         finally:
             expired = self._watch.disarm()
         if expired:
@@ -926,6 +971,14 @@ class RtdeBackend(Backend):
                           "tick_period_p99_ms": float(np.percentile(p, 99)),
                           "tick_period_max_ms": float(p.max())})
         return stats
+
+
+def _abandon(obj) -> None:
+    """Keep ``obj`` alive until the process ends: its destructor must never run (a reference
+    that nothing releases; the operating system reclaims everything at exit)."""
+    import ctypes
+
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
 
 def _first_line(err: BaseException) -> str:

@@ -13,6 +13,7 @@ it.
 
 from __future__ import annotations
 
+import sys
 from typing import Sequence
 
 import hydra
@@ -39,6 +40,13 @@ def app(cfg: DictConfig) -> dict:
 
     hc = HydraConfig.get()
     trial_conf = validate(cfg)  # checked before the run started; cheap, and keeps jobs safe
+    if hc.mode == RunMode.MULTIRUN:
+        # A sweep's jobs are refused before it starts; each warns for itself here.
+        from admitsim.cli import stability_verdict
+
+        warning = stability_verdict(trial_conf)
+        if warning:
+            print(warning, file=sys.stderr, flush=True)
     metrics = run_trial(trial_conf, out_dir=hc.runtime.output_dir)
     if hc.mode == RunMode.RUN:
         _last["metrics"] = metrics

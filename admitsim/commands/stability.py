@@ -16,9 +16,9 @@ from __future__ import annotations
 import math
 import sys
 import textwrap
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -112,6 +112,9 @@ def parser(prog: str) -> OneLineParser:
                    help="--identify: step height or chirp amplitude (default 0.005 m/s)")
     p.add_argument("--write", type=Path, metavar="MD",
                    help="--check: replace the table between its markers in this file")
+    p.add_argument("--reuse", action="store_true",
+                   help="--check: read the trials already in the runs folder instead of "
+                   "rerunning them (the table is rebuilt from what they recorded)")
     p.add_argument("--all-poles", action="store_true", help="print every pole of each loop")
     return p
 
@@ -344,8 +347,10 @@ def _check(args, prog: str) -> int:
     from admitsim.stability.check import CASES, report, run_check, write_figure
 
     out = args.out or Path("outputs/stability_check")
-    print(f"running {len(CASES)} trials into {out}, one after another", flush=True)
-    results = run_check(out, arm=_arm(args.arm), progress=lambda line: print(line, flush=True))
+    verb = "reading or running" if args.reuse else "running"
+    print(f"{verb} {len(CASES)} trials in {out}, one after another", flush=True)
+    results = run_check(out, arm=_arm(args.arm), progress=lambda line: print(line, flush=True),
+                        reuse=args.reuse)
     table = report(results)
     print(table)
     figure = (args.write.parent if args.write is not None else out) / "stability_check.png"
@@ -387,6 +392,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.overrides:
                 raise ValueError("--check runs its own settings: no overrides")
             return _check(args, prog)
+        if args.reuse or args.write is not None:
+            raise ValueError("--reuse and --write need --check")
         if not math.isfinite(args.amplitude) or not 0 < args.amplitude <= 0.25:
             raise ValueError(f"--amplitude: expected 0 < m/s <= 0.25, got {args.amplitude:g}")
         conf = _conf(args.overrides)

@@ -169,7 +169,7 @@ class _Eq12:
     """Eq. (12) on the conditioned signals, with the guard and the spread, shared by the
     modes."""
 
-    def __init__(self, conf: "EstimatorConf", gripper_mass_kg: float, dt: float) -> None:
+    def __init__(self, conf: EstimatorConf, gripper_mass_kg: float, dt: float) -> None:
         self.m_g = float(gripper_mass_kg)
         self.dt = float(dt)
         self.min_specific_force = float(conf.min_specific_force)
@@ -214,9 +214,9 @@ class LatchedEstimator(_Eq12):
     """``latched``: follows Eq. (12) from the lift on, latches the median of a quiet free-space
     window, holds it until the gripper opens (the module docstring)."""
 
-    def __init__(self, conf: "EstimatorConf", gripper_mass_kg: float, dt: float) -> None:
-        self._delay_ticks = int(round(conf.latch_delay_s / dt))
-        self._window_ticks = max(1, int(round(conf.latch_window_s / dt)))
+    def __init__(self, conf: EstimatorConf, gripper_mass_kg: float, dt: float) -> None:
+        self._delay_ticks = round(conf.latch_delay_s / dt)
+        self._window_ticks = max(1, round(conf.latch_window_s / dt))
         self.latch_max_std_kg = float(conf.latch_max_std_kg)
         self._latch_stats = RunningStats(self._window_ticks)
         super().__init__(conf, gripper_mass_kg, dt)
@@ -311,8 +311,8 @@ class GatedEstimator(_Eq12):
     rigid along z as ``continuous``.
     """
 
-    def __init__(self, conf: "EstimatorConf", gripper_mass_kg: float, dt: float) -> None:
-        self._delay_ticks = int(round(conf.latch_delay_s / dt))
+    def __init__(self, conf: EstimatorConf, gripper_mass_kg: float, dt: float) -> None:
+        self._delay_ticks = round(conf.latch_delay_s / dt)
         self._block = max(int(conf.force_window), int(conf.accel_window))
         self._min_blocks = max(1, math.ceil(conf.fit_min_s / (self._block * dt) - 1e-9))
         self.band_N = float(conf.contact_residual_N)

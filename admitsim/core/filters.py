@@ -9,7 +9,7 @@ a NumPy call, and the whole control tick must fit well inside the real robot's 2
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 __all__ = ["ForceConditioner", "MovingAverage", "OutlierGate", "RunningStats"]
 
@@ -210,7 +210,7 @@ class ForceConditioner:
         self.reset()
 
     @classmethod
-    def from_conf(cls, conf) -> "ForceConditioner":
+    def from_conf(cls, conf) -> ForceConditioner:
         """The conditioner of an :class:`admitsim.core.estimator.EstimatorConf` (its filter
         keys: ``force_window``, ``accel_window``, ``force_gate_N``, ``accel_gate_mps2``,
         ``gate_max_hold``)."""

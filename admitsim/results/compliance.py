@@ -3,8 +3,8 @@
 The runs are those of the compliance presets (``conf/compliance/``: the push and the contact
 scenarios) or any run with pushes or a contact waypoint; their metrics are defined in
 :mod:`admitsim.core.metrics`. A *setting* is the stiffness, the compensation and, with
-compensation on, the estimator mode (``estimator.mode`` from the run's ``.hydra/config.yaml``);
-seeds and scenarios of one setting share a row of Table 4.
+compensation on, the estimator mode (``estimator.mode`` from the run's ``.hydra/config.yaml``),
+and the payload mass; seeds and scenarios of one setting share a row of Table 4.
 
 * :func:`table4`: per setting, completion, sag, RMSE and the mass error (the accuracy the
   paper claims) beside the stiffness measured along z and x under the pushes and the contact
@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from admitsim.core.estimator import MODES
 from admitsim.results.runs import Run
 from admitsim.results.tables import Table, _completion, _fmt, _stats
 
@@ -58,16 +59,17 @@ def _mode(run: Run) -> str:
 
 
 def setting_of(run: Run) -> tuple:
-    """``(kx, ky, kz, compensation, mode)``; the mode is ``"-"`` without compensation (the
-    estimate then drives nothing)."""
+    """``(kx, ky, kz, compensation, mode, payload_kg)``; the mode is ``"-"`` without
+    compensation (the estimate then drives nothing)."""
     comp = bool(run.metrics.get("compensation"))
-    return (*_k_xyz(run), comp, _mode(run) if comp else "-")
+    return (*_k_xyz(run), comp, _mode(run) if comp else "-",
+            float(run.metrics.get("payload_mass_kg") or 0.0))
 
 
 def _setting_text(key: tuple) -> str:
-    kx, ky, kz, comp, mode = key
+    kx, ky, kz, comp, mode, mass = key
     k = f"{kz:g}" if kx == ky == kz else f"[{kx:g}, {ky:g}, {kz:g}]"
-    return f"K = {k}, " + (f"comp. ({mode})" if comp else "no comp.")
+    return f"K = {k}, " + (f"comp. ({mode})" if comp else "no comp.") + f", {mass:g} kg"
 
 
 def _groups(runs: Sequence[Run]) -> dict[tuple, list[Run]]:
@@ -75,7 +77,10 @@ def _groups(runs: Sequence[Run]) -> dict[tuple, list[Run]]:
     for r in runs:
         groups.setdefault(setting_of(r), []).append(r)
     # Stiff settings first, then by compensation and mode: the order of the presets.
-    return dict(sorted(groups.items(), key=lambda kv: (-kv[0][2], kv[0][3], kv[0][4])))
+    order = {m: i for i, m in enumerate(MODES)}
+    return dict(sorted(groups.items(),
+                       key=lambda kv: (-kv[0][2], kv[0][3], order.get(kv[0][4], -1), kv[0][4],
+                                       kv[0][5])))
 
 
 def _axis_push(run: Run, axis: int) -> dict | None:
@@ -119,7 +124,7 @@ def table4(runs: Sequence[Run]) -> Table:
     runs = compliance_runs(runs)
     rows, shown = [], []
     for key, group in _groups(runs).items():
-        kx, ky, kz, comp, mode = key
+        kx, ky, kz, comp, mode, mass = key
         _, completion = _completion(group)
         n = len(group)
         sag = _stats(r.metrics.get("sag_mm") for r in group)
@@ -138,7 +143,7 @@ def table4(runs: Sequence[Run]) -> Table:
         f_expected = kz * CONTACT_DEPTH_M
         rows.append({
             "kx_n_per_m": kx, "ky_n_per_m": ky, "kz_n_per_m": kz, "compensation": comp,
-            "estimator_mode": mode, "n": n, "n_push": len(pushed), "n_contact": len(contact),
+            "estimator_mode": mode, "payload_mass_kg": mass, "n": n, "n_push": len(pushed), "n_contact": len(contact),
             "sag_mm_mean": sag[0], "sag_mm_std": sag[1], "rmse_z_mm_mean": rm[0],
             "rmse_z_mm_std": rm[1], "mass_error_pct_mean": err[0], "mass_error_pct_std": err[1],
             "stiffness_z_n_per_m_mean": k_z[0], "stiffness_z_n_per_m_std": k_z[1],
@@ -156,7 +161,8 @@ def table4(runs: Sequence[Run]) -> Table:
             "K·0.02 m (N)": f"{f_expected:.1f}",
         })
     notes = [
-        ("Setting: stiffness K (N/m), and the estimator mode when mass compensation is on. "
+        ("Setting: stiffness K (N/m), the estimator mode when mass compensation is on, the "
+         "payload. "
          "Runs of the compliance presets (conf/compliance/), seeds and scenarios pooled; "
          "mean ± sample std."),
         ("Sag, RMSE z: as Tables 2 and 3 (their windows end before the first push). Mass "
@@ -227,9 +233,14 @@ def push_table(runs: Sequence[Run]) -> Table:
                  pd.DataFrame(rows), pd.DataFrame(shown), used, notes)
 
 
+#: Line styles by estimator mode in the push figure ("-": no compensation), so that settings
+#: whose curves coincide (the compliant modes) stay visible.
+_STYLES = {"-": "-", "continuous": "-", "latched": "--", "gated": ":"}
+
+
 def fig_push_displacement(runs: Sequence[Run], pad_s: float = 0.5, after_s: float = 1.5):
     """The TCP's displacement along the first vertical push against time from its start, one
-    line per setting (its first seed), with each setting's F / K dashed.
+    line per setting (its first seed), with |F| / K dotted grey for each K run.
 
     Parameters
     ----------
@@ -239,9 +250,9 @@ def fig_push_displacement(runs: Sequence[Run], pad_s: float = 0.5, after_s: floa
     """
     from admitsim.plots import _figure  # matplotlib loads only for figures
 
-    fig = _figure(7.0, 4.0)
+    fig = _figure(7.5, 4.2)
     ax = fig.add_subplot()
-    drawn = 0
+    drawn, levels = 0, {}
     for i, (key, group) in enumerate(_groups([r for r in runs if _has_pushes(r)]).items()):
         run = min(group, key=lambda r: (r.metrics.get("seed") or 0))
         p = _axis_push(run, 2)
@@ -256,16 +267,20 @@ def fig_push_displacement(runs: Sequence[Run], pad_s: float = 0.5, after_s: floa
         tcp = df[["tcp_x_m", "tcp_y_m", "tcp_z_m"]].to_numpy()
         before = (t >= t0 - 0.1) & (t < t0)
         d = 1000.0 * (tcp[sel] - tcp[before].mean(axis=0)) @ u
-        colour = f"C{i}"
-        ax.plot(t[sel] - t0, d, color=colour, lw=1.4, label=_setting_text(key))
-        ax.axhline(1000.0 * np.linalg.norm(f) / key[2], color=colour, lw=0.8, ls="--")
+        ax.plot(t[sel] - t0, d, color=f"C{i}", ls=_STYLES.get(key[4], "-"), lw=1.6,
+                label=_setting_text(key))
+        levels[key[2]] = 1000.0 * float(np.linalg.norm(f)) / key[2]
         drawn += 1
     if not drawn:
         raise ValueError("no run with a vertical push")
-    ax.axvspan(0.0, t1 - t0, color="0.9", zorder=0, label="push acts")
+    for k, level in levels.items():
+        ax.axhline(level, color="0.5", lw=0.8, ls=(0, (1, 2)), zorder=1)
+        ax.annotate(f"|F| / K = {level:.1f} mm (K = {k:g})", (pad_s * -1, level),
+                    xytext=(2, 2), textcoords="offset points", fontsize=7, color="0.35")
+    ax.axvspan(0.0, t1 - t0, color="0.92", zorder=0, label="push acts")
     ax.set_xlabel("time from the push's start (s)")
-    ax.set_ylabel(f"displacement along the push (mm)\n({_push_name(p)}, dashed: |F| / K)")
-    ax.legend(fontsize=8, loc="best")
-    ax.set_title("TCP displacement under a push on the payload, held at the lift waypoint",
-                 fontsize=9)
+    ax.set_ylabel(f"TCP displacement along the push (mm)\n({_push_name(p)} on the payload)")
+    ax.legend(fontsize=7.5, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    ax.set_title("Displacement under a push, held at the lift waypoint (first seed of each "
+                 "setting)", fontsize=9)
     return fig

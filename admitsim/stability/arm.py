@@ -28,8 +28,16 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.signal import lfilter
 
-__all__ = ["ArmModel", "Fit", "Identification", "IDENTIFIED", "arm_for_backend",
-           "fit_lag_delay", "identify", "record_response"]
+__all__ = [
+    "IDENTIFIED",
+    "ArmModel",
+    "Fit",
+    "Identification",
+    "arm_for_backend",
+    "fit_lag_delay",
+    "identify",
+    "record_response",
+]
 
 #: Axis names of the linear part of a twist.
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -63,7 +71,7 @@ class ArmModel:
 
     def delay_ticks(self, dt: float) -> int:
         """The delay in whole control periods."""
-        return int(round(self.delay_s / dt))
+        return round(self.delay_s / dt)
 
     def pole(self, dt: float) -> float:
         """The discrete lag's pole ``a = exp(-dt / lag)`` (0 for lag 0)."""
@@ -184,8 +192,8 @@ def fit_lag_delay(u, y, dt: float, max_delay_ticks: int = 25, source: str = "fit
         i = int(np.argmin(errs))
         lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
         if hi > lo:
-            res = minimize_scalar(lambda a: error(a, d)[0], bounds=(lo, hi), method="bounded",
-                                  options={"xatol": 1e-10})
+            res = minimize_scalar(lambda a, d=d: error(a, d)[0], bounds=(lo, hi),
+                                  method="bounded", options={"xatol": 1e-10})
             a = float(res.x) if res.fun < errs[i] else float(grid[i])
         else:
             a = float(grid[i])

@@ -10,9 +10,9 @@ trial is observed (:func:`observe`) and judged:
   floor (:data:`ACCEL_FLOOR`, :data:`SPEED_FLOOR`) at the end and rose over the hold (end
   above 1.5 times the start);
 * ``oscillating``: the accelerometer's spectrum has a line (a peak :data:`LINE_RATIO` times
-  the spectrum's median or more) and it neither decays nor stays under the floor: a limit cycle, an unstable
-  mode whose growth something the linear model neglects has stopped (speedL's acceleration
-  limit, a nonlinearity of the contact or the sensor chain);
+  the spectrum's median or more) and the fluctuation neither decays nor stays under the
+  floor: a limit cycle, an unstable mode whose growth something the linear model neglects has
+  stopped (speedL's acceleration limit, the speed cap);
 * ``decaying``: above the floor and falling (end below 2/3 of the start): stable, not yet
   settled;
 * ``settled``: anything else: at the floor, or a broadband fluctuation that does not grow
@@ -28,17 +28,30 @@ outcome; :func:`run_check` reruns every case, one trial after another.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
 from admitsim.stability.model import LoopSetting, loops
 
-__all__ = ["ACCEL_FLOOR", "CASES", "LINE_RATIO", "SPEED_FLOOR", "Case", "CaseResult", "HOLDS",
-           "Hold", "observe", "report", "run_case", "run_check", "segment_predictions",
-           "write_figure"]
+__all__ = [
+    "ACCEL_FLOOR",
+    "CASES",
+    "HOLDS",
+    "LINE_RATIO",
+    "SPEED_FLOOR",
+    "Case",
+    "CaseResult",
+    "Hold",
+    "observe",
+    "report",
+    "run_case",
+    "run_check",
+    "segment_predictions",
+    "write_figure",
+]
 
 #: Overrides added to every case: the two holds, and a time limit that a hold that never
 #: reaches its waypoint (an oscillating arm) cannot stretch past.
@@ -239,7 +252,7 @@ def observe(data: dict, segment: str, failure: str | None, dt: float) -> Hold:
     acc = np.column_stack([data[f"acc_{a}_mps2"][rows] for a in "xyz"])
     pos = np.column_stack([data[f"tcp_{a}_m"][rows] for a in "xyz"])
     vel = np.gradient(pos, dt, axis=0)
-    n = int(round(PIECE_S / dt))
+    n = round(PIECE_S / dt)
     a0, a1 = _rms(acc[:n], True), _rms(acc[-n:], True)
     v0, v1 = _rms(vel[:n], False), _rms(vel[-n:], False)
     hold.accel_rms = (float(a0.max()), float(a1.max()))
@@ -286,8 +299,11 @@ class CaseResult:
     trace: tuple | None = None  # (t, accelerometer fluctuation, hold spans), for the figure
 
 
-def run_case(case: Case, out_root: Path, arm=None) -> CaseResult:
-    """Predict and run one case (its run folder is ``out_root/<name>``)."""
+def run_case(case: Case, out_root: Path, arm=None, reuse: bool = False) -> CaseResult:
+    """Predict and run one case (its run folder is ``out_root/<name>``). With ``reuse``, a
+    run folder that already holds the trial's ``metrics.json`` is read instead of rerun."""
+    import json
+
     from admitsim.cli import compose
     from admitsim.config import validate
     from admitsim.recorder import read_timeseries
@@ -297,7 +313,9 @@ def run_case(case: Case, out_root: Path, arm=None) -> CaseResult:
     setting = LoopSetting.from_conf(conf, arm)
     result = CaseResult(case, setting, segment_predictions(setting))
     run_dir = Path(out_root) / case.name.replace(" ", "_").replace("=", "")
-    metrics = run_trial(conf, run_dir, quiet=True)
+    done = run_dir / "metrics.json"
+    metrics = (json.loads(done.read_text()) if reuse and done.exists()
+               else run_trial(conf, run_dir, quiet=True))
     result.failure = metrics.get("failure_reason")
     result.run_dir = run_dir
     df, _ = read_timeseries(run_dir)
@@ -313,7 +331,7 @@ def _fluctuation_trace(data: dict, dt: float, window_s: float = 0.1):
     from admitsim.core.sequencer import Phase
 
     t = data["t_s"]
-    n = max(1, int(round(window_s / dt)))
+    n = max(1, round(window_s / dt))
     m = len(t) // n
     acc = np.column_stack([data[f"acc_{a}_mps2"][: m * n] for a in "xyz"]).reshape(m, n, 3)
     rms = np.sqrt(np.mean((acc - acc.mean(axis=1, keepdims=True)) ** 2, axis=1)).max(axis=1)
@@ -326,11 +344,12 @@ def _fluctuation_trace(data: dict, dt: float, window_s: float = 0.1):
 
 
 def run_check(out_root: Path, cases: Sequence[Case] = CASES, arm=None,
-              progress: Callable[[str], None] | None = None) -> list[CaseResult]:
-    """Run every case, one trial after another."""
+              progress: Callable[[str], None] | None = None,
+              reuse: bool = False) -> list[CaseResult]:
+    """Run every case, one trial after another (``reuse``: read the runs already there)."""
     results = []
     for case in cases:
-        res = run_case(case, out_root, arm)
+        res = run_case(case, out_root, arm, reuse)
         results.append(res)
         if progress is not None:
             progress(_progress_line(res))
@@ -365,8 +384,8 @@ def _remark1_table(results: Sequence[CaseResult]) -> list[str]:
     from admitsim.stability.remark1 import continuous_loop_poles, remark1
 
     word = {True: "stable", False: "**unstable**"}
-    out = ["| setting | discrete model | loop in continuous time (largest Re s) | Remark 1 as "
-           "printed (rightmost root) |", "|---|---|---|---|"]
+    out = [("| setting | discrete model | loop in continuous time (largest Re s) | Remark 1 as "
+           "printed (rightmost root) |"), "|---|---|---|---|"]
     for res in results:
         s = res.setting
         discrete = predict_setting(s)
@@ -385,9 +404,9 @@ def _remark1_table(results: Sequence[CaseResult]) -> list[str]:
 def report(results: Sequence[CaseResult]) -> str:
     """The table of prediction against outcome (Markdown), one row per hold."""
     lines = [
-        "| setting | hold | predicted \\|z\\|max | predicted slowest mode | observed | "
+        ("| setting | hold | predicted \\|z\\|max | predicted slowest mode | observed | "
         "observed level | lines (Hz) | accel RMS start → end (m/s²) | speed RMS start → end "
-        "(mm/s) | agree |",
+        "(mm/s) | agree |"),
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for res in results:

@@ -38,20 +38,23 @@ compliance, coupling between axes (orientation held, no Coriolis), the reference
 (an input, not part of the loop) and, with ``tracking_gain = 0``, the position itself (it then
 feeds nothing back: its drift is a pole at z = 1 outside the loop).
 
-python-control does the algebra: ``c2d`` for the rule and the arm, series and ``feedback`` of
-transfer functions, ``poles``. The closed loop's denominator is exactly the characteristic
-polynomial (no cancellation), so :func:`spectral_radius` can find the largest pole magnitude
-by counting roots inside circles (argument principle) instead of computing all ~N poles: an
-eigen-decomposition costs O(N^3), 15 ms at N = 100 on this machine, and a 500-tick window
-would take a second.
+python-control does the algebra: ``c2d`` for the rule and the arm, series and ``feedback``
+of transfer functions for the path from the rule's input to the velocity
+(:func:`forward_path`) and for the closed loop (:attr:`Loop.closed`), and the poles from the
+same loop built of state-space blocks (:func:`closed_loop_ss`, :meth:`Loop.poles`). The
+closed loop's denominator is exactly the characteristic polynomial (``control.feedback`` forms
+``den1 den2 - num1 num2`` and cancels nothing), and :func:`spectral_radius` finds its largest
+root by counting roots inside circles (the argument principle) instead of computing all ~N
+poles: an eigen-decomposition is O(N^3), 15 ms at N = 100 on this machine, and a 500-tick
+window would take seconds.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Sequence
 
 import control
 import numpy as np
@@ -124,7 +127,7 @@ class LoopSetting:
         object.__setattr__(self, "k", k)
 
     @classmethod
-    def from_conf(cls, conf, arm: ArmModel | None = None) -> "LoopSetting":
+    def from_conf(cls, conf, arm: ArmModel | None = None) -> LoopSetting:
         """The setting of a validated :class:`admitsim.config.TrialConf`."""
         identified = True
         if arm is None:
@@ -148,7 +151,7 @@ class LoopSetting:
             return self.b
         return 2.0 * self.damping_ratio * math.sqrt(self.m * self.k[axis])
 
-    def replace(self, **changes) -> "LoopSetting":
+    def replace(self, **changes) -> LoopSetting:
         """A copy with some fields changed (``k`` may be one number)."""
         return replace(self, **changes)
 
@@ -403,7 +406,7 @@ def _roots_inside(q: np.ndarray, r: float, n_points: int) -> int:
     reaches pi: within about a twentieth of the sampling step ``2 pi r / n_points``.
     """
     vals = _circle_values(q, r, n_points)
-    return int(round(float(np.sum(np.angle(np.roll(vals, -1) / vals))) / (2.0 * math.pi)))
+    return round(float(np.sum(np.angle(np.roll(vals, -1) / vals))) / (2.0 * math.pi))
 
 
 def spectral_radius(den: Sequence[float], tol: float = 1e-9) -> float:
@@ -435,7 +438,7 @@ def outermost_root(den: Sequence[float], tol: float = 1e-9) -> complex:
     q = c[::-1] / c[0]  # ascending, monic
     q = q[int(np.argmax(q != 0.0)):]  # trailing zeros are roots at 0: they never set it
     deg = len(q) - 1
-    points = 1 << max(11, int(math.ceil(math.log2(16 * deg))))
+    points = 1 << max(11, math.ceil(math.log2(16 * deg)))
     hi = 1.0 + 1e-3
     while _roots_inside(q, hi, points) < deg:
         hi *= 1.5

@@ -27,8 +27,8 @@ block's deviation after n blocks: neglected.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import control
 

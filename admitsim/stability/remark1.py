@@ -10,8 +10,9 @@ have negative real parts. Evaluated here for the z axis while carrying, with
   the payload's mass in free space (:attr:`~admitsim.stability.modes.ModeModel.estimate_response`:
   the force window's moving average for ``continuous``, 1 for a latched estimate, 0 with
   compensation off);
-* R(s) the identified lag plus delay (:class:`~admitsim.stability.arm.ArmModel`), its delay
-  and the moving average's as Padé approximants, and every denominator cleared.
+* R(s) the identified lag plus delay (:class:`~admitsim.stability.arm.ArmModel`) after the
+  command latency (the arm as the controller sees it), the delays and the moving average as
+  Padé approximants, and every denominator cleared.
 
 Two things about the printed polynomial matter when it is compared with the discrete model.
 Its two terms do not have the same unit (N·kg/(m·s) against the dimensionless R), so its
@@ -82,7 +83,11 @@ def remark1(s: LoopSetting) -> Remark1:
         e = MODES[s.mode].estimate_response(s.force_window * s.dt, s.accel_window * s.dt)
         e_num, e_den = _num_den(e)
         what = f"M̂_u(s) = M_u E(s), E the {s.mode} estimate's response"
-    r_num, r_den = _num_den(s.arm.continuous(PADE_ORDER))
+    # R is the arm as the controller sees it: the identified loop after the command latency.
+    r = s.arm.continuous(PADE_ORDER)
+    if s.latency_ticks:
+        r = r * control.tf(*control.pade(s.latency_ticks * s.dt, PADE_ORDER))
+    r_num, r_den = _num_den(r)
     residual = m_u * np.polysub(e_den, e_num)  # (M_u - M̂_u) times E's denominator
     if not np.any(np.abs(residual) > 1e-12 * max(1.0, m_u)):
         # The polynomial is R(s) = 0: a lag plus delay has no roots (the Padé zeros of its
@@ -92,8 +97,9 @@ def remark1(s: LoopSetting) -> Remark1:
     poly = np.polyadd(np.polymul(np.polymul(np.polymul(z_poly, residual), [1.0, 0.0]), r_den),
                       np.polymul(r_num, e_den))
     roots = np.roots(poly)
+    latency = f", after {s.latency_ticks} ticks of latency" if s.latency_ticks else ""
     return Remark1(poly, roots, bool(np.all(roots.real < 0)),
-                   f"{what}; {s.arm.describe()}; SI units")
+                   f"{what}; {s.arm.describe()}{latency}; SI units")
 
 
 def continuous_loop_poles(loop: Loop) -> np.ndarray:

@@ -163,6 +163,7 @@ class VirtualUR:
         self.zero_ignored = False
         self.ft_fault_offset_z = 0.0
         self.stalled = False
+        self.rtde_refused_until = -1.0
 
     def event(self, what: str, detail: str = "") -> None:
         """Add to the event log (``virtual events``)."""
@@ -272,6 +273,12 @@ class VirtualUR:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             conn = _Conn(sock, name)
             with self.lock:
+                if name == "rtde" and self.t < self.rtde_refused_until:
+                    # The RTDE server is down (close_socket): the client's handshake ends at
+                    # once with end-of-file.
+                    self.event("rtde_refused")
+                    self.drop(conn)
+                    continue
                 self._conns.append(conn)
                 if name == "rtde":
                     self.rtde_connections += 1
@@ -488,7 +495,8 @@ class VirtualUR:
         elif f.kind == "stall":
             self.stalled = True
         elif f.kind == "close_socket":
-            # The controller ends every RTDE session (a restarted RTDE server, a switch that
-            # resets the connections); it still accepts new ones.
+            # The controller ends every RTDE session (its RTDE server restarting, a switch
+            # resetting the connections) and refuses new ones for the duration.
+            self.rtde_refused_until = self.t + f.duration_s
             for conn in self.connections("rtde"):
                 self.drop(conn)

@@ -8,7 +8,7 @@ controller applies them (:meth:`admitsim.virtual_ur.controller.VirtualUR.inject`
 
 Examples: ``protective_stop@4``, ``force_spike@5:90:0.3``, ``drop_connection@4::2``,
 ``hang=setPayload``, ``hang=speedL@1``, ``ft_frozen@1``, ``ft_frozen@boot``,
-``zero_ignored:-14.7``, ``stall@1``, ``close_socket@1``.
+``zero_ignored:-14.7``, ``stall@1``, ``close_socket@1``, ``close_socket@1::0``.
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ FAULT_KINDS: dict[str, str] = {
                     "-14.7) that zeroFtSensor acknowledges but does not remove",
     "stall": "the arm stops following: speedL is acknowledged, the arm stands still, the "
              "RTDE stream goes on",
-    "close_socket": "the controller closes every RTDE connection (it still accepts new ones)",
+    "close_socket": "the controller closes every RTDE connection and refuses new ones for "
+                    "DURATION s (default 2; 0: accepts them at once)",
 }
 
 #: ``hang=TARGET``: the ur_rtde call, and the control-script command the script hangs in.
@@ -50,7 +51,7 @@ HANG_TARGETS: dict[str, str] = {
 }
 
 _DEFAULTS = {"force_spike": (100.0, 0.3), "drop_connection": (0.0, 2.0),
-             "zero_ignored": (-14.7, 0.0)}
+             "zero_ignored": (-14.7, 0.0), "close_socket": (0.0, 2.0)}
 
 
 @dataclass
@@ -66,7 +67,7 @@ class Fault:
     magnitude : float
         N for ``force_spike`` and ``zero_ignored``; unused otherwise.
     duration_s : float
-        s for ``force_spike`` and ``drop_connection``; unused otherwise.
+        s for ``force_spike``, ``drop_connection`` and ``close_socket``; unused otherwise.
     target : str
         ``hang`` only: the ur_rtde call never acknowledged (a key of :data:`HANG_TARGETS`).
     at_boot : bool
