@@ -360,8 +360,12 @@ def bench_rtde(smoke: bool) -> dict:
     with VirtualURProcess() as vur, tempfile.TemporaryDirectory() as d:
         # Exp. 3 holding the grasp waypoint for most of the time: the loop runs for `seconds`
         # whatever the task does.
+        # The virtual UR is Python on the same cores as the client: a loaded machine can hold
+        # one of its answers past the real robot's 0.1 s speedL deadline, which would end the
+        # measurement as robot_timeout:speedL instead of measuring the periods.
         conf = _conf("exp=3", "backend=rtde", f"backend.host={vur.host}",
-                     f"max_duration_s={seconds}", f"task.gripper_wait_s={seconds}")
+                     f"max_duration_s={seconds}", f"task.gripper_wait_s={seconds}",
+                     "backend.command_timeout_s=0.5")
         m = run_trial(conf, d, quiet=True)
         import pandas as pd
 
