@@ -20,7 +20,7 @@ from __future__ import annotations
 import socket
 import time
 
-__all__ = ["GripperError", "ObjectStatus", "RobotiqGripper", "STROKE_M", "opening_m"]
+__all__ = ["STROKE_M", "GripperError", "ObjectStatus", "RobotiqGripper", "opening_m"]
 
 PORT = 63352
 #: Robotiq 2F-140 stroke, m.
@@ -62,7 +62,7 @@ class RobotiqGripper:
 
     # ------------------------------------------------------------------ plumbing
 
-    def connect(self) -> "RobotiqGripper":
+    def connect(self) -> RobotiqGripper:
         try:
             self._sock = socket.create_connection((self.host, self.port), timeout=self.timeout_s)
         except OSError as err:
@@ -80,7 +80,7 @@ class RobotiqGripper:
                 pass
             sock.close()
 
-    def __enter__(self) -> "RobotiqGripper":
+    def __enter__(self) -> RobotiqGripper:
         return self.connect() if self._sock is None else self
 
     def __exit__(self, *exc) -> None:
@@ -97,7 +97,7 @@ class RobotiqGripper:
                 if not chunk:
                     raise GripperError(f"gripper socket closed after {line!r}")
                 self._buf += chunk
-        except socket.timeout:
+        except TimeoutError:
             raise GripperError(f"no reply from the gripper to {line!r} within "
                                f"{self.timeout_s:g} s") from None
         except OSError as err:

@@ -20,8 +20,9 @@ Reasons (one place, used by the backend, the tests and the README):
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -288,27 +289,35 @@ class FollowingMonitor:
         self.acceleration = float(acceleration)
         self.bound = float(bound_mps)
         self.grace_s = float(grace_s)
-        self.expected = np.zeros(3)
-        self._command = np.zeros(3)
+        # Plain floats: this runs on every 2 ms sample (NumPy costs 30 us here, floats 3 us).
+        self.expected = (0.0, 0.0, 0.0)
+        self._command = (0.0, 0.0, 0.0)
         self._t: float | None = None
         self._since: float | None = None
 
     def commanded(self, twist) -> None:
-        """The twist ``(6,)`` just sent (its linear part is followed)."""
-        self._command = np.asarray(twist, dtype=float)[:3].copy()
+        """The twist ``(6,)`` array just sent (its linear part is followed)."""
+        x, y, z = twist[:3].tolist()
+        self._command = (x, y, z)
 
     def check(self, t: float, measured_twist) -> Violation | None:
-        """Feed the measured twist ``(6,)`` of robot time ``t`` (s)."""
-        v = np.asarray(measured_twist, dtype=float)[:3]
+        """Feed the measured twist ``(6,)`` array of robot time ``t`` (s)."""
+        vx, vy, vz = measured_twist[:3].tolist()
         if self._t is None:
-            self._t, self.expected = t, v.copy()  # the ramp starts where the arm is
+            self._t, self.expected = t, (vx, vy, vz)  # the ramp starts where the arm is
             return None
         dt, self._t = max(0.0, t - self._t), t
-        dv = self._command - self.expected
-        n = float(np.linalg.norm(dv))
+        ex, ey, ez = self.expected
+        cx, cy, cz = self._command
+        dx, dy, dz = cx - ex, cy - ey, cz - ez
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
         step = self.acceleration * dt
-        self.expected = self.expected + (dv if n <= step else dv * (step / n))
-        err = float(np.linalg.norm(v - self.expected))
+        if n > step:
+            k = step / n
+            dx, dy, dz = dx * k, dy * k, dz * k
+        ex, ey, ez = ex + dx, ey + dy, ez + dz
+        self.expected = (ex, ey, ez)
+        err = math.sqrt((vx - ex) ** 2 + (vy - ey) ** 2 + (vz - ez) ** 2)
         if err <= self.bound:
             self._since = None
             return None
@@ -316,9 +325,9 @@ class FollowingMonitor:
             self._since = t
         if t - self._since > self.grace_s:
             return Violation("not_following", (
-                f"the TCP moves at {np.linalg.norm(v):.3f} m/s where "
-                f"{np.linalg.norm(self.expected):.3f} m/s is commanded: |error| {err:.3f} m/s > "
-                f"{self.bound:g} m/s for {(t - self._since) * 1000:.0f} ms"))
+                f"the TCP moves at {math.sqrt(vx * vx + vy * vy + vz * vz):.3f} m/s where "
+                f"{math.sqrt(ex * ex + ey * ey + ez * ez):.3f} m/s is commanded: |error| "
+                f"{err:.3f} m/s > {self.bound:g} m/s for {(t - self._since) * 1000:.0f} ms"))
         return None
 
 

@@ -32,15 +32,16 @@ import pytest
 
 pytest.importorskip("rtde_control", reason="ur_rtde is not installed (pip install .[rtde])")
 
-from test_rtde_virtual_ur import REPO, VirtualURProcess, _conf  # noqa: E402
+from test_rtde_virtual_ur import REPO, VirtualURProcess, _conf
 
-from admitsim.backends.base import BackendError, SafetyStop  # noqa: E402
+from admitsim.backends.base import BackendError, SafetyStop
 
 pytestmark = pytest.mark.slow  # starts controller processes: seconds per test
 
 #: A trial here shares two cores with other work: a gap of 100 ms in the RTDE stream (the
 #: default backend.connection_timeout_s) happens now and then and would end a trial that is
 #: about another fault. The tests of the link itself (a closed socket) detect it otherwise.
+#: (The command deadline stays at its 0.1 s default: the hung speedL is tested with it.)
 TOLERANT = ("backend.connection_timeout_s=0.5",)
 
 
@@ -178,6 +179,7 @@ def test_a_fault_in_the_loop_stops_the_arm_in_time(vur_factory, tmp_path, fault,
     assert o.end_after_fault_s < (6.0 if reason == "robot_timeout:speedL" else 2.5)
 
 
+@pytest.mark.sim  # the whole command in a child process: a minute here
 def test_a_closed_socket_ends_the_trial_and_brings_no_program_back(vur_factory, tmp_path):
     """The controller ends every RTDE session half a second into the arm's first motion and
     refuses new ones for 2 s (its RTDE server restarting). The trial ends as connection_lost
@@ -192,14 +194,9 @@ def test_a_closed_socket_ends_the_trial_and_brings_no_program_back(vur_factory, 
     threading.Thread(target=_fault_in_motion, args=(v, "close_socket@0.5", sent),
                      daemon=True).start()
     ct0, w0 = v.status()["t"], time.monotonic()
-    proc = _run_py(v.host, tmp_path, *TOLERANT)
-    try:
-        proc.wait(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    w1 = time.monotonic()
-    assert proc.returncode == 0, proc.communicate()[1][-2000:]
+    cmd = _Command(v.host, tmp_path, *TOLERANT)
+    w1 = cmd.wait(timeout=120)
+    assert cmd.proc.returncode == 0, cmd.stderr()
     events = v.events()
     t_fault = next(t for t, what, _ in events if what == "fault")
     o = Outcome(json.loads((tmp_path / "metrics.json").read_text()), events, v.status(),
@@ -211,7 +208,12 @@ def test_a_closed_socket_ends_the_trial_and_brings_no_program_back(vur_factory, 
     _assert_data_kept(tmp_path, o, "connection_lost", loop=True)
     assert len(o.status["scripts"]) == 1, "the control script was uploaded again"
     assert "script_started" not in [what for _, what, _ in o.after_fault()]
-    assert o.end_after_fault_s < 10.0, o.end_after_fault_s  # interpreter shutdown included
+    # The trial's end (its summary) within 3.5 s of the fault: the stop at once, then the
+    # receive interface's disconnect (ur_rtde sleeps 0.5 s in it) and the trial's own
+    # ending (the time series written as parquet: about a second here under load). The
+    # exit adds the interpreter's.
+    assert cmd.t_summary is not None and cmd.t_summary - sent[0] < 4.0, cmd.stdout[-3:]
+    assert o.end_after_fault_s < 4.0 + INTERPRETER_EXIT_S, o.end_after_fault_s
 
 
 # ---------------------------------------------------------------------------- in set-up
@@ -302,6 +304,23 @@ def test_a_failed_check_sends_nothing(vur_factory, args, overrides, match):
     assert st["motion_commands_received"] == 0
 
 
+def test_a_gripper_error_keeps_its_own_message(vur_factory, monkeypatch):
+    """GripperError is a RuntimeError, as ur_rtde's exceptions are: it is told apart first,
+    so that the user reads the gripper's own words, not 'ur_rtde: ...'."""
+    from admitsim.backends import rtde_backend
+    from admitsim.robotiq import GripperError
+
+    def refuse(*a, **kw):
+        raise GripperError("no reply from the gripper to 'GET POS' within 1 s")
+
+    monkeypatch.setattr(rtde_backend, "_GripperPoller", refuse)
+    v = vur_factory()
+    with pytest.raises(BackendError) as err:
+        rtde_backend.from_trial_conf(_conf(v.host))
+    assert str(err.value) == "gripper: no reply from the gripper to 'GET POS' within 1 s"
+    assert v.status()["scripts"] == []
+
+
 def test_a_powered_off_arm_is_refused_before_anything_is_sent(vur_factory):
     """Robot mode POWER_OFF (3): one line naming the robot mode; no script."""
     from admitsim.backends.rtde_backend import from_trial_conf
@@ -360,45 +379,81 @@ def test_validation_checks_the_workspace_against_the_waypoints():
 # ---------------------------------------------------------------------------- the process
 
 
-def _run_py(host: str, out: Path, *overrides: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.Popen(
-        [sys.executable, str(REPO / "run.py"), "exp=3", "backend=rtde", f"backend.host={host}",
-         f"hydra.run.dir={out}", *overrides],
-        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+#: s a Python process that has loaded pandas, pyarrow, Hydra and ur_rtde may take to exit on
+#: this 2-core machine shared with other work: 2.0-2.2 s measured for a bare import of the
+#: test module and exit at a load of 6 (0.6 s for numpy alone), up to 4 s at 12. Added to
+#: the bounds below, which are about the trial's own ending.
+INTERPRETER_EXIT_S = 6.0
 
 
-def _wait_event(v: VirtualURProcess, what: str, proc: subprocess.Popen, timeout: float = 60.0):
+class _Command:
+    """``python run.py exp=3 backend=rtde ...`` as a child process; the wall time at which
+    it printed its summary line (metrics.json is written just before) is kept."""
+
+    def __init__(self, host: str, out: Path, *overrides: str) -> None:
+        env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            [sys.executable, str(REPO / "run.py"), "exp=3", "backend=rtde",
+             f"backend.host={host}", f"hydra.run.dir={out}", *overrides],
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.t_summary: float | None = None
+        self.stdout: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.stdout.append(line)
+            if line.startswith("exp3") and self.t_summary is None:
+                self.t_summary = time.monotonic()
+
+    def wait(self, timeout: float) -> float:
+        """Wait for the exit; returns its wall time."""
+        try:
+            self.proc.wait(timeout=timeout)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait()
+        t = time.monotonic()
+        self._reader.join(timeout=5)
+        return t
+
+    def poll(self):
+        return self.proc.poll()
+
+    def stderr(self) -> str:
+        return self.proc.stderr.read()[-2000:]
+
+
+def _wait_event(v: VirtualURProcess, what: str, cmd: _Command, timeout: float = 90.0):
     """Wall time at which the virtual UR's log first shows ``what``."""
     t0 = time.monotonic()
     while True:
         if any(e[1] == what for e in v.events()):
             return time.monotonic()
-        assert proc.poll() is None, proc.communicate()
+        assert cmd.poll() is None, cmd.stderr()
         assert time.monotonic() - t0 < timeout, f"no {what!r} event"
         time.sleep(0.05)
 
 
+@pytest.mark.sim  # the whole command in a child process: a minute here
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_set_up_ends_it_at_once(vur_factory, tmp_path, sig):
     """setPayload never acknowledged, with a 30 s deadline: Ctrl-C (or SIGTERM) while the
-    call hangs ends the process within 3 s as interrupted, the program stopped by the
-    dashboard, metrics.json written. (Before: two Ctrl-C and a SIGTERM did nothing for
-    303 s.)"""
+    call hangs ends the trial within 1.5 s as interrupted (metrics.json written, the summary
+    printed), the program stopped by the dashboard, and the process exits. (Before: two
+    Ctrl-C and a SIGTERM did nothing for 303 s.)"""
     v = vur_factory("--fault", "hang=setPayload")
-    proc = _run_py(v.host, tmp_path, "backend.setup_call_timeout_s=30")
-    try:
-        t_hung = _wait_event(v, "script_hung", proc)
-        time.sleep(0.3)
-        t_sig = time.monotonic()
-        proc.send_signal(sig)
-        proc.wait(timeout=10)
-        took = time.monotonic() - t_sig
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert took < 3.0, took
-    assert t_sig - t_hung < 5.0  # the 30 s deadline had not run out
+    cmd = _Command(v.host, tmp_path, "backend.setup_call_timeout_s=30")
+    t_hung = _wait_event(v, "script_hung", cmd)
+    time.sleep(0.3)
+    t_sig = time.monotonic()
+    cmd.proc.send_signal(sig)
+    t_exit = cmd.wait(timeout=30)
+    assert t_sig - t_hung < 10.0  # the 30 s deadline had not run out
+    assert cmd.t_summary is not None and cmd.t_summary - t_sig < 1.5, cmd.stdout[-3:]
+    assert t_exit - t_sig < 1.5 + INTERPRETER_EXIT_S, t_exit - t_sig
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["failure_reason"] == "interrupted", m
     events = v.events()
@@ -407,19 +462,19 @@ def test_a_signal_during_set_up_ends_it_at_once(vur_factory, tmp_path, sig):
     assert v.status()["runtime_state"] != 2 and v.status()["speedl_count"] == 0
 
 
+@pytest.mark.sim  # the whole command in a child process: a minute here
 def test_a_robot_timeout_exits_the_process_within_seconds(vur_factory, tmp_path):
-    """setPayload never acknowledged (1 s deadline): the command exits within 3.5 s of the
-    hang with robot_timeout:setPayload in metrics.json, its hung ur_rtde thread left behind."""
+    """setPayload never acknowledged (1 s deadline): the trial ends within 2.5 s of the hang
+    (the deadline, the dashboard's stop, closing the interfaces) with
+    robot_timeout:setPayload in metrics.json, and the process exits, its hung ur_rtde call
+    left behind."""
     v = vur_factory("--fault", "hang=setPayload")
-    proc = _run_py(v.host, tmp_path)
-    try:
-        t_hung = _wait_event(v, "script_hung", proc)
-        proc.wait(timeout=30)
-        took = time.monotonic() - t_hung
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    cmd = _Command(v.host, tmp_path)
+    t_hung = _wait_event(v, "script_hung", cmd)
+    t_exit = cmd.wait(timeout=60)
     # _wait_event polls every 50 ms (plus a dashboard round trip): the hang came earlier.
-    assert took < 3.5, took
+    assert cmd.t_summary is not None and cmd.t_summary - t_hung < 2.5, cmd.t_summary - t_hung
+    assert t_exit - t_hung < 2.5 + INTERPRETER_EXIT_S, t_exit - t_hung
+    assert cmd.proc.returncode == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["failure_reason"] == "robot_timeout:setPayload", m

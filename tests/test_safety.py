@@ -209,7 +209,7 @@ def test_an_arm_that_follows_the_ramp_passes():
     never leaves a 0.1 m/s bound."""
     mon = FollowingMonitor(5.0, 0.1, 0.2)
     cmd = np.array([0.0, 0.0, -0.37, 0, 0, 0])
-    late = lambda t: np.array([0, 0, -min(0.37, 5.0 * max(0.0, t - 0.004)), 0, 0, 0])  # noqa: E731
+    late = lambda t: np.array([0, 0, -min(0.37, 5.0 * max(0.0, t - 0.004)), 0, 0, 0])
     assert _follow(mon, cmd, late, 2.0) is None
 
 

@@ -292,8 +292,9 @@ SETTLE_S = 0.15
 class RobotTimeout(Exception):
     """A call to the robot did not return within its deadline."""
 
-    def __init__(self, call: str, timeout_s: float) -> None:
-        super().__init__(f"{call} did not return within {timeout_s:g} s")
+    def __init__(self, call: str, timeout_s: float | None) -> None:
+        super().__init__(f"{call} did not return within {timeout_s:g} s" if timeout_s is not None
+                         else f"an earlier {call} has still not returned")
         self.call, self.timeout_s = call, timeout_s
 
 
@@ -349,7 +350,7 @@ class _Calls:
         ``timeout_s`` (or at once if an earlier call still runs)."""
         busy = self.busy
         if busy is not None:
-            raise RobotTimeout(busy, 0.0)
+            raise RobotTimeout(busy, None)
         job = _Job(name, fn)
         self._current = job
         self._jobs.put(job)
@@ -362,6 +363,10 @@ class _Calls:
     def close(self) -> None:
         """End the worker once it is free (a hung call keeps it; it dies with the process)."""
         self._jobs.put(None)
+
+
+#: s between two looks of :class:`_Watch` at the call it guards.
+_WATCH_POLL_S = 0.005
 
 
 class _Watch:
@@ -389,7 +394,7 @@ class _Watch:
         return self.expired
 
     def _run(self) -> None:
-        while not self._stop.wait(0.005):
+        while not self._stop.wait(_WATCH_POLL_S):
             name = self._name
             if name is not None and self.expired is None and time.monotonic() > self._until:
                 self.expired = name

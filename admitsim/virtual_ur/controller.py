@@ -265,7 +265,7 @@ class VirtualUR:
         while not self._stop.is_set():
             try:
                 sock, _ = listener.accept()
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -293,7 +293,7 @@ class VirtualUR:
             pass
         except struct.error as err:
             log.warning("virtual UR: malformed %s message (%s); closing", conn.kind, err)
-        except Exception:  # noqa: BLE001 - one bad client must not take the controller down
+        except Exception:
             log.exception("virtual UR: %s connection failed", conn.kind)
         finally:
             self.drop(conn)
@@ -338,7 +338,7 @@ class VirtualUR:
             try:
                 with self.lock:
                     self._cycle()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.exception("virtual UR: controller cycle failed; halting the arm")
                 self.speeding = False
             if self.realtime:

@@ -10,7 +10,8 @@ controller answers an unknown command.
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from admitsim.virtual_ur.constants import (
     POLYSCOPE_VERSION,
@@ -36,55 +37,55 @@ __all__ = ["COMMANDS", "PREFIXES", "answer", "serve_dashboard"]
 Handler = Callable[["VirtualUR"], str]
 
 
-def _program_state(vur: "VirtualUR") -> str:
+def _program_state(vur: VirtualUR) -> str:
     return {RUNTIME_PLAYING: "PLAYING rtde_control",
             RUNTIME_PAUSED: "PAUSED rtde_control"}.get(vur.runtime_state, "STOPPED <unnamed>")
 
 
-def _power_on(vur: "VirtualUR") -> str:
+def _power_on(vur: VirtualUR) -> str:
     vur.robot_mode = ROBOT_MODE_IDLE
     return "Powering on"
 
 
-def _power_off(vur: "VirtualUR") -> str:
+def _power_off(vur: VirtualUR) -> str:
     vur.robot_mode = ROBOT_MODE_POWER_OFF
     vur.halt("power off")
     return "Powering off"
 
 
-def _brake_release(vur: "VirtualUR") -> str:
+def _brake_release(vur: VirtualUR) -> str:
     vur.robot_mode = ROBOT_MODE_RUNNING
     return "Brake releasing"
 
 
-def _stop(vur: "VirtualUR") -> str:
+def _stop(vur: VirtualUR) -> str:
     if vur.runtime_state == RUNTIME_STOPPED:
         return "Failed to execute: stop"
     vur.stop_program("dashboard stop")
     return "Stopped"
 
 
-def _pause(vur: "VirtualUR") -> str:
+def _pause(vur: VirtualUR) -> str:
     vur.runtime_state = RUNTIME_PAUSED
     vur.halt("dashboard pause")
     return "Pausing program"
 
 
-def _play(vur: "VirtualUR") -> str:
+def _play(vur: VirtualUR) -> str:
     if vur.script is None:
         return "Failed to execute: play"
     vur.runtime_state = RUNTIME_PLAYING
     return "Starting program"
 
 
-def _unlock_protective_stop(vur: "VirtualUR") -> str:
+def _unlock_protective_stop(vur: VirtualUR) -> str:
     if vur.safety_mode == SAFETY_PROTECTIVE_STOP:
         vur.safety_mode = SAFETY_NORMAL
         vur.event("protective_stop_released")
     return "Protective stop releasing"
 
 
-def _restart_safety(vur: "VirtualUR") -> str:
+def _restart_safety(vur: VirtualUR) -> str:
     vur.safety_mode = SAFETY_NORMAL
     return "Restarting safety"
 
@@ -114,7 +115,7 @@ COMMANDS: dict[str, Handler] = {
 }
 
 
-def _virtual(vur: "VirtualUR", args: str) -> str:
+def _virtual(vur: VirtualUR, args: str) -> str:
     """``virtual status`` | ``virtual events`` | ``virtual fault SPEC`` (see
     :mod:`admitsim.virtual_ur.faults`; armed for the next control script when none runs and
     the fault is not ``@boot``, else scheduled from now) | ``virtual gripper object MM`` (an
@@ -144,14 +145,14 @@ def _virtual(vur: "VirtualUR", args: str) -> str:
 
 
 #: Commands with an argument: prefix (lower case) -> handler of the rest of the line.
-PREFIXES: dict[str, Callable[["VirtualUR", str], str]] = {
+PREFIXES: dict[str, Callable[[VirtualUR, str], str]] = {
     "virtual": _virtual,
     "popup": lambda vur, rest: "showing popup",
     "addtolog": lambda vur, rest: "Added log message",
 }
 
 
-def answer(vur: "VirtualUR", line: str) -> str:
+def answer(vur: VirtualUR, line: str) -> str:
     """The controller's answer to one dashboard line."""
     cmd = line.strip()
     low = cmd.lower()
@@ -166,7 +167,7 @@ def answer(vur: "VirtualUR", line: str) -> str:
         return f"could not understand: '{cmd}'"
 
 
-def serve_dashboard(vur: "VirtualUR", conn: "_Conn") -> None:
+def serve_dashboard(vur: VirtualUR, conn: _Conn) -> None:
     """One dashboard client: the greeting, then one answer per line until ``quit``."""
     f = conn.sock.makefile("rb")
     conn.send(b"Connected: Universal Robots Dashboard Server\n")

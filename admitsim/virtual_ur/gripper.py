@@ -116,7 +116,7 @@ class VirtualGripper:
     def get(self, var: str) -> int | None:
         """A status register's value, or None for an unknown one."""
         return {"ACT": self.act, "GTO": self.gto, "STA": self.sta, "PRE": self.pre,
-                "POS": int(round(self.pos)), "OBJ": self.obj, "FLT": self.flt,
+                "POS": round(self.pos), "OBJ": self.obj, "FLT": self.flt,
                 "SPE": self.spe, "FOR": self.force}.get(var)
 
     def _set(self, var: str, n: int, t: float) -> None:
@@ -204,17 +204,17 @@ class VirtualGripper:
             return cmd
         self.pos = min(255.0, max(0.0, _counts(stop)))
         self.moving, self.obj = False, obj
-        self.events.append(("gripper", f"stopped at POS {int(round(self.pos))}, OBJ {obj}"))
+        self.events.append(("gripper", f"stopped at POS {round(self.pos)}, OBJ {obj}"))
         return cmd
 
     def state(self) -> dict:
         """For ``virtual status``."""
-        return {"sta": self.sta, "pre": self.pre, "pos": int(round(self.pos)), "obj": self.obj,
+        return {"sta": self.sta, "pre": self.pre, "pos": round(self.pos), "obj": self.obj,
                 "moving": self.moving, "opening_m": _opening(self.pos),
                 "obstacle_m": self.obstacle_m}
 
 
-def serve_gripper(vur: "VirtualUR", conn: "_Conn") -> None:
+def serve_gripper(vur: VirtualUR, conn: _Conn) -> None:
     """One URCap client: one answer per line."""
     f = conn.sock.makefile("rb")
     for raw in f:

@@ -51,7 +51,7 @@ log = logging.getLogger("admitsim.virtual_ur")
 _REGISTER = re.compile(r"^(input|output)_(int|double|bit)_register_(\d+)$")
 
 
-def serve_rtde(vur: "VirtualUR", conn: "_Conn") -> None:
+def serve_rtde(vur: VirtualUR, conn: _Conn) -> None:
     """One RTDE client: control messages answered, input packages applied, until it leaves."""
     sock = conn.sock
     next_id = 1
@@ -103,7 +103,7 @@ def serve_rtde(vur: "VirtualUR", conn: "_Conn") -> None:
             log.warning("virtual UR: unknown RTDE message type %r", msg_type)
 
 
-def outputs(vur: "VirtualUR", record: bool = False) -> dict:
+def outputs(vur: VirtualUR, record: bool = False) -> dict:
     """Every RTDE output the virtual UR serves, for the current observation.
 
     ``record`` keeps the payload-compensated wrench for ``zero_ftsensor``'s window.
@@ -179,7 +179,7 @@ def outputs(vur: "VirtualUR", record: bool = False) -> dict:
     }
 
 
-def _value(vur: "VirtualUR", values: dict, name: str):
+def _value(vur: VirtualUR, values: dict, name: str):
     if name in values:
         return values[name]
     m = _REGISTER.match(name)
@@ -193,7 +193,7 @@ def _value(vur: "VirtualUR", values: dict, name: str):
     raise KeyError(name)
 
 
-def publish(vur: "VirtualUR", values: dict) -> None:
+def publish(vur: VirtualUR, values: dict) -> None:
     """Send every started client the recipes that are due (each at its own frequency)."""
     if vur.link_down():
         return

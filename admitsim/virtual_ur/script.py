@@ -18,7 +18,8 @@ from __future__ import annotations
 import hashlib
 import re
 import time
-from typing import TYPE_CHECKING, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -42,7 +43,7 @@ STOP_COMMANDS = {"speed_stop", "stopl", "stopj", "servo_stop", "stop_script"}
 MOTION_COMMANDS = STOP_COMMANDS | {"speedl", "speedj", "movel", "movej", "servoj"}
 #: Realtime commands of the pinned script (taken from the uploaded script when it has them).
 DEFAULT_REALTIME = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
-_REALTIME_LINE = re.compile(r"^\s*if (cmd == \d+(?: or cmd == \d+)+):", re.M)
+_REALTIME_LINE = re.compile(r"^\s*if (cmd == \d+(?: or cmd == \d+)+):", re.MULTILINE)
 
 
 class ControlScript:
@@ -79,20 +80,20 @@ class ControlScript:
         self.hang_on: str | None = None
         self.hung = False
 
-    def hang(self, vur: "VirtualUR", name: str) -> None:
+    def hang(self, vur: VirtualUR, name: str) -> None:
         """Stop answering from now on (the fault ``hang`` has reached its command)."""
         self.hung = True
         vur.out_int[0] = BUSY
         vur.event("script_hung", name)
 
-    def on_input(self, vur: "VirtualUR", cmd: int) -> None:
+    def on_input(self, vur: VirtualUR, cmd: int) -> None:
         """A register write from the client. A 0 while no command is executing is
         ``kickWatchdog`` (a 0 after "done" is the client's clear)."""
         if (cmd == 0 and self.hang_on == "kick_watchdog" and not self.executing
                 and vur.watchdog_hz > 0 and not self.hung):
             self.hang(vur, "kick_watchdog")
 
-    def step(self, vur: "VirtualUR") -> None:
+    def step(self, vur: VirtualUR) -> None:
         """One pass of the script's main loop (called once per controller cycle)."""
         if self.hung or vur.runtime_state != RUNTIME_PLAYING:
             return
@@ -116,7 +117,7 @@ class ControlScript:
                 vur.script = None
                 vur.halt("control script ended (stop_script)")
 
-    def _process(self, vur: "VirtualUR", cmd: int) -> bool:
+    def _process(self, vur: VirtualUR, cmd: int) -> bool:
         """The script's ``process_cmd`` for one command; False ends the script."""
         name = CMD_NAMES.get(cmd, f"cmd_{cmd}")
         handler = HANDLERS.get(cmd)
@@ -129,11 +130,11 @@ class ControlScript:
         return go_on
 
 
-def _dreg(vur: "VirtualUR", i: int) -> float:
+def _dreg(vur: VirtualUR, i: int) -> float:
     return float(vur.in_regs.get(f"input_double_register_{i}", 0.0))
 
 
-def _speedl(vur: "VirtualUR") -> bool:
+def _speedl(vur: VirtualUR) -> bool:
     vur.speed_target = np.array([_dreg(vur, i) for i in range(6)])
     vur.speed_acc = max(_dreg(vur, 6), 1e-3)
     if not vur.speeding:
@@ -143,8 +144,8 @@ def _speedl(vur: "VirtualUR") -> bool:
     return True
 
 
-def _stop(name: str) -> Callable[["VirtualUR"], bool]:
-    def stop(vur: "VirtualUR") -> bool:
+def _stop(name: str) -> Callable[[VirtualUR], bool]:
+    def stop(vur: VirtualUR) -> bool:
         # The script brakes at the deceleration given (its speed thread is killed).
         vur.decel = _dreg(vur, 0) if _dreg(vur, 0) > 0 else 10.0
         vur.speeding = False
@@ -154,7 +155,7 @@ def _stop(name: str) -> Callable[["VirtualUR"], bool]:
     return stop
 
 
-def _set_payload(vur: "VirtualUR") -> bool:
+def _set_payload(vur: VirtualUR) -> bool:
     vur.payload_mass = _dreg(vur, 0)
     vur.payload_cog = np.array([_dreg(vur, 1), _dreg(vur, 2), _dreg(vur, 3)])
     vur.recent_force.clear()  # the zeroing window starts with the new payload
@@ -162,7 +163,7 @@ def _set_payload(vur: "VirtualUR") -> bool:
     return True
 
 
-def _zero_ft(vur: "VirtualUR") -> bool:
+def _zero_ft(vur: VirtualUR) -> bool:
     if vur.zero_ignored:
         vur.event("zero_ftsensor", "ignored (fault zero_ignored)")
         return True
@@ -174,26 +175,26 @@ def _zero_ft(vur: "VirtualUR") -> bool:
     return True
 
 
-def _set_watchdog(vur: "VirtualUR") -> bool:
+def _set_watchdog(vur: VirtualUR) -> bool:
     vur.watchdog_hz = _dreg(vur, 0)
     vur.last_register_input = time.monotonic()
     vur.event("set_watchdog", f"{vur.watchdog_hz:g} Hz")
     return True
 
 
-def _protective_stop(vur: "VirtualUR") -> bool:
+def _protective_stop(vur: VirtualUR) -> bool:
     vur.protective_stop("triggered by the client")
     return True
 
 
-def _stop_script(vur: "VirtualUR") -> bool:
+def _stop_script(vur: VirtualUR) -> bool:
     vur.last_command_executed = "stop_script"
     vur.event("stop_script")
     return False
 
 
 #: ``process_cmd``: command number -> handler (False ends the script).
-HANDLERS: dict[int, Callable[["VirtualUR"], bool]] = {
+HANDLERS: dict[int, Callable[[VirtualUR], bool]] = {
     CMD["SPEEDL"]: _speedl,
     CMD["SPEED_STOP"]: _stop("speed_stop"),
     CMD["STOPL"]: _stop("stopl"),
@@ -206,7 +207,7 @@ HANDLERS: dict[int, Callable[["VirtualUR"], bool]] = {
 }
 
 
-def serve_script(vur: "VirtualUR", conn: "_Conn") -> None:
+def serve_script(vur: VirtualUR, conn: _Conn) -> None:
     """Port 30003: a whole program (``def ...`` .. ``end``) is loaded and started; a single
     line of script is logged (the controller would run it as a secondary program)."""
     buf = ""
@@ -227,7 +228,7 @@ def serve_script(vur: "VirtualUR", conn: "_Conn") -> None:
             buf = ""
 
 
-def load_script(vur: "VirtualUR", text: str) -> None:
+def load_script(vur: VirtualUR, text: str) -> None:
     """Keep the script, and start it unless the robot is stopped (or a fault says not)."""
     script = ControlScript(text)
     if vur.log_dir is not None:
