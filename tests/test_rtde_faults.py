@@ -32,7 +32,8 @@ import pytest
 
 pytest.importorskip("rtde_control", reason="ur_rtde is not installed (pip install .[rtde])")
 
-from test_rtde_virtual_ur import REPO, VirtualURProcess, _conf
+# vur_factory: the fixture that stops every virtual UR a test started (one definition).
+from test_rtde_virtual_ur import REPO, VirtualURProcess, _conf, vur_factory  # noqa: F401
 
 from admitsim.backends.base import BackendError, SafetyStop
 
@@ -43,20 +44,6 @@ pytestmark = pytest.mark.slow  # starts controller processes: seconds per test
 #: about another fault. The tests of the link itself (a closed socket) detect it otherwise.
 #: (The command deadline stays at its 0.1 s default: the hung speedL is tested with it.)
 TOLERANT = ("backend.connection_timeout_s=0.5",)
-
-
-@pytest.fixture
-def vur_factory():
-    started: list[VirtualURProcess] = []
-
-    def make(*args: str, **kw) -> VirtualURProcess:
-        v = VirtualURProcess(*args, **kw)
-        started.append(v)
-        return v
-
-    yield make
-    for v in started:
-        v.stop()
 
 
 @dataclass
