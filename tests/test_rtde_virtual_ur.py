@@ -103,6 +103,38 @@ def test_pinned_ur_rtde_and_its_control_script(vur_factory, tmp_path):
 # ---------------------------------------------------------------------------- connecting
 
 
+def test_the_controller_ends_with_the_process_that_started_it(tmp_path):
+    """A test run killed at its time limit (SIGKILL: no fixture teardown) leaves no virtual UR
+    running its 500 Hz loop on the shared machine: the child sees its standard input close."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    parent = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, time; from admitsim.virtual_ur.process import VirtualURProcess; "
+         f"v = VirtualURProcess(robot={FAKE!r}); print(v.proc.pid, flush=True); time.sleep(60)"],
+        cwd=REPO, stdout=subprocess.PIPE, text=True,
+        env=dict(os.environ, PYTHONPATH=str(REPO)))
+    try:
+        child = int(parent.stdout.readline())
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError):
+            return
+        if state == "Z":  # exited, not yet reaped by init (the killed parent's heir)
+            return
+        time.sleep(0.1)
+    os.kill(child, signal.SIGKILL)
+    pytest.fail(f"the virtual UR (pid {child}) still ran 10 s after its parent was killed")
+
+
 def test_unreachable_robot_is_one_line_within_seconds():
     """Nothing listens at the address: BackendError in one line, well before ur_rtde's own
     connect timeout."""

@@ -16,6 +16,7 @@ import gc
 import logging
 import signal
 import sys
+import threading
 
 from admitsim.virtual_ur.faults import FAULT_KINDS, parse_fault
 
@@ -58,8 +59,21 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--local-control", action="store_true",
                     help="answer 'is in remote control' with false (a pendant in local mode)")
     ap.add_argument("--log-dir", default=None, help="keep uploaded control scripts here")
+    ap.add_argument("--exit-with-parent", action="store_true",
+                    help="stop when standard input closes: the process that started this one "
+                         "ended, killed or not (the tests and the bench start it so)")
     ap.add_argument("-v", "--verbose", action="store_true", help="log every controller event")
     return ap
+
+
+def _stop_at_eof(vur) -> None:
+    """Block on standard input (a pipe from the parent); its end means the parent is gone."""
+    try:
+        while sys.stdin.buffer.read(4096):
+            pass
+    except (OSError, ValueError):
+        pass
+    vur.request_stop()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
               f"running there? try --host 127.0.0.2)", file=sys.stderr)
         return 1
     signal.signal(signal.SIGTERM, lambda *_: vur.request_stop())
+    if args.exit_with_parent:
+        threading.Thread(target=_stop_at_eof, args=(vur,), daemon=True, name="parent").start()
     print(f"virtual UR ready on {args.host}: RTDE 30004, dashboard 29999, script 30003, "
           f"gripper 63352 (Ctrl-C stops)", flush=True)
     try:

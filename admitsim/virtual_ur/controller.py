@@ -56,6 +56,10 @@ __all__ = ["VirtualUR"]
 log = logging.getLogger("admitsim.virtual_ur")
 
 
+#: s the controller cycle sleeps at the least between two cycles, even when late.
+YIELD_S = 2e-4
+
+
 @dataclass
 class _Conn:
     """One client connection: its socket and, for RTDE, its recipes."""
@@ -341,14 +345,19 @@ class VirtualUR:
             except Exception:
                 log.exception("virtual UR: controller cycle failed; halting the arm")
                 self.speeding = False
-            if self.realtime:
-                next_t += self.dt
-                delay = next_t - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
-                elif delay < -0.05:  # fell far behind: count it and resynchronise
-                    self.tick_overruns += 1
-                    next_t = time.perf_counter()
+            if not self.realtime:
+                time.sleep(0)  # let the protocol threads at the lock
+                continue
+            next_t += self.dt
+            delay = next_t - time.perf_counter()
+            if delay < -0.05:  # fell far behind: count it and resynchronise
+                self.tick_overruns += 1
+                next_t = time.perf_counter()
+            # Sleep after every cycle, late or not: a thread waiting for the lock (an RTDE
+            # input, the script's reply, the dashboard) gets it only while this one sleeps;
+            # a late loop that went straight back to the lock starved them for seconds on a
+            # loaded machine (speedL and the script upload timed out).
+            time.sleep(max(delay, YIELD_S))
 
     def _cycle(self) -> None:
         self._fire_faults()

@@ -53,11 +53,15 @@ class VirtualURProcess:
 
     def __init__(self, *args: str, robot: str = "pybullet", log_dir: Path | None = None) -> None:
         self.host = free_loopback()
-        cmd = [sys.executable, "-m", "admitsim.virtual_ur", "--host", self.host, "--robot", robot]
+        cmd = [sys.executable, "-m", "admitsim.virtual_ur", "--host", self.host, "--robot", robot,
+               "--exit-with-parent"]
         if log_dir is not None:
             cmd += ["--log-dir", str(log_dir)]
-        self.proc = subprocess.Popen(cmd + list(args), cwd=_REPO, stdout=subprocess.PIPE,
-                                     stderr=subprocess.DEVNULL, text=True)
+        # Its standard input is a pipe from this process: when this one ends, however it
+        # ends (a test run killed at its time limit), the controller sees end-of-file and stops
+        # instead of running its 500 Hz loop on for ever.
+        self.proc = subprocess.Popen(cmd + list(args), cwd=_REPO, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         line = self.proc.stdout.readline()
         if "ready" not in line:
             self.stop()
@@ -80,6 +84,10 @@ class VirtualURProcess:
 
     def stop(self) -> None:
         if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
             self.proc.terminate()
             try:
                 self.proc.wait(timeout=5)
