@@ -27,6 +27,7 @@ from omegaconf.errors import OmegaConfBaseException
 from admitsim.backends.base import BackendConf
 from admitsim.backends.faults import FaultsConf
 from admitsim.core.estimator import EstimatorConf
+from admitsim.core.rotation import RotConf
 from admitsim.core.sequencer import TaskConf
 from admitsim.disturbances import DisturbanceConf, PushConf
 from admitsim.params import ParamError, check_params, check_value, flag, info_of, param
@@ -65,14 +66,57 @@ class ExperimentPreset:
 
 @dataclass
 class PayloadConf:
-    """The unknown payload (``payload.*``): its true mass (the estimator never sees it), size
-    and friction."""
+    """The unknown payload (``payload.*``): its true mass (the estimator never sees it), size,
+    friction, shape and centre of mass (the controller never sees them either).
+
+    Frames: ``com_offset_m`` is the centre of mass relative to the TCP (the grasp centre,
+    between the finger pads) in the gripper (TCP/tool) frame: tool z out of the flange (down
+    in the task), the fingers closing along tool y, tool x along the base x in the task's
+    tool-down pose. In the scene the payload rests so that, once grasped at the grasp
+    waypoint, its centre of mass is there: ``r_base = R_tcp @ com_offset_m``.
+
+    Shapes (both uniform boxes of ``mass``, built by :func:`admitsim.backends.sim.scene_layout`):
+
+    * ``cube``: the paper's box of ``size``, centred between the fingers. A non-zero
+      ``com_offset_m`` shifts its centre of mass inside the box (a loaded box), within its
+      half extents; its inertia is then the uniform box's, about the shifted centre of mass.
+    * ``bar``: a bar held at one end, along the tool x: the grasped end is the cube's
+      cross-section (``size`` y, z) and ``size[0] / 2`` of it lies behind the grasp centre (the
+      handle between the pads); it reaches ``2 |com_offset_m[0]| + size[0] / 2`` ahead, so its
+      geometric centre and centre of mass are at ``com_offset_m``: length
+      ``2 |com_offset_m[0]| + size[0]``, the uniform bar's inertia. Along tool y it would
+      cross a finger and along tool z the housing or the table, so its offset is ``[x, 0, 0]``
+      (``x < 0`` points it back toward the robot). With ``x = 0`` it is the cube.
+    """
 
     mass: float = param(1.5, unit="kg", ge=0.01, le=5.0,
                         help="true payload mass (UR5e rated payload 5 kg)")
     size: list[float] = param([0.05, 0.05, 0.05], unit="m", length=3, ge=0.005,
-                              help="box size x, y, z")
+                              help="box size x, y, z (a bar: its grasped end, y and z its "
+                              "cross-section)")
     friction: float = param(1.0, gt=0, help="friction coefficient of the payload")
+    shape: str = param("cube", choices=("cube", "bar"),
+                       help="cube (the paper's box; com_offset_m shifts its centre of mass "
+                       "inside it) or bar (a uniform bar held at one end, along the tool x, "
+                       "its centre of mass at com_offset_m = [x, 0, 0])")
+    com_offset_m: list[float] = param(
+        [0.0, 0.0, 0.0], unit="m", length=3, ge=-0.3, le=0.3,
+        help="centre of mass relative to the TCP (grasp centre), gripper (tool) frame")
+
+    def check(self) -> None:
+        """The offset fits the shape (after the per-field bounds): inside the cube's box, or
+        along the bar's axis (tool x)."""
+        r = [float(v) for v in self.com_offset_m]
+        if self.shape == "cube":
+            half = [float(s) / 2 for s in self.size]
+            if any(abs(ri) > hi for ri, hi in zip(r, half)):
+                raise ConfigError("payload.com_offset_m", r,
+                                  f"outside the cube (half size {half}): use payload.shape=bar "
+                                  "for a centre of mass beyond the grasped box")
+        elif r[1] != 0.0 or r[2] != 0.0:
+            raise ConfigError("payload.com_offset_m", r,
+                              "a bar lies along the tool x (the fingers close along y, tool z "
+                              "meets the housing or the table): expected [x, 0, 0]")
 
 
 #: The bounds of a stiffness value, per axis (a list of three, or one for all axes).
@@ -123,6 +167,7 @@ class TrialConf:
     faults: FaultsConf = param(FaultsConf())
     push: PushConf = param(PushConf())
     disturbance: DisturbanceConf = param(DisturbanceConf())
+    rot: RotConf = param(RotConf())
 
     @property
     def k_xyz(self) -> list[float]:
@@ -144,6 +189,7 @@ class TrialConf:
         if self.compensation is None:
             raise ConfigError("compensation", None, "expected true or false")
         self.task.check()
+        self.rot.check()
         self.disturbance.check(self)
         self.backend.check(self)
 

@@ -5,6 +5,12 @@ estimator gives ``m_u`` and ``F_exc`` (Eq. 12, 13), the admittance rule gives ``
 (Eq. 6, 7, 9), and the command is the TCP twist for ``speedL``. It knows no simulator and no
 robot; the trial loop (:mod:`admitsim.trial`) feeds it observations from any backend.
 
+Torques, in the same sign and about the TCP, base frame: the gripper's own static torque
+(:func:`~admitsim.core.rotation.gripper_torque_base`, its centre of mass ``gripper_com_tool_m``)
+is removed from each raw sample, at that sample's orientation, before the torque's moving
+average (:class:`~admitsim.core.rotation.TorqueFilter`, matched to the force's filter); a
+reading without the gripper has none to remove. That is the one place for it.
+
 Forces, in this project's sign (what the tool side exerts on the robot, base frame):
 
 * ``force_total`` = the FT reading with the gripper's weight in it (added back if the backend
@@ -32,7 +38,15 @@ the lag would stay as a position drift. The command is therefore
     v_cmd = p_a' + k_track (p_a - p_tcp),   |v_cmd| <= speed_cap
 
 with ``k_track = tracking_gain`` (1/s; 0 gives the paper's pure velocity command). The
-orientation is held at the start orientation with a proportional angular velocity. With
+orientation (``rot.mode``, :mod:`admitsim.core.rotation`) is held at its reference with a
+proportional angular velocity (``hold``, the paper's), or follows a rotational admittance
+(``admittance``: the same rule on the orientation error, driven by the torque about the TCP,
+with the payload's gravity torque cancelled by ``tau_exc`` when ``rot.torque_compensation``).
+The orientation reference is the sequencer's ``rot0`` where it gives one, else the start
+orientation; a reference that moves within ``rot.angular_speed_cap`` is fed forward with its
+angular velocity (both modes), a jump is a step. The admittance's angular command is capped at
+``rot.angular_speed_cap``; the hold's is not, as in the paper (a real arm's backend caps it at
+its ``angular_speed_cap``). With
 ``anti_windup`` the rule itself is held to the arm's envelope (``speed_cap`` and speedL's
 ``acceleration``, :class:`~admitsim.core.admittance.MotionLimits`): ``p_a`` is then a motion
 the arm can make, and the cap above only ever trims the tracking term, so ``p_a`` cannot run
@@ -42,6 +56,7 @@ moves within fractions of the same two limits and comes with ``p0'`` and ``p0''`
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -62,12 +77,37 @@ from admitsim.core.estimator import (
     make_estimator,
 )
 from admitsim.core.filters import ForceConditioner
+from admitsim.core.rotation import (
+    HeldCom,
+    RotationalAdmittance,
+    RotConf,
+    TorqueFilter,
+    excitation_torque,
+    gripper_torque_base,
+    quat_rotate,
+    rot_admittance_params,
+)
 from admitsim.core.sequencer import Reference, TaskConf, WaypointSequencer
 from admitsim.frames import cap_norm, gripper_weight_base, orientation_error, rotvec_to_quat
+from admitsim.robots.ur5e import GRIPPER
 
 __all__ = ["ControllerParams", "MassAdaptiveController", "TickOutput"]
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_NAN = float("nan")
+
+
+def _gripper_com_tcp(backend_conf) -> tuple[float, float, float]:
+    """The gripper's centre of mass from the TCP, tool frame, m: the backend's
+    ``gripper_cog`` (flange frame, the RTDE schema's) where it declares one, else the
+    simulated 2F-140 model's (housing and fingers, :data:`admitsim.robots.ur5e.GRIPPER`);
+    the TCP is ``GRIPPER.tcp_z`` along the flange z in both."""
+    g = GRIPPER
+    cog = getattr(backend_conf, "gripper_cog", None)
+    if cog is None:
+        z = (g.body_mass * g.body_size[2] / 2 + 2 * g.finger_mass * g.pad_center_z) / g.mass
+        cog = (0.0, 0.0, z)
+    return float(cog[0]), float(cog[1]), float(cog[2]) - g.tcp_z
 
 
 @dataclass(frozen=True)
@@ -86,6 +126,9 @@ class ControllerParams:
     inertia_compensation: bool = False  # F_exc on every axis (excitation_force_inertia)
     estimator: EstimatorConf = field(default_factory=EstimatorConf)  # and its filter's keys
     task: TaskConf = field(default_factory=TaskConf)
+    rot: RotConf = field(default_factory=RotConf)  # the orientation's mode and its keys
+    # The gripper's centre of mass from the TCP, tool frame, m (its static torque).
+    gripper_com_tool_m: tuple = (0.0, 0.0, -0.1328)
 
 
 @dataclass
@@ -112,6 +155,18 @@ class TickOutput:
         its z).
     estimate : EstimatorOutput
         The estimator's output of this tick.
+    orient_err : (3,) list of float
+        Orientation of the TCP from the reference, ``log(R_tcp R_ref^T)``, base frame, rad.
+    tau_ext : (3,) list of float
+        Conditioned external torque about the TCP (gripper's static torque removed), base
+        frame, N·m (``rot.mode=admittance``; zero in ``hold``).
+    tau_exc : (3,) list of float
+        Excitation torque, base frame, N·m (zero without ``rot.torque_compensation``).
+    com : (3,) list of float
+        Estimated centre of mass of the payload from the TCP, tool frame, m; NaN while there
+        is none.
+    com_std : (3,) list of float
+        Its standard error, m (NaN while there is none, inf for an unobserved component).
     """
 
     twist: np.ndarray
@@ -122,6 +177,11 @@ class TickOutput:
     force_total: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     specific_force: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     estimate: EstimatorOutput = field(default_factory=EstimatorOutput)
+    orient_err: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    tau_ext: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    tau_exc: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    com: list = field(default_factory=lambda: [_NAN, _NAN, _NAN])
+    com_std: list = field(default_factory=lambda: [_NAN, _NAN, _NAN])
 
 
 class MassAdaptiveController:
@@ -150,6 +210,27 @@ class MassAdaptiveController:
                                                      acceleration=params.acceleration)
         self._gripper_weight = gripper_weight_base(params.gripper_mass_kg).tolist()
         self._q_ref = (1.0, 0.0, 0.0, 0.0)
+        rot = params.rot
+        self._q_start = self._q_ref
+        self._rot0: tuple | None = None  # the last rot0 seen (its values)
+        self._angular_cap = float(rot.angular_speed_cap)
+        self.rot_rule: RotationalAdmittance | None = None
+        self.torque_filter: TorqueFilter | None = None
+        self.com: HeldCom | None = None
+        if rot.mode == "admittance":
+            rot_limits = (MotionLimits(rot.angular_speed_cap, params.acceleration)
+                          if params.anti_windup else None)
+            self.rot_rule = RotationalAdmittance(rot_admittance_params(rot), rot_limits)
+            self.torque_filter = TorqueFilter(params.estimator.force_window)
+            if rot.com_source == "estimate":
+                est = params.estimator
+                block = int(est.force_window)
+                self.com = HeldCom(
+                    block=block, delay=round(est.latch_delay_s / self.dt),
+                    band=rot.com_contact_residual_Nm,
+                    min_samples=round(est.fit_min_s / (block * self.dt)),
+                    gripper_mass_kg=params.gripper_mass_kg,
+                    gripper_com_tool=params.gripper_com_tool_m)
         self.wrench_includes_gripper = True
         self.out = TickOutput(twist=np.zeros(6), gripper=None, ref=self.sequencer.ref,
                               f_ext=[0.0, 0.0, 0.0], f_exc=[0.0, 0.0, 0.0])
@@ -177,6 +258,8 @@ class MassAdaptiveController:
             inertia_compensation=bool(conf.inertia_compensation),
             estimator=conf.estimator,
             task=conf.task,
+            rot=(dataclasses.replace(conf.rot, tracking_gain=0.0) if dry else conf.rot),
+            gripper_com_tool_m=_gripper_com_tcp(b),
         )
         ctrl = cls(params, dt)
         ctrl.wrench_includes_gripper = wrench_includes_gripper
@@ -189,9 +272,53 @@ class MassAdaptiveController:
         self.ideal.reset(p)
         self.conditioner.reset()
         self.estimator.reset()
-        self.sequencer.reset(obs.t, p.tolist())  # a generated reference starts at the TCP
-        self._q_ref = rotvec_to_quat(*obs.tcp_pose[3:].tolist())
-        self.out.f_exc[0] = self.out.f_exc[1] = self.out.f_exc[2] = 0.0
+        rot = obs.tcp_pose[3:].tolist()
+        # A generated reference starts at the TCP; task.orientations are relative to its start
+        # orientation.
+        self.sequencer.reset(obs.t, p.tolist(), rot)
+        q_tcp = rotvec_to_quat(*rot)
+        self._q_start = self._q_ref = q_tcp
+        self._rot0 = None
+        self._orientation_ref(self.sequencer.ref)
+        out = self.out
+        out.f_exc[0] = out.f_exc[1] = out.f_exc[2] = 0.0
+        out.tau_ext[:] = out.tau_exc[:] = _ZERO3
+        out.com[:] = out.com_std[:] = (_NAN, _NAN, _NAN)
+        if self.rot_rule is not None:
+            self.rot_rule.reset(q_tcp, self._q_ref)
+            self.torque_filter.reset()
+        if self.com is not None:
+            self.com.reset()
+
+    def _orientation_ref(self, ref: Reference):
+        """The orientation reference of this tick: ``(q_ref, omega_ref, q_ref_prev)``.
+
+        ``ref.rot0`` (a rotation vector, base frame) where the sequencer gives one, else the
+        start orientation. A change of ``rot0`` within ``rot.angular_speed_cap`` over the
+        period is a moving reference (its angular velocity ``log(R_new R_prev^T) / dt`` and
+        the previous sample); a larger one, or none, is a static one (None, None).
+        """
+        rot0 = ref.rot0
+        if rot0 is None:
+            if self._rot0 is not None:  # back to the start orientation: a step
+                self._rot0 = None
+                self._q_ref = self._q_start
+            return self._q_ref, None, None
+        r0 = (float(rot0[0]), float(rot0[1]), float(rot0[2]))
+        if r0 == self._rot0:
+            return self._q_ref, None, None
+        first = self._rot0 is None
+        q_prev = self._q_ref
+        self._rot0 = r0
+        self._q_ref = rotvec_to_quat(*r0)
+        if first:
+            return self._q_ref, None, None
+        wx, wy, wz = orientation_error(self._q_ref, q_prev)
+        k = 1.0 / self.dt
+        wx, wy, wz = wx * k, wy * k, wz * k
+        if wx * wx + wy * wy + wz * wz > self._angular_cap * self._angular_cap:
+            return self._q_ref, None, None  # a jump
+        return self._q_ref, (wx, wy, wz), q_prev
 
     def step(self, obs: Observation) -> TickOutput:
         """One control tick: observation in, TCP twist and gripper command out.
@@ -204,7 +331,8 @@ class MassAdaptiveController:
         pose = obs.tcp_pose.tolist()
         ref = self.sequencer.update(obs.t, pose)
 
-        f = obs.wrench_base[:3].tolist()
+        wrench = obs.wrench_base.tolist()
+        f = wrench[:3]
         gw = self._gripper_weight
         if not self.wrench_includes_gripper:
             f[0], f[1], f[2] = f[0] + gw[0], f[1] + gw[1], f[2] + gw[2]
@@ -233,10 +361,60 @@ class MassAdaptiveController:
         vy = v_a[1] + kt * (pa[1] - pose[1])
         vz = v_a[2] + kt * (pa[2] - pose[2])
         vx, vy, vz = cap_norm(vx, vy, vz, prm.speed_cap)
-        ex, ey, ez = orientation_error(self._q_ref, rotvec_to_quat(pose[3], pose[4], pose[5]))
-        kr = prm.orientation_gain
+        q_tcp = rotvec_to_quat(pose[3], pose[4], pose[5])
+        q_ref, w_ref, q_prev = self._orientation_ref(ref)
+        oe = out.orient_err
+        if self.rot_rule is None:  # hold: the paper's proportional angular velocity
+            ex, ey, ez = orientation_error(q_ref, q_tcp)
+            kr = prm.orientation_gain
+            wx, wy, wz = kr * ex, kr * ey, kr * ez
+            if w_ref is not None:
+                wx, wy, wz = wx + w_ref[0], wy + w_ref[1], wz + w_ref[2]
+            oe[0], oe[1], oe[2] = -ex, -ey, -ez
+        else:
+            wx, wy, wz = self._rotational(wrench, q_tcp, q_ref, w_ref, q_prev, ref.carrying)
+            wx, wy, wz = cap_norm(wx, wy, wz, self._angular_cap)
+            oe[0], oe[1], oe[2] = orientation_error(q_tcp, q_ref)
         tw = out.twist
-        tw[0], tw[1], tw[2], tw[3], tw[4], tw[5] = vx, vy, vz, kr * ex, kr * ey, kr * ez
+        tw[0], tw[1], tw[2], tw[3], tw[4], tw[5] = vx, vy, vz, wx, wy, wz
         out.gripper = ref.gripper
         out.ref = ref
         return out
+
+    def _rotational(self, wrench: list, q_tcp, q_ref, w_ref, q_prev, carrying: bool):
+        """The admittance mode's angular command: the torque conditioned and stripped of the
+        gripper's, the centre-of-mass fit fed, ``tau_exc``, the rule, the tracking term."""
+        prm, out, cond = self.params, self.out, self.conditioner
+        tx, ty, tz = wrench[3], wrench[4], wrench[5]
+        if self.wrench_includes_gripper:
+            gx, gy, gz = gripper_torque_base(prm.gripper_mass_kg, prm.gripper_com_tool_m, q_tcp)
+            tx, ty, tz = tx - gx, ty - gy, tz - gz
+        tau = self.torque_filter.update((tx, ty, tz), cond.fresh, cond.force_gate.rejected)
+        te = out.tau_ext
+        te[0], te[1], te[2] = tau
+        est = out.estimate
+        sf = cond.specific_force
+        com = self.com
+        tau_exc = None
+        if com is not None:
+            com.update(carrying, cond.fresh, cond.settled, est.latched, q_tcp, out.f_ext, tau, sf)
+            e = com.estimate
+            c, cs = out.com, out.com_std
+            if e is None:
+                c[0] = c[1] = c[2] = cs[0] = cs[1] = cs[2] = _NAN
+            else:
+                c[0], c[1], c[2] = com.r_tool
+                cs[0], cs[1], cs[2] = float(e.r_std[0]), float(e.r_std[1]), float(e.r_std[2])
+            r = com.r_tool
+            if prm.rot.torque_compensation and r is not None:
+                tau_exc = excitation_torque(est.mass_kg, quat_rotate(q_tcp, *r), sf)
+        tx_ = out.tau_exc
+        if tau_exc is None:
+            tx_[0] = tx_[1] = tx_[2] = 0.0
+        else:
+            tx_[0], tx_[1], tx_[2] = tau_exc
+        rule = self.rot_rule
+        wa = rule.step(self.dt, tau, q_ref, tau_exc, w_ref, q_prev)
+        ex, ey, ez = orientation_error(rule.q_a, q_tcp)
+        k = prm.rot.tracking_gain
+        return wa[0] + k * ex, wa[1] + k * ey, wa[2] + k * ez

@@ -364,5 +364,12 @@ def write_figures(coll: Collection, out_dir: Path | str, each: bool = False,
                             dpi)
         except ValueError as err:
             messages.append(f"no push figure ({err})")
+    from admitsim.results.six_axes import fig_orientation_sag, six_axes_runs
+
+    if six_axes_runs(coll.runs):
+        try:
+            written += save(fig_orientation_sag(coll.runs), out, "orientation_sag", formats, dpi)
+        except ValueError as err:
+            messages.append(f"no orientation figure ({err})")
     return written, messages
 

@@ -206,7 +206,8 @@ def read_timeseries(run_dir: Path | str, columns: Sequence[str] | None = None):
     """Read a run's time series as a DataFrame, joined or (for a killed run) from its chunks.
 
     ``columns`` reads only those columns (the metrics need 7 of 64: a 10-minute trial's
-    full table is 150 MB, its metric columns 17 MB).
+    full table is 150 MB, its metric columns 17 MB); those a run folder lacks (one written
+    before a column was added) are left out, not an error.
 
     Returns
     -------
@@ -218,10 +219,19 @@ def read_timeseries(run_dir: Path | str, columns: Sequence[str] | None = None):
     run_dir = Path(run_dir)
     final = run_dir / TIMESERIES
     if final.exists():
-        cols = None if columns is None else list(columns)
-        return pd.read_parquet(final, columns=cols), False
+        return pd.read_parquet(final, columns=_present(final, columns)), False
     parts = sorted((run_dir / CHUNKS_DIR).glob("part-*.parquet"))
     if not parts:
         return None, True
-    cols = None if columns is None else list(columns)
+    cols = _present(parts[0], columns)
     return pd.concat([pd.read_parquet(p, columns=cols) for p in parts], ignore_index=True), True
+
+
+def _present(path: Path, columns: Sequence[str] | None) -> list[str] | None:
+    """The requested columns that the Parquet file at ``path`` has (None: all of them)."""
+    if columns is None:
+        return None
+    import pyarrow.parquet as pq
+
+    have = set(pq.read_schema(path).names)
+    return [c for c in columns if c in have]

@@ -10,10 +10,11 @@ workspace box; a violated check returns a :class:`Violation` (a machine-readable
 it is told) are pure functions or small monitors of the values the backend reads, so they are
 tested here too without a robot.
 
-The limits' facts live here, once: the force cap's default (:data:`FORCE_CAP_N`, the FT
-sensor's range), the sensor's accuracy (:data:`FT_ACCURACY_N`, :data:`FT_ACCURACY_NM`), the
-stopping distance the stop deceleration must achieve (:func:`min_stop_deceleration`) and the
-workspace's margin around the task (:func:`workspace_around`).
+The limits' facts live here, once: the force and torque caps' defaults (:data:`FORCE_CAP_N`,
+:data:`TORQUE_CAP_NM`, the FT sensor's ranges), the sensor's accuracy (:data:`FT_ACCURACY_N`,
+:data:`FT_ACCURACY_NM`), the stopping distance the stop deceleration must achieve
+(:func:`min_stop_deceleration`) and the workspace's margin around the task
+(:func:`workspace_around`).
 
 Reasons (one place, used by the backend, the tests and the README):
 """
@@ -32,6 +33,7 @@ __all__ = [
     "FT_ACCURACY_NM",
     "REASONS",
     "STOP_DISTANCE_M",
+    "TORQUE_CAP_NM",
     "WORKSPACE_MARGIN_M",
     "EnvelopeParams",
     "FollowingMonitor",
@@ -47,6 +49,11 @@ __all__ = [
 
 #: N: the force cap's default, the UR5e wrist FT sensor's force range (datasheet: 50 N).
 FORCE_CAP_N = 50.0
+#: N·m: the torque cap's default, the UR5e wrist FT sensor's torque range (datasheet: 10 N·m,
+#: precision 0.2 N·m, accuracy 0.3 N·m); the wrist joints' own limit is 28 N·m. The PyBullet
+#: trials of the paper's task peak at 4.6 N·m about the TCP (payloads up to 3 kg, gripper in
+#: the reading).
+TORQUE_CAP_NM = 10.0
 #: N and N·m: the UR5e FT sensor's accuracy (datasheet): how far from zero a zeroed sensor
 #: may read at rest.
 FT_ACCURACY_N = 4.0
@@ -60,6 +67,7 @@ WORKSPACE_MARGIN_M = 0.1
 #: Every reason a safety stop can give, with what it means.
 REASONS: dict[str, str] = {
     "force_cap": "measured force magnitude above backend.force_cap",
+    "torque_cap": "measured torque magnitude (about the TCP) above backend.torque_cap",
     "speed_cap": "measured TCP speed above backend.tcp_speed_limit",
     "workspace": "TCP outside the box backend.workspace_min..workspace_max",
     "protective_stop": "the controller reports a protective stop",
@@ -111,8 +119,8 @@ class Violation:
 @dataclass(frozen=True, kw_only=True)
 class EnvelopeParams:
     """Limits of the envelope, SI units, base frame. Their defaults are the config's
-    (``backend.*``); only the force cap has one here, :data:`FORCE_CAP_N`, which the config
-    takes.
+    (``backend.*``); only the force and torque caps have one here, :data:`FORCE_CAP_N` and
+    :data:`TORQUE_CAP_NM`, which the config takes.
 
     Attributes
     ----------
@@ -125,6 +133,10 @@ class EnvelopeParams:
         the speed cap failed).
     force_cap : float
         N; a measured force magnitude above this stops the arm.
+    torque_cap : float
+        N·m; a measured torque magnitude above this stops the arm. The torque is the one of
+        ``wrench_base``: about the TCP, base frame (the sensor's own, about the flange, differs
+        from it by ``d x f`` with ``d`` the TCP's offset from the flange).
     workspace_min, workspace_max : (3,) array
         m; the TCP must stay inside this box. A command that moves further out of it is
         zeroed along the offending axes before the stop, so that it never pushes outward.
@@ -136,12 +148,14 @@ class EnvelopeParams:
     workspace_min: tuple
     workspace_max: tuple
     force_cap: float = FORCE_CAP_N
+    torque_cap: float = TORQUE_CAP_NM
 
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.workspace_min, float), np.asarray(self.workspace_max, float)
         if lo.shape != (3,) or hi.shape != (3,) or np.any(lo >= hi):
             raise ValueError(f"workspace box is empty: min={lo.tolist()} max={hi.tolist()}")
-        for name in ("speed_cap", "angular_speed_cap", "tcp_speed_limit", "force_cap"):
+        for name in ("speed_cap", "angular_speed_cap", "tcp_speed_limit", "force_cap",
+                     "torque_cap"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
@@ -184,9 +198,14 @@ class SafetyEnvelope:
         """The first violated limit of one observation, or None."""
         if not self.enabled:
             return None
-        f = float(np.linalg.norm(np.asarray(wrench_base, dtype=float)[:3]))
+        w = np.asarray(wrench_base, dtype=float)
+        f = float(np.linalg.norm(w[:3]))
         if not np.isfinite(f) or f > self.p.force_cap:
             return Violation("force_cap", f"|F| = {f:.1f} N > {self.p.force_cap:g} N")
+        tau = math.hypot(*w[3:6].tolist())  # floats: np.linalg.norm costs 10 us a sample
+        if not math.isfinite(tau) or tau > self.p.torque_cap:
+            return Violation("torque_cap", f"|tau| = {tau:.2f} N·m > {self.p.torque_cap:g} N·m "
+                                           "(about the TCP)")
         s = float(np.linalg.norm(np.asarray(tcp_twist, dtype=float)[:3]))
         if not np.isfinite(s) or s > self.p.tcp_speed_limit:
             return Violation("speed_cap", f"|v| = {s:.3f} m/s > {self.p.tcp_speed_limit:g} m/s")

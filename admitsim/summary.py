@@ -17,6 +17,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from admitsim.core.metrics import (
     METRIC_COLUMNS,
     spring_sag_mm,
@@ -42,6 +44,8 @@ __all__ = ["METRICS", "describe_run", "run_label", "run_metrics", "summary_line"
 METRICS = ["exp", "label", "setting", "k", "compensation", "payload_mass_kg", "completed",
            "failure_reason", "waypoints_reached", "waypoints_total", "sag_mm", "sag_theory_mm",
            "rmse_z_mm", "rmse_z_p0_mm", "mass_estimate_kg", "mass_estimate_std_kg", "t_lift_s",
+           "orientation_sag_deg", "orientation_sag_expected_deg", "com_estimate_m",
+           "com_estimate_std_m", "payload_shape", "payload_com_offset_m",
            "max_tracking_lag_mm", "overshoot_mm", "time_at_speed_cap_s", "task_time_s",
            "pushes", "contact_force_peak_N", "contact_force_steady_N",
            "sim_time_s", "wall_time_s", "real_time_factor", "seed", "ticks", "partial"]
@@ -53,7 +57,9 @@ def describe_run(conf: TrialConf) -> str:
     Stiffness (N/m), compensation and payload mass (kg), then only what differs from the
     paper's other settings: virtual mass ``M8kg``, damping ``zeta0.7`` or ``b50`` (N·s/m),
     ``own-task`` for waypoints or thresholds other than the default task's, ``ruckig`` for a
-    generated reference, ``anti-windup`` and ``inertia`` for those options. Contains no
+    generated reference, ``anti-windup`` and ``inertia`` for those options, ``rotk20`` (and
+    ``-tcomp``) for a rotational admittance (and its torque compensation), ``bar-com100_0_0mm``
+    for an off-centre payload (its shape and centre of mass, mm). Contains no
     ``/`` and no ``=``, so it can name a folder and pass through Hydra's override parser.
     """
     parts = [f"k{per_axis_text(conf.k)}", f"comp-{'on' if conf.compensation else 'off'}",
@@ -74,6 +80,12 @@ def describe_run(conf: TrialConf) -> str:
         parts.append("anti-windup")
     if conf.inertia_compensation:
         parts.append("inertia")
+    if conf.rot.mode != "hold":
+        parts.append(f"rotk{per_axis_text(conf.rot.k)}"
+                     + ("-tcomp" if conf.rot.torque_compensation else ""))
+    com = conf.payload.com_offset_m
+    if conf.payload.shape != "cube" or any(v != 0 for v in com):
+        parts.append(f"{conf.payload.shape}-com" + "_".join(f"{1000 * v:g}" for v in com) + "mm")
     return " ".join(parts)
 
 
@@ -94,7 +106,9 @@ def run_label(conf: TrialConf) -> str:
     exp = paper_experiment(conf.k, conf.compensation, conf.payload.mass, task=asdict(conf.task),
                            m=conf.m, b=conf.b, damping_ratio=conf.damping_ratio,
                            anti_windup=conf.anti_windup,
-                           inertia_compensation=conf.inertia_compensation)
+                           inertia_compensation=conf.inertia_compensation,
+                           payload_shape=conf.payload.shape,
+                           com_offset_m=conf.payload.com_offset_m, rot_mode=conf.rot.mode)
     return f"exp{exp}" if exp is not None else describe_run(conf)
 
 
@@ -139,12 +153,17 @@ def run_metrics(conf: TrialConf, out_dir: Path | str, *, failure: str | None,
         "k": conf.k,
         "compensation": conf.compensation,
         "payload_mass_kg": conf.payload.mass,
+        "payload_shape": conf.payload.shape,
+        "payload_com_offset_m": list(conf.payload.com_offset_m),
         "completed": failure is None,
         "failure_reason": failure,
         "waypoints_reached": int(waypoints_reached),
         "waypoints_total": len(conf.task.waypoints),
     }
-    m.update(trial_metrics(data, settle_s=conf.settle_s, rmse_steps=conf.rmse_steps))
+    k_rot = (np.broadcast_to(np.asarray(conf.rot.k, dtype=float), (3,))
+             if conf.rot.mode == "admittance" else None)
+    m.update(trial_metrics(data, settle_s=conf.settle_s, rmse_steps=conf.rmse_steps,
+                           k_rot=k_rot))
     m.update(tracking_metrics(data, conf.task.waypoints, conf.backend.speed_cap))
     m.update(compliance_metrics(conf, data))
     m.update({

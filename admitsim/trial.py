@@ -55,6 +55,14 @@ _LAYOUT: list[tuple[str, list[str]]] = [
     ("afilt", ["acc_filt_z_mps2"]),  # estimator's filtered specific force
     ("mass", ["mass_est_kg", "mass_raw_kg", "mass_std_kg", "mass_valid", "mass_latched"]),
     ("fexc", ["f_exc_z_N"]),
+    # Orientation (admitsim.core.rotation): the TCP's from the reference, log(R_tcp R_ref^T),
+    # base frame; the conditioned torque (gripper removed) and tau_exc, base frame, about the
+    # TCP; the payload's estimated centre of mass and its standard error, tool frame (NaN:
+    # none yet).
+    ("oerr", ["oerr_x_rad", "oerr_y_rad", "oerr_z_rad"]),
+    ("tauext", ["tauext_x_Nm", "tauext_y_Nm", "tauext_z_Nm"]),
+    ("tauexc", ["tauexc_x_Nm", "tauexc_y_Nm", "tauexc_z_Nm"]),
+    ("com", ["com_x_m", "com_y_m", "com_z_m", "com_std_x_m", "com_std_y_m", "com_std_z_m"]),
     ("gripper", ["gripper_opening_m", "gripper_closed", "object_detected", "carrying"]),
     ("contact", ["contact_table", "contact_bin", "contact_shelf", "contact_crossbar"]),
     ("tick", ["tick_wall_s"]),  # wall time between ticks, s
@@ -83,6 +91,7 @@ def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
         tick.force_total[2], tick.specific_force[2],  # ffilt, afilt
         est.mass_kg, est.raw_kg, est.std_kg, est.valid, est.latched,
         tick.f_exc[2],
+        *tick.orient_err, *tick.tau_ext, *tick.tau_exc, *tick.com, *tick.com_std,
         grip.opening_m, grip.closed, grip.object_detected, ref.carrying,
         *[name in c for name in CONTACT_NAMES],
         tick_wall_s,

@@ -66,7 +66,9 @@ def what(f: str) -> str:
         first = path.read_text().splitlines()[:1]
         line = first[0].lstrip("# ") if first else ""
     elif f.endswith(".yaml"):
-        first = [ln for ln in path.read_text().splitlines() if ln.startswith("#")][:1]
+        # The first comment that is not Hydra's package header.
+        first = [ln for ln in path.read_text().splitlines()
+                 if ln.startswith("#") and not ln.startswith("# @package")][:1]
         line = first[0].lstrip("# ") if first else "config"
     else:
         line = ""

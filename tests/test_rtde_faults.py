@@ -353,6 +353,18 @@ def test_validation_refuses_a_stop_deceleration_that_stops_too_late():
     assert _conf("127.0.0.1", "backend.stop_deceleration=1.25").backend.stop_deceleration == 1.25
 
 
+def test_validation_refuses_the_raw_wrench_in_a_dry_run():
+    """ft_raw_wrench's torque is about the flange; the TCP offset that moves it to the TCP
+    comes from the control script (getTCPOffset), which a dry run never uploads: refused in
+    one line naming the key, rather than a torque about the wrong point."""
+    from admitsim.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"backend.use_raw_wrench=.*dry_run") as err:
+        _conf("127.0.0.1", "backend.use_raw_wrench=true", "backend.dry_run=true")
+    assert "\n" not in str(err.value)
+    assert _conf("127.0.0.1", "backend.use_raw_wrench=true").backend.use_raw_wrench
+
+
 def test_validation_checks_the_workspace_against_the_waypoints():
     """A waypoint with less than 0.1 m of room to the box is refused, naming the key, the
     waypoint and the room left."""

@@ -254,6 +254,7 @@ def test_generated_reference_over_rtde_completes(vur_factory, tmp_path):
     ("protective_stop@2.0", "protective_stop"),
     ("drop_connection@2.0::1.5", "connection_lost"),
     ("force_spike@2.0:120:0.3", "force_cap"),
+    ("torque_spike@2.0:15:0.3", "torque_cap"),
     ("estop@2.0", "emergency_stop"),
 ])
 def test_injected_fault_stops_the_trial_with_its_reason(vur_factory, tmp_path, fault, reason):
@@ -278,7 +279,7 @@ def test_injected_fault_stops_the_trial_with_its_reason(vur_factory, tmp_path, f
     # What stopped the arm: the client's speedStop where it could get through; the
     # controller itself where it could not (a protective or emergency stop brakes the arm);
     # on a dead link, the dashboard's stop (its own socket) or the controller's watchdog.
-    stop_events = {"force_cap": [("speed_stop", "")],
+    stop_events = {"force_cap": [("speed_stop", "")], "torque_cap": [("speed_stop", "")],
                    "protective_stop": [("halt", "protective stop")],
                    "emergency_stop": [("halt", "emergency stop")],
                    "connection_lost": [("halt", "dashboard stop"), ("halt", "RTDE watchdog")]}
@@ -310,3 +311,98 @@ def test_dry_run_sends_no_motion_command(vur_factory, tmp_path):
     speedl = [ln for ln in lines if json.loads(ln)["cmd"] == "speedL"]
     assert m["commands_sent"] == 0 and m["commands_logged_dry"] == len(speedl)
     assert json.loads(lines[-1])["cmd"] == "speedStop"  # the stop it would have sent last
+
+
+def test_the_angular_speed_sent_is_within_its_cap(vur_factory):
+    """3 rad/s asked about a tilted axis reaches the controller as speedL at
+    backend.angular_speed_cap (1 rad/s) about the same axis; the linear part, under its own
+    cap, arrives as it was asked."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    v = vur_factory()
+    b = from_trial_conf(_conf(v.host, *TOLERANT))
+    try:
+        b.reset(0)
+        axis = np.array([0.6, 0.0, 0.8])
+        for _ in range(5):
+            b.command(np.concatenate([[0.0, 0.0, 0.01], 3.0 * axis]))
+        sent = np.array(v.status()["speed_target"])
+    finally:
+        b.close()
+    assert np.linalg.norm(sent[3:]) == pytest.approx(1.0, abs=1e-9)
+    assert sent[3:] == pytest.approx(axis, abs=1e-9)
+    assert sent[:3] == pytest.approx([0.0, 0.0, 0.01], abs=1e-12)
+
+
+class _HangingMass:
+    """The virtual UR's arm, frozen in one pose: the tool tilted 25° from pointing down, a
+    mass ``m`` held still at ``r_tool`` (gripper frame) from the TCP, the TCP ``d`` along the
+    flange z. Its wrench is the physics of that mass: ``f = m g``, ``tau = (R r) x f`` about
+    the TCP (as UR's actual_TCP_force); the gripper itself weighs nothing here."""
+
+    dt = 0.002
+    wrench_includes_gripper = True
+    gripper_mass_kg = 0.0
+
+    def __init__(self, m: float, r_tool, d: float) -> None:
+        from scipy.spatial.transform import Rotation
+
+        from admitsim.backends.base import GripperState, Observation
+        from admitsim.frames import GRAVITY_BASE
+
+        down = Rotation.from_rotvec([np.pi, 0.0, 0.0])
+        rot = Rotation.from_rotvec([0.0, np.radians(25.0), 0.0]) * down
+        self.rot = rot.as_matrix()
+        self.f = m * GRAVITY_BASE
+        self.tau = np.cross(self.rot @ np.asarray(r_tool, float), self.f)
+        wrench = np.concatenate([self.f, self.tau])
+        self.obs = Observation(
+            t=0.0, tcp_pose=np.concatenate([[0.4, -0.15, 0.25], rot.as_rotvec()]),
+            tcp_twist=np.zeros(6), wrench_base=wrench, wrench_tool=wrench.copy(),
+            accel_base=-GRAVITY_BASE, accel_tool=self.rot.T @ -GRAVITY_BASE,
+            gripper=GripperState(0.05, True, True), q=np.zeros(6))
+
+    def reset(self, seed=None):
+        return self.obs
+
+    def read(self):
+        return self.obs
+
+    def close(self) -> None:
+        pass
+
+
+def test_the_virtual_ur_publishes_the_torque_as_a_ur_does():
+    """A 1.5 kg payload held 0.1 m off the TCP (gripper x), the wrist tilted 25°, the TCP 0.2 m
+    from the flange: actual_TCP_force carries tau = r x m g about the TCP (1.33 N·m: the
+    tilt leaves a lever of 0.1 m cos 25°), ft_raw_wrench the same force with the torque
+    about the flange, (r + d) x m g in the flange frame; the backend's reading of either
+    gives back the torque about the TCP. With that payload set on the controller
+    (setPayload: its mass, its centre of gravity r + d from the flange) actual_TCP_force
+    reads zero, torque included: the controller removes the set payload's gravity about the
+    TCP, not about the flange (1.24 N·m left over if it did)."""
+    from admitsim.backends.rtde_backend import wrenches
+    from admitsim.virtual_ur import rtde_server
+    from admitsim.virtual_ur.controller import VirtualUR
+
+    m, r, d = 1.5, np.array([0.1, 0.0, 0.0]), np.array([0.0, 0.0, 0.2])
+    arm = _HangingMass(m, r, d[2])
+    vur = VirtualUR(arm, tcp_offset=[*d, 0.0, 0.0, 0.0])
+    out = rtde_server.outputs(vur)
+    tcp_force, raw = np.array(out["actual_TCP_force"]), np.array(out["ft_raw_wrench"])
+    # The lever is r's horizontal part: 0.1 m cos 25° (the tilt turns the gripper's x).
+    assert np.linalg.norm(tcp_force[3:]) == pytest.approx(m * 9.81 * 0.1 * np.cos(np.radians(25)),
+                                                          rel=1e-9)
+    assert tcp_force == pytest.approx(np.concatenate([arm.f, arm.tau]), abs=1e-12)
+    f_tool = arm.rot.T @ arm.f
+    assert raw == pytest.approx(np.concatenate([f_tool, np.cross(r + d, f_tool)]), abs=1e-12)
+    assert out["tcp_offset"] == [0.0, 0.0, 0.2, 0.0, 0.0, 0.0]
+    for reading, is_raw in ((tcp_force, False), (raw, True)):
+        base, tool = wrenches(reading, arm.rot, d, raw=is_raw)
+        assert base == pytest.approx(tcp_force, abs=1e-12)
+        assert tool == pytest.approx(raw, abs=1e-12)
+    vur.payload_mass, vur.payload_cog = m, r + d  # setPayload(m, cog), flange frame
+    comp = np.array(rtde_server.outputs(vur)["actual_TCP_force"])
+    assert np.abs(comp).max() < 1e-12, comp
+    lever_at_flange = np.cross(arm.rot @ (r + d), arm.f) - arm.tau
+    assert np.linalg.norm(lever_at_flange) == pytest.approx(1.24, abs=0.01)

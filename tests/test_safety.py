@@ -9,6 +9,7 @@ from admitsim.safety import (
     FORCE_CAP_N,
     FT_ACCURACY_N,
     REASONS,
+    TORQUE_CAP_NM,
     EnvelopeParams,
     FollowingMonitor,
     FrozenSignal,
@@ -62,6 +63,10 @@ def test_a_still_arm_holding_a_payload_passes(env):
     (POSE, np.array([0.8, 0, 0, 0, 0, 0]), HANGING, "speed_cap"),
     (np.array([0.4, -0.15, -0.06, np.pi, 0, 0]), STILL, HANGING, "workspace"),
     (POSE, STILL, np.array([np.nan, 0, 0, 0, 0, 0]), "force_cap"),
+    (POSE, STILL, np.array([0, 0, -24.5, 10.5, 0, 0]), "torque_cap"),
+    (POSE, STILL, np.array([0, 0, -24.5, 7.5, -7.5, 0]), "torque_cap"),  # |tau| = 10.6 N·m
+    (POSE, STILL, np.array([0, 0, -24.5, 0, 0, np.nan]), "torque_cap"),
+    (POSE, STILL, np.array([0, 0, -61.0, 20.0, 0, 0]), "force_cap"),  # the force first
 ])
 def test_each_limit_has_its_reason(env, pose, twist, wrench, reason):
     v = env.check(pose, twist, wrench)
@@ -80,6 +85,8 @@ def test_empty_box_or_bad_limits_are_refused():
         EnvelopeParams(**{**LIMITS, "workspace_min": (0, 0, 0), "workspace_max": (1, 1, 0)})
     with pytest.raises(ValueError):
         EnvelopeParams(**LIMITS, force_cap=0.0)
+    with pytest.raises(ValueError, match="torque_cap"):
+        EnvelopeParams(**LIMITS, torque_cap=-1.0)
 
 
 OK_STATE = dict(connected=True, seconds_since_sample=0.002, timeout_s=0.1,
@@ -112,6 +119,54 @@ def test_one_force_cap_default_shared_by_envelope_and_config():
 
     assert FORCE_CAP_N == 50.0
     assert EnvelopeParams(**LIMITS).force_cap == RtdeConf().force_cap == FORCE_CAP_N
+
+
+def test_one_torque_cap_default_shared_by_envelope_and_config():
+    """The envelope and backend.torque_cap default to the same 10 N·m, the UR5e FT sensor's
+    torque range (below the wrist joints' 28 N·m)."""
+    from admitsim.backends.rtde_backend import RtdeConf
+
+    assert TORQUE_CAP_NM == 10.0
+    assert EnvelopeParams(**LIMITS).torque_cap == RtdeConf().torque_cap == TORQUE_CAP_NM
+
+
+def test_an_off_centre_payload_passes_and_a_hard_twist_stops(env):
+    """1.5 kg held 0.1 m to the side of the TCP, the wrist still: tau = r x m g = 1.47 N·m,
+    a seventh of the 10 N·m cap, passes; the same arm's payload twisted by a person with
+    11 N·m on top of it stops the arm as torque_cap, naming the magnitude."""
+    m, g = 1.5, np.array([0.0, 0.0, -9.81])
+    f = m * g
+    tau = np.cross([0.1, 0.0, 0.0], f)
+    assert np.linalg.norm(tau) == pytest.approx(1.47, abs=0.01)
+    assert env.check(POSE, STILL, np.concatenate([f, tau])) is None
+    v = env.check(POSE, STILL, np.concatenate([f, tau + [0.0, 0.0, 11.0]]))
+    assert v is not None and v.reason == "torque_cap" and v.reason in REASONS
+    assert "11.10 N·m > 10 N·m" in v.detail and "\n" not in v.detail
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "1000"])
+def test_a_bad_torque_cap_is_one_line_naming_the_key(value):
+    """A negative, zero or absurd backend.torque_cap (above the sensor's 10 N·m range) is
+    refused with one line naming the key, before anything connects."""
+    from admitsim.cli import compose
+    from admitsim.config import ConfigError, validate
+
+    with pytest.raises(ConfigError, match=r"backend\.torque_cap") as err:
+        validate(compose(["exp=3", "backend=rtde", "backend.host=127.0.0.1",
+                          f"backend.torque_cap={value}"]))
+    assert "\n" not in str(err.value)
+
+
+def test_the_angular_speed_is_capped_alone(env):
+    """3 rad/s about a tilted axis leaves at the 1 rad/s cap about the same axis; the linear
+    part, under its own cap, is left as it was (the two caps are separate)."""
+    axis = np.array([0.6, 0.0, 0.8])
+    v = env.clamp_command(np.concatenate([[0.1, 0.0, -0.2], 3.0 * axis]))
+    assert np.linalg.norm(v[3:]) == pytest.approx(1.0)
+    assert v[3:] / np.linalg.norm(v[3:]) == pytest.approx(axis)
+    assert v[:3] == pytest.approx([0.1, 0.0, -0.2])
+    slow = np.array([0.0, 0.0, 0.0, 0.0, 0.5, 0.0])
+    assert env.clamp_command(slow) == pytest.approx(slow)
 
 
 def test_stop_deceleration_floor_stops_within_10_cm_from_the_cap():

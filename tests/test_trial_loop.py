@@ -121,7 +121,9 @@ def test_every_column_of_a_row_gets_its_own_value():
     ref = NS(index=2, phase=4, p0=[41, 42, 43], carrying=True)
     est = NS(mass_kg=1.5, raw_kg=1.6, std_kg=0.01, valid=True, latched=False)
     tick = NS(ref=ref, twist=arr(51, 52, 53, 54, 55, 56), f_ext=[61, 62, 63], f_exc=[0, 0, 64],
-              force_total=[0, 0, -14.7], specific_force=[0, 0, 9.9], estimate=est)
+              force_total=[0, 0, -14.7], specific_force=[0, 0, 9.9], estimate=est,
+              orient_err=[101, 102, 103], tau_ext=[111, 112, 113], tau_exc=[121, 122, 123],
+              com=[131, 132, 133], com_std=[141, 142, 143])
     ctrl = NS(rule=NS(state=NS(p_a=[71, 72, 73], v_a=[81, 82, 83])),
               ideal=NS(state=NS(p_a=[0, 0, 91])))
     row = dict(zip(COLUMNS, _row(obs, tick, ctrl, 0.002), strict=True))
@@ -133,6 +135,9 @@ def test_every_column_of_a_row_gets_its_own_value():
               "mass_std_kg": 0.01, "mass_valid": True, "mass_latched": False, "f_exc_z_N": 64,
               "gripper_opening_m": 0.07, "gripper_closed": True, "object_detected": False,
               "carrying": True, "contact_table": False, "contact_bin": True,
-              "contact_shelf": False, "contact_crossbar": True, "tick_wall_s": 0.002}
+              "contact_shelf": False, "contact_crossbar": True, "tick_wall_s": 0.002,
+              "oerr_x_rad": 101, "oerr_z_rad": 103, "tauext_y_Nm": 112, "tauexc_x_Nm": 121,
+              "tauexc_z_Nm": 123, "com_x_m": 131, "com_z_m": 133, "com_std_x_m": 141,
+              "com_std_z_m": 143}
     assert {k: row[k] for k in expect} == expect
     assert len(COLUMNS) == sum(len(cols) for _, cols in _LAYOUT)

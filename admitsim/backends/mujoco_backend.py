@@ -7,10 +7,11 @@ Universal Robots' published DH, mass and centre-of-mass data (nothing is downloa
 the scene's boxes are :func:`admitsim.backends.sim.scene_layout`'s, as for PyBullet. Added
 with ``MjSpec``: a site ``ft`` at the gripper body's origin (the flange frame) and a site
 ``tcp`` ``GRIPPER.tcp_z`` along its z; the static table, bin, shelf and crossbar; the payload,
-a free box of its true mass; velocity actuators on the six arm joints (force range: the
-UR5e's joint torque limits) and position actuators on the two fingers (force range:
-``grip_force``). As in PyBullet, the robot does not collide with itself, and its base and
-shoulder do not collide with the table they stand on.
+a free box of its true mass (the cube, or the bar of ``payload.shape``; a loaded cube's
+centre of mass at ``payload.com_offset_m``, as in PyBullet); velocity actuators on the six arm
+joints (force range: the UR5e's joint torque limits) and position actuators on the two fingers
+(force range: ``grip_force``). As in PyBullet, the robot does not collide with itself, and its
+base and shoulder do not collide with the table they stand on.
 
 Signals, and how they are made from the physics:
 
@@ -165,6 +166,13 @@ def build_model(conf: MujocoConf, payload: PayloadConf, task: TaskConf):
     body.add_geom(name="payload", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(layout.payload.half),
                   mass=float(payload.mass), contype=_PAYLOAD_BITS[0],
                   conaffinity=_PAYLOAD_BITS[1], friction=[float(payload.friction), 0.005, 0.0001])
+    com = [c - x for c, x in zip(layout.payload_com, layout.payload.center)]
+    if any(com):  # a loaded cube: its centre of mass off the box's centre, as in PyBullet
+        m, (a, b, c) = float(payload.mass), (2 * h for h in layout.payload.half)
+        body.explicitinertial = True
+        body.mass, body.ipos = m, com
+        body.inertia = [m * (b * b + c * c) / 12, m * (a * a + c * c) / 12,
+                        m * (a * a + b * b) / 12]  # the uniform box's (PayloadConf)
     for link in ("base_link", "shoulder_link"):  # they stand on the table
         spec.add_exclude(bodyname1=link, bodyname2="table")
 
@@ -184,8 +192,14 @@ def build_model(conf: MujocoConf, payload: PayloadConf, task: TaskConf):
         act.forcerange = [-float(conf.grip_force), float(conf.grip_force)]
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
+    # The weld's time constant: two physics steps, MuJoCo's stiffest stable setting. Its
+    # default (0.02 s) lets a payload's own torque turn it in the grasp (off-centre payloads,
+    # PayloadConf.com_offset_m: about 3 degrees and 4 % of the torque for a loaded cube, 0.14
+    # degrees for the 0.1 m bar), where PyBullet's constraint holds it rigid; at 4 ms both
+    # are within 0.03 % of r x m g (tests/test_payload_com.py).
     spec.add_equality(name="grasp", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                      name1="gripper_link", name2="payload", active=False)
+                      name1="gripper_link", name2="payload", active=False,
+                      solref=[2.0 * spec.option.timestep, 1.0])
 
     # One sensordata array holds every signal of a tick (one copy into Python per tick).
     obj = mujoco.mjtObj
@@ -213,7 +227,8 @@ class MujocoBackend(Backend):
     ----------
     conf : MujocoConf
     payload : PayloadConf
-        The payload's true mass, size and friction (the controller never sees them).
+        The payload's true mass, size, friction, shape and centre of mass (the controller
+        never sees them).
     task : TaskConf
         Waypoints: the arm starts at waypoint 1, the payload lies under ``grasp_waypoint``.
     """

@@ -33,10 +33,18 @@ Signals, and how they are made from the physics:
 * Accelerometer: finite difference over one control period of the flange origin's velocity
   (PyBullet's link velocity), minus gravity: ``p'' - g``, +9.81 in z at rest, in the flange
   frame (``accel_tool``) and rotated into the base (``accel_base``). It lags by half a period.
+* Payload: a box body of ``payload.mass`` (:class:`admitsim.config.PayloadConf`): the cube,
+  or the bar of ``payload.shape=bar`` reaching along the tool x so that its centre of mass is
+  ``payload.com_offset_m`` from the grasp centre; a loaded cube's inertial frame is shifted
+  to ``com_offset_m`` inside the box (``baseInertialFramePosition``; PyBullet's base pose and
+  the constraint below are about that centre of mass).
 * Grasp: the fingers close under position control with ``grip_force`` per finger; when both
   pads touch the payload a fixed constraint joins payload and gripper, its force capped at
   the friction limit ``2 mu grip_force``; it is removed on "open". The payload's weight and
-  every contact on it reach the FT joint through that constraint.
+  every contact on it reach the FT joint through that constraint, and so does the moment of
+  an off-centre payload's weight: measured against ``r x m g`` in
+  ``tests/test_payload_com.py`` (0.02 % tool down for the 0.1 m bar; 0.6 % with the wrist
+  turned, where the reading's own floor is 8 mN·m, from the fingers' load held sideways).
 * speedL: :class:`admitsim.backends.sim.SpeedL` (the speed cap ``speed_cap``, the
   acceleration limit ``acceleration``, m/s² on the linear part, rad/s² on the angular part,
   the damped least squares on PyBullet's Jacobian at the TCP, scaled down uniformly to the
@@ -135,7 +143,8 @@ class PyBulletBackend(Backend):
     ----------
     conf : PyBulletConf
     payload : PayloadConf
-        The payload's true mass, size and friction (the controller never sees them).
+        The payload's true mass, size, friction, shape and centre of mass (the controller
+        never sees them).
     task : TaskConf
         Waypoints: the arm starts at waypoint 1, the payload lies under ``grasp_waypoint``.
     visuals : bool
@@ -231,12 +240,20 @@ class PyBulletBackend(Backend):
 
     # ------------------------------------------------------------------ scene
 
-    def _box(self, half, pos, rgba, mass=0.0, friction=1.0) -> int:
+    def _box(self, half, pos, rgba, mass=0.0, friction=1.0, com=None) -> int:
+        """A box body (half extents, centre ``pos``, base frame). ``com``: its centre of
+        mass (base frame) where it is not the centre (a loaded cube): PyBullet's inertial
+        frame is then shifted, the inertia staying the uniform box's (see PayloadConf)."""
         cid, half, pos = self._cid, list(half), list(pos)
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba,
                                   physicsClientId=cid) if self._visuals else -1
-        body = p.createMultiBody(mass, col, vis, basePosition=pos, physicsClientId=cid)
+        if com is None or tuple(com) == tuple(pos):
+            body = p.createMultiBody(mass, col, vis, basePosition=pos, physicsClientId=cid)
+        else:
+            body = p.createMultiBody(mass, col, vis, basePosition=pos,
+                                     baseInertialFramePosition=[c - x for c, x in zip(com, pos)],
+                                     physicsClientId=cid)
         p.changeDynamics(body, -1, lateralFriction=friction, linearDamping=0.0, angularDamping=0.0,
                          physicsClientId=cid)
         return body
@@ -264,7 +281,7 @@ class PyBulletBackend(Backend):
         crossbar = self._compound(lay.crossbar, [0.8, 0.15, 0.15, 1])
         pc = self.payload_conf
         self._payload = self._box(lay.payload.half, lay.payload.center, [0.95, 0.55, 0.1, 1],
-                                  pc.mass, pc.friction)
+                                  pc.mass, pc.friction, com=lay.payload_com)
         self._names = {table: "table", bin_: "bin", shelf: "shelf", crossbar: "crossbar"}
         self._crossbar = crossbar
 

@@ -6,10 +6,16 @@ virtual UR's contract test fails if another version is installed.
 Reads, once per control period (after ``waitPeriod``):
 
 * ``getActualTCPPose`` / ``getActualTCPSpeed``: base frame, UR rotation vectors.
-* the wrench: ``getActualTCPForce`` (base frame, the set payload's weight removed, zeroed by
-  ``zeroFtSensor``) or, with ``backend.use_raw_wrench``, ``getFtRawWrench`` (no payload
-  compensation, no zeroing; in the tool flange frame, :data:`RAW_WRENCH_FRAME`, rotated to the
-  base here). UR's sign is this project's: a mass hanging still reads ``f_z = -m g``.
+* the wrench, force and torque: ``getActualTCPForce`` (base frame, torque about the TCP, the
+  set payload's gravity removed, force and torque, zeroed by ``zeroFtSensor``) or, with
+  ``backend.use_raw_wrench``, ``getFtRawWrench`` (no payload compensation, no zeroing; in the
+  tool flange frame, :data:`RAW_WRENCH_FRAME`, its torque about the flange: rotated to the
+  base here and its torque moved to the TCP, :func:`move_torque`, with the TCP offset read
+  from the controller at the take-over, ``getTCPOffset``, which must have no rotation).
+  ``wrench_tool`` is the flange-frame wrench with its torque about the flange, as the sensor
+  and the simulated backends give it (in a dry run, with no control script to ask for the
+  TCP offset, about the TCP). UR's sign is this project's: a mass hanging still reads
+  ``f_z = -m g``; a mass held at ``r`` from the TCP, ``tau = r x m g``.
 * ``getActualToolAccelerometer``: tool flange frame, rotated into the base frame with the
   pose's rotation vector (Rodrigues, :func:`admitsim.frames.rotvec_to_matrix`).
 
@@ -31,18 +37,21 @@ constructor (every port reachable, remote control with the dashboard's exact ans
 ``true``, the receive interface, robot mode running and a normal or reduced safety mode, the
 gripper's socket, a live FT reading, the accelerometer at rest reading +g, the TCP at
 waypoint 1); then, at the first :meth:`RtdeBackend.reset`, what takes the controller over:
-the control script's upload, ``setPayload``, ``zeroFtSensor`` (after which the reading at rest
-must be within the sensor's accuracy of zero, else ``ft_zeroing``), the gripper's activation.
+the control script's upload, ``getTCPOffset`` (a query), ``setPayload``, ``zeroFtSensor``
+(after which the reading at rest must be within the sensor's accuracy of zero, else
+``ft_zeroing``), the gripper's activation.
 
-Commands: ``speedL(twist, acceleration, dt)`` once per period, timed by ``initPeriod`` /
-``waitPeriod`` inside :meth:`RtdeBackend.command`; the measured period and the overruns are in
-:meth:`RtdeBackend.run_stats` (merged into ``metrics.json``). Every twist first passes the
-safety envelope (:mod:`admitsim.safety`); every sample is checked against it, against the
-robot's state, for a frozen FT reading (``ft_frozen``, bit-identical for longer than
-``backend.ft_stale_s``) and for an arm that does not follow its commands (``not_following``);
-a violation stops the arm and raises :class:`~admitsim.backends.base.SafetyStop` with its
-reason. The controller's RTDE watchdog (``setWatchdog``) stops the program if the commands stop
-coming (a crashed or frozen client).
+Commands: ``speedL(twist, acceleration, dt)`` once per period, its linear part within
+``backend.speed_cap`` and its angular part within ``backend.angular_speed_cap`` (each scaled
+down keeping its direction: :meth:`admitsim.safety.SafetyEnvelope.clamp_command`), timed by
+``initPeriod`` / ``waitPeriod`` inside :meth:`RtdeBackend.command`; the measured period and
+the overruns are in :meth:`RtdeBackend.run_stats` (merged into ``metrics.json``). Every twist
+first passes the safety envelope (:mod:`admitsim.safety`); every sample is checked against it,
+against the robot's state, for a frozen FT reading (``ft_frozen``, bit-identical for longer
+than ``backend.ft_stale_s``) and for an arm that does not follow its commands
+(``not_following``); a violation stops the arm and raises
+:class:`~admitsim.backends.base.SafetyStop` with its reason. The controller's RTDE watchdog
+(``setWatchdog``) stops the program if the commands stop coming (a crashed or frozen client).
 
 Every call to the robot has a deadline, a key per kind of call (``backend.*_timeout_s``: the
 interfaces' connection, the script's upload, the set-up calls, the loop's commands, the stop
@@ -102,6 +111,7 @@ from admitsim.core.sequencer import TaskConf
 from admitsim.safety import (
     FORCE_CAP_N,
     STOP_DISTANCE_M,
+    TORQUE_CAP_NM,
     WORKSPACE_MARGIN_M,
     EnvelopeParams,
     FollowingMonitor,
@@ -119,7 +129,7 @@ if TYPE_CHECKING:
     from admitsim.config import TrialConf
 
 __all__ = ["RAW_WRENCH_FRAME", "SCHEMA", "UR_RTDE_VERSION", "RtdeBackend", "RtdeConf",
-           "from_trial_conf"]
+           "from_trial_conf", "move_torque", "wrenches"]
 
 
 def is_loopback(host: str) -> bool:
@@ -154,6 +164,9 @@ class RtdeConf(BackendConf):
     safety: Any = flag(True, help="the safety envelope (false keeps only the speed cap)")
     force_cap: float = param(FORCE_CAP_N, unit="N", ge=1.0, le=FORCE_CAP_N,
                              help="measured |F| that stops the arm (the FT sensor's range)")
+    torque_cap: float = param(TORQUE_CAP_NM, unit="N·m", ge=1.0, le=TORQUE_CAP_NM,
+                              help="measured |tau| about the TCP that stops the arm (the UR5e "
+                              "FT sensor's torque range, 10 N·m, datasheet; wrist joints 28 N·m)")
     tcp_speed_limit: float = param(0.75, unit="m/s", ge=1e-3, le=1.0,
                                    help="measured TCP speed that stops the arm")
     angular_speed_cap: float = param(1.0, unit="rad/s", ge=1e-3, le=3.2,
@@ -220,6 +233,17 @@ class RtdeConf(BackendConf):
         if self.tcp_speed_limit < self.speed_cap:
             raise ParamError("backend.tcp_speed_limit", self.tcp_speed_limit,
                              f"expected >= backend.speed_cap = {self.speed_cap:g}")
+        rot_cap = trial.rot.angular_speed_cap
+        if trial.rot.mode != "hold" and self.angular_speed_cap < rot_cap:
+            # As tcp_speed_limit against speed_cap: the backend's cap is the safety net under
+            # the controller's own, never the one that shapes the command.
+            raise ParamError("backend.angular_speed_cap", self.angular_speed_cap,
+                             f"expected >= rot.angular_speed_cap = {rot_cap:g} rad/s")
+        if self.use_raw_wrench and self.dry_run:
+            raise ParamError("backend.use_raw_wrench", self.use_raw_wrench,
+                             "not with backend.dry_run=true: the raw wrench's torque is about "
+                             "the flange, and the TCP offset that moves it to the TCP is read "
+                             "from the control script, which a dry run does not upload")
         if 0 < self.watchdog_hz < 2:
             raise ParamError("backend.watchdog_hz", self.watchdog_hz, "expected 0 (off) or >= 2")
         if self.watchdog_hz == 0 and not self.dry_run:
@@ -268,8 +292,53 @@ UR_RTDE_VERSION = "1.6.5"
 #: m/s², largest distance of the accelerometer at rest (base frame) from +g accepted at reset.
 #: The UR5e's accelerometer scatters by ~0.05 m/s²; a 6 degree frame error gives 1 m/s².
 ACCEL_REST_TOLERANCE = 1.0
-#: Frame in which the controller reports ``ft_raw_wrench``.
+#: Frame in which the controller reports ``ft_raw_wrench`` (the tool flange's), its torque
+#: about the sensor's own point, the flange: it is moved to the TCP here, with the TCP offset
+#: the controller reports (``getTCPOffset``). (``actual_TCP_force`` is already about the TCP,
+#: in the base frame.)
 RAW_WRENCH_FRAME = "tool"
+#: rad: the largest rotation accepted in the TCP offset. The backend rotates the tool-frame
+#: signals (accelerometer, raw wrench) with the TCP's rotation, which is the flange's only if
+#: the offset is a pure translation.
+TCP_OFFSET_ROTATION_TOL = 1e-3
+
+
+def wrenches(reading, rot, tcp_offset, *, raw: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(wrench_base, wrench_tool)`` of :class:`~admitsim.backends.base.Observation` from one
+    FT reading ``(6,)``: ``actual_TCP_force`` (base frame, torque about the TCP) or, with
+    ``raw``, ``ft_raw_wrench`` (flange frame, torque about the flange). ``rot`` is the TCP's
+    rotation (tool -> base, the flange's: the offset has none) and ``tcp_offset`` (3,) the
+    TCP's offset from the flange, m, flange frame. ``wrench_base`` is in the base frame with
+    its torque about the TCP; ``wrench_tool`` in the flange frame with its torque about the
+    flange, as the sensor reports it."""
+    # Every 2 ms, so in floats: np.cross and np.concatenate cost 30-170 us each on this
+    # loaded machine, the floats 10-15 us in all.
+    w = np.asarray(reading, dtype=float)
+    (a, b, c), (d, e, f), (g, h, i) = np.asarray(rot, dtype=float).tolist()
+    ox, oy, oz = np.asarray(tcp_offset, dtype=float).tolist()
+    dx, dy, dz = a * ox + b * oy + c * oz, d * ox + e * oy + f * oz, g * ox + h * oy + i * oz
+    fx, fy, fz, tx, ty, tz = w.tolist()
+    if raw:  # RAW_WRENCH_FRAME: tool -> base, then the torque from the flange to the TCP
+        fx, fy, fz = a * fx + b * fy + c * fz, d * fx + e * fy + f * fz, g * fx + h * fy + i * fz
+        tx, ty, tz = a * tx + b * ty + c * tz, d * tx + e * ty + f * tz, g * tx + h * ty + i * tz
+        return move_torque((fx, fy, fz, tx, ty, tz), (dx, dy, dz)), w
+    # About the flange: tau + d x f (move_torque by -d).
+    tx, ty, tz = tx + dy * fz - dz * fy, ty + dz * fx - dx * fz, tz + dx * fy - dy * fx
+    return w, np.array([a * fx + d * fy + g * fz, b * fx + e * fy + h * fz,
+                        c * fx + f * fy + i * fz, a * tx + d * ty + g * tz,
+                        b * tx + e * ty + h * tz, c * tx + f * ty + i * tz])
+
+
+def move_torque(wrench, r) -> np.ndarray:
+    """The wrench ``(6,)`` (N, N·m) with its torque taken about a point ``r`` (m) away from
+    the one it was about, both in the wrench's frame: ``tau' = tau - r x f``; the force is
+    unchanged. (From the flange to the TCP, ``r`` is the TCP offset; back, ``-r``.)"""
+    fx, fy, fz, tx, ty, tz = (float(x) for x in wrench)
+    rx, ry, rz = (float(x) for x in r)
+    return np.array([fx, fy, fz, tx - (ry * fz - rz * fy), ty - (rz * fx - rx * fz),
+                     tz - (rx * fy - ry * fx)])
+
+
 #: RTDE outputs the backend reads (a short recipe keeps the 500 Hz stream small).
 RECEIVE_VARIABLES = [
     "timestamp", "actual_q", "actual_TCP_pose", "actual_TCP_speed", "actual_TCP_force",
@@ -496,10 +565,13 @@ class RtdeBackend(Backend):
             conf.dry_run or conf.use_raw_wrench
             or (not conf.gripper_is_payload and not conf.zero_ft_sensor))
         self._start = None if task_start is None else np.asarray(task_start, dtype=float)
+        #: m, flange frame: the TCP's offset from the flange (getTCPOffset, at the take-over).
+        self._tcp_offset = np.zeros(3)
         self._dry = bool(conf.dry_run)
         self.envelope = SafetyEnvelope(
             EnvelopeParams(speed_cap=conf.speed_cap, angular_speed_cap=conf.angular_speed_cap,
                            tcp_speed_limit=conf.tcp_speed_limit, force_cap=conf.force_cap,
+                           torque_cap=conf.torque_cap,
                            workspace_min=tuple(conf.workspace_min),
                            workspace_max=tuple(conf.workspace_max)),
             enabled=conf.safety)
@@ -642,10 +714,27 @@ class RtdeBackend(Backend):
                     "robot_timeout:isProgramRunning", f"the control script was not running "
                     f"{c.upload_timeout_s:g} s after its upload"))
             time.sleep(0.005)
+        self._read_tcp_offset()
         payload = c.gripper_mass if c.gripper_is_payload else 0.0
         if not self._call("setPayload", lambda: self.rtde_c.setPayload(payload, list(c.gripper_cog)),
                           c.setup_call_timeout_s):
             raise BackendError(f"setPayload({payload} kg) was refused by the robot")
+
+    def _read_tcp_offset(self) -> None:
+        """The TCP offset set on the controller (``getTCPOffset``, a query: it changes
+        nothing), which moves the torque between the flange and the TCP. Until it is read
+        (the read-only checks at rest) the offset is taken as zero: with the tool vertical the
+        gripper's weight is along it and both torques agree; tilted, they differ by d x f
+        (0.2 m x 10 N = 2 N·m at the most, a fifth of the torque cap)."""
+        off = self._call("getTCPOffset", self.rtde_c.getTCPOffset, self.conf.setup_call_timeout_s)
+        off = np.asarray(off, dtype=float).reshape(6)
+        turn = float(np.linalg.norm(off[3:]))
+        if not np.all(np.isfinite(off)) or turn > TCP_OFFSET_ROTATION_TOL:
+            raise BackendError(
+                f"the TCP offset set on the robot {np.round(off, 4).tolist()} has a rotation of "
+                f"{np.degrees(turn):.2f}°: set one without rotation (PolyScope > Installation > "
+                "TCP), the tool-frame signals are rotated with the TCP's orientation")
+        self._tcp_offset = off[:3]
 
     def _zero(self) -> None:
         """zeroFtSensor, then the zeroed reading at rest must be within the sensor's accuracy."""
@@ -791,7 +880,9 @@ class RtdeBackend(Backend):
                 "dry_run": self._dry, "wrench": "ft_raw_wrench" if self.conf.use_raw_wrench
                 else "actual_TCP_force", "wrench_includes_gripper": self.wrench_includes_gripper,
                 "gripper_is_payload": self.conf.gripper_is_payload, "safety": self.conf.safety,
-                "force_cap": self.conf.force_cap, "speed_cap": self.conf.speed_cap,
+                "force_cap": self.conf.force_cap, "torque_cap": self.conf.torque_cap,
+                "speed_cap": self.conf.speed_cap,
+                "angular_speed_cap": self.conf.angular_speed_cap,
                 "watchdog_hz": self.conf.watchdog_hz, "dt": self.dt}
 
     # ------------------------------------------------------------------ reading
@@ -837,19 +928,9 @@ class RtdeBackend(Backend):
         pose = np.asarray(r.getActualTCPPose(), dtype=float)
         twist = np.asarray(r.getActualTCPSpeed(), dtype=float)
         rot = rotvec_to_matrix(pose[3:])
-        if self.conf.use_raw_wrench:
-            raw = np.asarray(r.getFtRawWrench(), dtype=float)
-            if RAW_WRENCH_FRAME == "tool":
-                wrench_tool = raw
-                wrench_base = np.concatenate([rot @ raw[:3], rot @ raw[3:]])
-            else:
-                wrench_base = raw
-                wrench_tool = np.concatenate([rot.T @ raw[:3], rot.T @ raw[3:]])
-            ft = raw
-        else:
-            ft = np.asarray(r.getActualTCPForce(), dtype=float)
-            wrench_base = ft
-            wrench_tool = np.concatenate([rot.T @ wrench_base[:3], rot.T @ wrench_base[3:]])
+        raw = self.conf.use_raw_wrench
+        ft = np.asarray(r.getFtRawWrench() if raw else r.getActualTCPForce(), dtype=float)
+        wrench_base, wrench_tool = wrenches(ft, rot, self._tcp_offset, raw=raw)
         accel_tool = np.asarray(r.getActualToolAccelerometer(), dtype=float)
         accel_base = rot @ accel_tool
         grip = self._gripper.state() if self._gripper is not None else GripperState(0.0, False, False)

@@ -34,8 +34,8 @@ if TYPE_CHECKING:
     from admitsim.config import TrialConf
 
 __all__ = ["DLS_DAMPING", "SETTLE_STEPS", "Box", "SceneConf", "SceneLayout", "SensedObservation",
-           "SimConf", "SpeedL", "check_reachable", "crossbar_underside_z", "dls", "gripper_state",
-           "home_q", "quat_to_rotvec", "scene_layout"]
+           "SimConf", "SpeedL", "check_payload_in_bin", "check_reachable", "crossbar_underside_z",
+           "dls", "gripper_state", "home_q", "quat_to_rotvec", "scene_layout"]
 
 
 @dataclass
@@ -84,6 +84,10 @@ class SimConf(BackendConf):
     def check(self, trial: "TrialConf") -> None:
         super().check(trial)
         check_reachable(trial)
+        # The payload's shape and centre of mass are the simulated scene's (a real robot's
+        # payload is whatever it grasps): checked here, with the bin it must rest in.
+        trial.payload.check()
+        check_payload_in_bin(trial, self)
         sc = self.scene
         top = sc.board_top_z + trial.payload.size[2]
         if sc.crossbar_underside_z is not None and sc.crossbar_underside_z <= top:
@@ -129,12 +133,14 @@ class SceneLayout:
     ----------
     table, payload : Box
         The payload's box is where it rests at the start (on the table, under the grasp
-        waypoint).
+        waypoint): the cube, or the bar reaching along the tool x (``payload.shape``).
     bin, shelf, crossbar : tuple of Box
         Static bodies made of several boxes: the bin's four walls; the shelf board and its
         four legs; the crossbar and its two posts.
     crossbar_z : float
         Height of the crossbar's underside, m (:func:`crossbar_underside_z`).
+    payload_com : (3,) tuple
+        The payload's centre of mass at rest, base frame, m.
     """
 
     table: Box
@@ -143,6 +149,9 @@ class SceneLayout:
     crossbar: tuple[Box, ...]
     payload: Box
     crossbar_z: float
+    #: The grasp centre plus ``R_grasp @ payload.com_offset_m`` (the box's centre, but for
+    #: a loaded cube).
+    payload_com: tuple[float, float, float]
 
 
 def scene_layout(conf: SimConf, payload, task) -> SceneLayout:
@@ -173,11 +182,42 @@ def scene_layout(conf: SimConf, payload, task) -> SceneLayout:
     crossbar = (Box((CROSSBAR_DEPTH / 2, half_w, tc / 2), (xc, y_task, zc + tc / 2)),) + tuple(
         Box((CROSSBAR_DEPTH / 2, 0.01, post_h), (xc, y_task + s * (half_w - 0.01), top + post_h))
         for s in (-1, 1))
-    g = wp[task.grasp_waypoint - 1]
-    sx, sy, sz = (float(v) for v in payload.size)
     return SceneLayout(table=Box(*TABLE), bin=walls, shelf=shelf, crossbar=crossbar,
-                       payload=Box((sx / 2, sy / 2, sz / 2), (float(g[0]), float(g[1]), sz / 2)),
-                       crossbar_z=zc)
+                       crossbar_z=zc, **_payload_at_rest(payload, task))
+
+
+def _payload_at_rest(payload, task) -> dict:
+    """The payload's box and centre of mass on the table under the grasp waypoint, the
+    grasp centre at its grasped section's centre (``payload.shape``, ``payload.com_offset_m``:
+    see :class:`admitsim.config.PayloadConf`). The tool frame there is the task's tool-down
+    pose (:func:`admitsim.robots.ur5e.tool_down_pose`), so the offset in the base frame is
+    ``(x, -y, -z)``: a bar along the tool x lies along the base x."""
+    g = task.waypoints[task.grasp_waypoint - 1]
+    sx, sy, sz = (float(v) for v in payload.size)
+    grasp = (float(g[0]), float(g[1]), sz / 2)
+    r = ur5e.tool_down_pose(np.zeros(3))[:3, :3] @ np.asarray(payload.com_offset_m, float)
+    com = tuple(float(c + d) for c, d in zip(grasp, r))
+    if payload.shape == "bar":  # uniform: its centre of mass is its centre
+        return {"payload": Box((abs(float(r[0])) + sx / 2, sy / 2, sz / 2), com),
+                "payload_com": com}
+    return {"payload": Box((sx / 2, sy / 2, sz / 2), grasp), "payload_com": com}
+
+
+def check_payload_in_bin(trial: "TrialConf", conf: SimConf) -> None:
+    """A bar longer than the bin cannot rest in it: its footprint at rest lies inside the
+    bin's walls (the cube under the grasp waypoint is the paper's and is left as it is)."""
+    if trial.payload.shape != "bar":
+        return
+    box = _payload_at_rest(trial.payload, trial.task)["payload"]
+    sc = conf.scene
+    for axis, name in ((0, "x"), (1, "y")):
+        lo, hi = box.center[axis] - box.half[axis], box.center[axis] + box.half[axis]
+        c, half = float(sc.bin_center[axis]), float(sc.bin_size[axis]) / 2
+        if lo < c - half or hi > c + half:
+            raise ParamError("payload.com_offset_m", list(trial.payload.com_offset_m),
+                             f"the bar spans {name} = {lo:.3f}..{hi:.3f} m at rest, outside the "
+                             f"bin ({c - half:.3f}..{c + half:.3f} m): move backend.scene."
+                             "bin_center or widen bin_size (conf/scenario/offcentre.yaml)")
 
 
 def crossbar_underside_z(conf: SimConf, payload, task) -> float:

@@ -51,13 +51,15 @@ and, for the contact scenario (:func:`contact_metrics`, None without a contact w
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from admitsim.core.sequencer import Phase
 from admitsim.frames import G
 
-__all__ = ["COMPLIANCE_COLUMNS", "METRIC_COLUMNS", "STEADY_FRACTION", "contact_metrics", "mass_stats", "overshoot",
+__all__ = ["COMPLIANCE_COLUMNS", "METRIC_COLUMNS", "ROTATION_COLUMNS", "STEADY_FRACTION",
+           "com_estimate", "contact_metrics", "mass_stats", "orientation_sag_deg", "overshoot",
            "push_metrics", "rmse", "sag", "segment", "spring_sag_mm", "steady_slice",
            "task_time", "time_at_cap", "tracking_lag", "tracking_metrics", "trial_metrics"]
 
@@ -82,6 +84,31 @@ def sag(p0_z: np.ndarray, tcp_z: np.ndarray) -> float:
     if len(p0_z) == 0:
         return math.nan
     return float(np.mean(np.asarray(p0_z) - np.asarray(tcp_z)))
+
+
+def orientation_sag_deg(orient_err_rad: np.ndarray) -> float:
+    """Steady orientation error, degrees: the angle of the mean rotation vector of the rows
+    ``(n, 3)`` of ``log(R_tcp R_ref^T)`` (rad, base frame). The mean of the vector, not of its
+    norm, so the sensor's noise averages out as it does in :func:`sag`. NaN when empty."""
+    e = np.asarray(orient_err_rad, dtype=float)
+    if not len(e):
+        return math.nan
+    return float(np.degrees(np.linalg.norm(e.mean(axis=0))))
+
+
+def com_estimate(data: dict, rows: slice) -> tuple[list | None, list | None]:
+    """The last centre-of-mass estimate among ``rows`` (the carried stretch) of the ``com_*``
+    columns: ``(r, r_std)``, tool frame, m, each a list of 3 with None for a non-finite
+    component, or ``(None, None)`` when no row has one."""
+    r = np.column_stack([np.asarray(data[c], dtype=float)[rows]
+                         for c in ("com_x_m", "com_y_m", "com_z_m")])
+    have = np.flatnonzero(np.all(np.isfinite(r), axis=1))
+    if not have.size:
+        return None, None
+    j = int(have[-1])
+    std = np.column_stack([np.asarray(data[c], dtype=float)[rows][j:j + 1]
+                           for c in ("com_std_x_m", "com_std_y_m", "com_std_z_m")])[0]
+    return [float(v) for v in r[j]], [float(v) if math.isfinite(v) else None for v in std]
 
 
 def spring_sag_mm(mass_kg, k_n_per_m):
@@ -206,17 +233,23 @@ def tracking_metrics(data: dict, waypoints, speed_cap: float) -> dict:
 COMPLIANCE_COLUMNS = ("t_s", "waypoint", "tcp_x_m", "tcp_y_m", "tcp_z_m", "fext_x_N",
                       "fext_y_N", "fext_z_N", "mass_est_kg")
 
+#: The time-series columns of the orientation metrics (:func:`trial_metrics`).
+ROTATION_COLUMNS = ("oerr_x_rad", "oerr_y_rad", "oerr_z_rad", "com_x_m", "com_y_m", "com_z_m",
+                    "com_std_x_m", "com_std_y_m", "com_std_z_m", "tauext_x_Nm", "tauext_y_Nm",
+                    "tauext_z_Nm")
+
 #: The time-series columns :func:`trial_metrics`, :func:`tracking_metrics` and the compliance
 #: metrics read (each once).
 METRIC_COLUMNS = tuple(dict.fromkeys(("t_s", "carrying", "pa_z_m", "pref_z_m", "p0_z_m",
                                       "tcp_z_m", "mass_est_kg") + TRACKING_COLUMNS
-                                     + COMPLIANCE_COLUMNS))
+                                     + COMPLIANCE_COLUMNS + ROTATION_COLUMNS))
 
 #: Length of the window over which the sag is averaged, s.
 SAG_WINDOW_S = 0.5
 
 
-def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500) -> dict:
+def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500,
+                  k_rot: Sequence[float] | None = None) -> dict:
     """The metrics of one trial from its time series (column name -> array).
 
     * ``rmse_z_mm``, ``rmse_z_p0_mm``: Eq. (15) over the ``rmse_steps`` ticks from the lift
@@ -227,12 +260,27 @@ def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500) -> d
     * ``mass_estimate_kg``, ``mass_estimate_std_kg``: mean and std of the estimate from 0.5 s
       after the lift until the payload is released (or the data ends).
     * ``t_lift_s``: time the lift began (None if the trial never got there).
+    * ``orientation_sag_deg``: the orientation analogue of ``sag_mm``, over the same window:
+      the angle of the mean of ``log(R_tcp R_ref^T)`` (the ``oerr_*`` columns, base frame),
+      degrees (a payload's gravity torque turns the wrist by ``tau / K_r`` under a rotational
+      admittance; the proportional hold leaves a fraction of a degree).
+    * ``orientation_sag_expected_deg`` (with ``k_rot``, the rotational stiffness per axis,
+      N·m/rad): what the rotational spring alone predicts over the same window, the angle of
+      the mean conditioned torque at the TCP (gripper removed, the ``tauext_*`` columns) over
+      ``k_rot`` per axis: the sag without torque compensation (with it, the measured sag is
+      to be compared with zero).
+    * ``com_estimate_m``, ``com_estimate_std_m``: the payload's estimated centre of mass from
+      the TCP and its standard errors, tool frame, m, as last estimated while carrying (lists
+      of 3, a component not observed is None; NaN, None in ``metrics.json``, without an
+      estimate: ``rot.mode=hold`` makes none).
 
     Everything is NaN when the trial ended before the segment it needs.
     """
     nan = math.nan
     out = {"t_lift_s": nan, "sag_mm": nan, "rmse_z_mm": nan, "rmse_z_p0_mm": nan,
-           "mass_estimate_kg": nan, "mass_estimate_std_kg": nan}
+           "mass_estimate_kg": nan, "mass_estimate_std_kg": nan, "orientation_sag_deg": nan,
+           "com_estimate_m": nan, "com_estimate_std_m": nan,
+           "orientation_sag_expected_deg": nan}
     if not data or len(data.get("t_s", ())) == 0:
         return out
     t = np.asarray(data["t_s"])
@@ -256,6 +304,18 @@ def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500) -> d
         idx = np.flatnonzero((rel >= end - SAG_WINDOW_S) & (rel <= end)) + i0
         out["sag_mm"] = 1000.0 * sag(np.asarray(data["p0_z_m"])[idx],
                                      np.asarray(data["tcp_z_m"])[idx])
+        if "oerr_x_rad" in data:
+            out["orientation_sag_deg"] = orientation_sag_deg(np.column_stack(
+                [np.asarray(data[c], dtype=float)[idx] for c in ROTATION_COLUMNS[:3]]))
+        if k_rot is not None and "tauext_x_Nm" in data:
+            tau = np.column_stack([np.asarray(data[c], dtype=float)[idx]
+                                   for c in ("tauext_x_Nm", "tauext_y_Nm", "tauext_z_Nm")])
+            out["orientation_sag_expected_deg"] = orientation_sag_deg(
+                tau / np.asarray(k_rot, dtype=float))
+    if "com_x_m" in data:
+        r, r_std = com_estimate(data, slice(i0, i_end))
+        if r is not None:
+            out["com_estimate_m"], out["com_estimate_std_m"] = r, r_std
     est = np.flatnonzero(rel >= 0.5) + i0
     if est.size:
         out["mass_estimate_kg"], out["mass_estimate_std_kg"] = mass_stats(

@@ -13,6 +13,13 @@ How ``p0`` gets to the current waypoint is the reference generator's business
 (``task.reference``, :mod:`admitsim.core.reference`): the paper's step puts it there at once;
 a generated reference moves it there within the arm's limits, and the waypoint counts as
 reached only once the reference has arrived and the TCP is within ``epsilon`` of it.
+
+Past the paper (issue 17): ``task.orientations`` gives the tool an orientation per waypoint
+(rotation vectors about base axes, relative to the start orientation), and the reference then
+carries it as ``Reference.rot0`` (base frame), stepping or turning with ``p0``; reaching stays
+on the position unless ``task.orientation_epsilon`` is given (:class:`WaypointSequencer`).
+Without ``task.orientations`` nothing changes: ``rot0`` is None and the start orientation is
+held, as in the paper.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from admitsim.core.reference import (
     StepReference,
     make_reference,
 )
+from admitsim.frames import rotvec_to_quat
 from admitsim.params import ParamError, param
 
 __all__ = ["GripperCommand", "Phase", "Reference", "TaskConf", "WaypointSequencer",
@@ -37,6 +45,11 @@ __all__ = ["GripperCommand", "Phase", "Reference", "TaskConf", "WaypointSequence
 
 GripperCommand = Literal["open", "close"] | None
 """``"open"``, ``"close"``, or ``None`` to leave the gripper as it is."""
+
+#: The largest reorientation ``task.orientations`` may ask of the wrist from its start, rad.
+#: A carrying motion tilts by tens of degrees; the bound catches degrees typed as radians
+#: (25 for 25°) before the arm tries to turn by four revolutions.
+MAX_ORIENTATION_RAD = math.radians(60.0)
 
 
 @dataclass
@@ -79,9 +92,18 @@ class TaskConf:
         "backend.acceleration (speedL's)")
     reference_jerk: float = param(10.0, unit="m/s³", gt=0, le=1000,
                                   help="ruckig reference: jerk limit")
+    orientations: list[Any] | None = param(
+        None, unit="rad", help="the tool's orientation at each waypoint: a rotation vector "
+        "[rx, ry, rz] about base axes relative to the start orientation (|angle| <= 60°), or "
+        "null for the start orientation; null: the start orientation throughout (the paper)")
+    orientation_epsilon: float | None = param(
+        None, unit="rad", gt=0, le=math.pi, help="with orientations: a waypoint is reached "
+        "only once the tool is also within this angle of its orientation; null: on the "
+        "position alone (the paper)")
 
     def check(self) -> None:
-        """Each waypoint is three finite numbers; the gripper events are waypoints, in order."""
+        """Each waypoint is three finite numbers; the gripper events are waypoints, in order;
+        orientations, if given, are one per waypoint and within :data:`MAX_ORIENTATION_RAD`."""
         for i, wp in enumerate(self.waypoints):
             if not isinstance(wp, (list, tuple)) or len(wp) != 3:
                 raise ParamError(f"task.waypoints[{i}]", wp, "expected a list of 3 numbers")
@@ -115,6 +137,33 @@ class TaskConf:
             if c in (self.grasp_waypoint, self.release_waypoint):
                 raise ParamError(f"task.contact_waypoints[{i}]", c,
                                  "expected a waypoint without a gripper event")
+        rots = self.orientations
+        if rots is not None:
+            if not isinstance(rots, (list, tuple)) or len(rots) != n:
+                raise ParamError("task.orientations", rots,
+                                 f"expected a list of {n} (one per waypoint): rotation vectors "
+                                 "[rx, ry, rz] in rad, or null")
+            for i, v in enumerate(rots):
+                if v is None:
+                    continue
+                key = f"task.orientations[{i}]"
+                if not isinstance(v, (list, tuple)) or len(v) != 3:
+                    raise ParamError(key, v, "expected a rotation vector [rx, ry, rz] in rad, "
+                                     "or null")
+                for j, x in enumerate(v):
+                    if isinstance(x, bool) or not isinstance(x, (int, float)) \
+                            or not math.isfinite(x):
+                        raise ParamError(f"{key}[{j}]", x, "expected a finite number (rad)")
+                angle = math.sqrt(sum(float(x) * float(x) for x in v))
+                if angle > MAX_ORIENTATION_RAD:
+                    raise ParamError(key, v, f"expected a rotation of at most "
+                                     f"{math.degrees(MAX_ORIENTATION_RAD):.0f}° "
+                                     f"({MAX_ORIENTATION_RAD:.3f} rad), got "
+                                     f"{math.degrees(angle):.1f}°")
+        if self.orientation_epsilon is not None and rots is None:
+            raise ParamError("task.orientation_epsilon", self.orientation_epsilon,
+                             "needs task.orientations (without them the start orientation "
+                             "is held, not reached)")
 
 
 def reference_of(task: TaskConf, speed_cap: float | None = None,
@@ -155,6 +204,9 @@ class Reference:
     # (3,) p0' (m/s) and p0'' (m/s²) of a moving reference; None for the paper's static one
     v0: list | None = None
     a0: list | None = None
+    # (3,) reference orientation of the tool, a rotation vector (rad) in the base frame, as
+    # ``tcp_pose[3:]``; None when the task has no orientations (hold the start orientation)
+    rot0: list | None = None
 
 
 class WaypointSequencer:
@@ -183,6 +235,34 @@ class WaypointSequencer:
         1-based waypoints that lie inside an obstacle: the TCP cannot reach them, so each is
         held for its dwell from the tick the reference arrives on it, then left, and counted
         as reached; no timeout applies to it.
+    orientations : (n,) sequence of (3,) sequence of float or None, optional
+        The tool's orientation at each waypoint (``task.orientations``): a rotation vector
+        (rad) about *base* axes, through the TCP, relative to the start orientation ``R_s``,
+        so that the waypoint's orientation is ``R(Δ) R_s``; None for a waypoint at ``R_s``.
+        None (the default): no orientation reference at all, ``Reference.rot0`` stays None
+        and nothing of the tick changes (the paper's task).
+    orientation_epsilon : float, optional
+        Also gate reaching a waypoint on the angle between the tool and the waypoint's
+        orientation, rad; None (the default): on the position alone.
+
+    Orientation reference. ``Reference.rot0`` is the reference orientation as a rotation
+    vector in the base frame (``tcp_pose[3:]``'s form). It moves with ``p0``: with the step
+    reference it steps to a waypoint's orientation when ``p0`` steps to the waypoint; with a
+    generated one it turns along the segment by a slerp on the same time law (the fraction
+    of the path length covered), arriving with ``p0``. A segment without a position move is a
+    step in orientation for either reference (the path-length profile has no time to spread
+    it over): hold such a waypoint with a ``dwell_s``. The start orientation ``R_s`` is
+    ``reset``'s ``rot_start`` or, if that is not given, the TCP's orientation at the first
+    :meth:`update` (its ``tcp_position`` then has the pose's six numbers, as the controller
+    passes them); until it is known ``rot0`` is None.
+
+    Reaching. The paper reaches a waypoint on the TCP position error alone, and so does this
+    sequencer by default with orientations too: the estimator wants the wrist to *dwell* at
+    each orientation (``dwell_s``), not to hit it, and a wrist under a rotational admittance
+    holding an uncompensated off-centre payload sags by ``τ / K_rot`` and might never come
+    within a tight angle. ``orientation_epsilon`` adds the angle to the test (both errors
+    under their thresholds) for tasks whose orientation matters at arrival (a placement);
+    the angle is logged as :attr:`orientation_error_rad` either way.
     """
 
     def __init__(
@@ -196,6 +276,8 @@ class WaypointSequencer:
         reference: ReferenceGenerator | None = None,
         dwell_s=0.0,
         contact_waypoints=(),
+        orientations=None,
+        orientation_epsilon: float | None = None,
     ) -> None:
         self.waypoints = np.array(waypoints, dtype=float)
         if self.waypoints.ndim != 2 or self.waypoints.shape[1] != 3:
@@ -213,11 +295,26 @@ class WaypointSequencer:
             raise ValueError(f"dwell_s must be one value or {n}, got {dwell_s!r}")
         self._contact = [i + 1 in set(contact_waypoints) for i in range(n)]  # by 0-based index
         self.generator = StepReference() if reference is None else reference
+        # The orientations as quaternions (w, x, y, z) of each waypoint's rotation from the
+        # start, about base axes; None: the task has none.
+        self._q_rel: list[tuple[float, float, float, float]] | None = None
+        if orientations is not None:
+            if len(orientations) != n:
+                raise ValueError(f"orientations must be {n}, one per waypoint, got "
+                                 f"{len(orientations)}")
+            self._q_rel = [(1.0, 0.0, 0.0, 0.0) if o is None else rotvec_to_quat(*map(float, o))
+                           for o in orientations]
+        self.orientation_epsilon = (None if orientation_epsilon is None
+                                    else float(orientation_epsilon))
+        if self.orientation_epsilon is not None and self._q_rel is None:
+            raise ValueError("orientation_epsilon needs orientations")
         self.reset(0.0)
 
-    def reset(self, t: float, p_start=None) -> None:
+    def reset(self, t: float, p_start=None, rot_start=None) -> None:
         """Start the task at time ``t`` (s) with waypoint 1 as the target. A moving reference
-        starts at ``p_start`` (the TCP's position, 3 floats, m; default waypoint 1)."""
+        starts at ``p_start`` (the TCP's position, 3 floats, m; default waypoint 1). The
+        orientations are relative to ``rot_start`` (the TCP's rotation vector, base frame,
+        rad; default: the TCP's orientation at the first :meth:`update`)."""
         self.index = 0
         self.phase = Phase.APPROACH
         self.t_enter = t  # time the current waypoint (or gripper wait) began
@@ -227,11 +324,58 @@ class WaypointSequencer:
         self.t_lift: float | None = None  # time the waypoint after the grasp became active
         self.error_m = math.inf
         self._carrying = False
+        self.orientation_error_rad = math.inf
         gen = self.generator
         gen.reset(t, self._wp[0] if p_start is None else p_start)
+        self._q_wp: list[tuple[float, float, float, float]] | None = None  # base frame
+        self._rot0: list[float] | None = None
+        if self._q_rel is not None:
+            self._begin_segment(0)
         gen.start(t, self._wp[0])
         self.ref = Reference(p0=gen.p, index=0, phase=Phase.APPROACH, gripper=None,
                              carrying=False, v0=gen.v, a0=gen.a)
+        if self._q_rel is not None and rot_start is not None:
+            self._set_start(rotvec_to_quat(*map(float, rot_start)))
+
+    def _set_start(self, q_start) -> None:
+        """The start orientation is known: every waypoint's orientation, and the current
+        segment turns from the start toward the current waypoint's."""
+        w, x, y, z = q_start
+        if w < 0.0:
+            q_start = (-w, -x, -y, -z)
+        self._q_wp = [_qmul(q, q_start) for q in self._q_rel]
+        self._q_from, self._q_to = q_start, self._q_wp[self.index]
+        self._rot0 = [0.0, 0.0, 0.0]
+        self._rot_fraction = -1.0  # forces the first _sample_rotation to write rot0
+        self.ref.rot0 = self._rot0
+
+    def _begin_segment(self, index: int) -> None:
+        """Before the generator heads for waypoint ``index``: the segment's origin and
+        direction, for the orientation's share of the path; and the orientations it turns
+        between (from where the reference's orientation is now)."""
+        o, p = list(self.generator.p), self._wp[index]
+        d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
+        length = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        self._seg = (o, [x / length for x in d] if length > 0 else [0.0, 0.0, 0.0], length)
+        if self._q_wp is not None:
+            self._q_from, self._q_to = self._q_to, self._q_wp[index]
+            self._rot_fraction = -1.0
+
+    def _sample_rotation(self) -> None:
+        """``rot0`` at the reference's place on the current segment (a slerp between the
+        segment's two orientations by the share of the path covered)."""
+        gen = self.generator
+        o, u, length = self._seg
+        if gen.arrived or length <= 0.0:
+            frac = 1.0
+        else:
+            p = gen.p
+            frac = ((p[0] - o[0]) * u[0] + (p[1] - o[1]) * u[1] + (p[2] - o[2]) * u[2]) / length
+            frac = min(1.0, max(0.0, frac))
+        if frac != self._rot_fraction:
+            self._rot_fraction = frac
+            rx, ry, rz = _quat_to_rotvec(_slerp(self._q_from, self._q_to, frac))
+            self._rot0[0], self._rot0[1], self._rot0[2] = rx, ry, rz
 
     @classmethod
     def from_conf(cls, task: TaskConf, *, speed_cap: float | None = None,
@@ -246,7 +390,9 @@ class WaypointSequencer:
                    grasp_waypoint=task.grasp_waypoint, release_waypoint=task.release_waypoint,
                    gripper_wait_s=task.gripper_wait_s,
                    reference=reference_of(task, speed_cap, acceleration),
-                   dwell_s=task.dwell_s, contact_waypoints=task.contact_waypoints)
+                   dwell_s=task.dwell_s, contact_waypoints=task.contact_waypoints,
+                   orientations=task.orientations,
+                   orientation_epsilon=task.orientation_epsilon)
 
     @property
     def n(self) -> int:
@@ -270,25 +416,33 @@ class WaypointSequencer:
             self.phase = Phase.DONE
             return
         self.phase = Phase.APPROACH
+        if self._q_rel is not None:
+            self._begin_segment(self.index)
         self.generator.start(t, self._wp[self.index])
         if self.index == self.grasp_index + 1:
             self.t_lift = t
             self._carrying = True
 
     def update(self, t: float, tcp_position) -> Reference:
-        """Advance the task to time ``t`` given the measured TCP position (base frame, m)."""
+        """Advance the task to time ``t`` given the measured TCP position (base frame, m), or
+        the TCP pose (6 numbers: position, then rotation vector, rad), which a task with
+        orientations needs for its start orientation (unless ``reset`` had it) and for
+        ``orientation_epsilon``."""
         gen = self.generator
         gen.sample(t)
         p0 = self._wp[self.index]  # the target waypoint (the reference may still be moving)
         cmd: GripperCommand = None
         dx, dy, dz = tcp_position[0] - p0[0], tcp_position[1] - p0[1], tcp_position[2] - p0[2]
         self.error_m = math.sqrt(dx * dx + dy * dy + dz * dz)
+        oriented = True  # the orientation gate (open without orientation_epsilon)
+        if self._q_rel is not None:
+            oriented = self._orientation_gate(tcp_position)
         if self.phase == Phase.APPROACH:
             if self._contact[self.index]:
                 if gen.arrived:  # pressed into the obstacle from here on, for its dwell
                     self.reached += 1
                     self.phase, self.t_enter = Phase.DWELL, t
-            elif self.error_m < self.epsilon and gen.arrived:
+            elif self.error_m < self.epsilon and oriented and gen.arrived:
                 self.reached += 1
                 if self.index == self.grasp_index:
                     self.phase, self.t_enter, cmd = Phase.GRASP, t, "close"
@@ -313,4 +467,63 @@ class WaypointSequencer:
         ref = self.ref
         ref.p0, ref.index, ref.phase = gen.p, self.index, self.phase
         ref.gripper, ref.carrying = cmd, self._carrying
+        if self._q_wp is not None:
+            self._sample_rotation()  # after any _advance: the new segment's first sample
         return ref
+
+    def _orientation_gate(self, pose) -> bool:
+        """Learn the start orientation from the first pose, log the angle to the target
+        waypoint's orientation, and say whether it is within ``orientation_epsilon``."""
+        if len(pose) < 6:
+            if self.orientation_epsilon is not None:
+                raise ValueError("orientation_epsilon needs the TCP's orientation: pass the "
+                                 "pose (6 numbers) to update")
+            return True
+        q = rotvec_to_quat(float(pose[3]), float(pose[4]), float(pose[5]))
+        if self._q_wp is None:
+            self._set_start(q)
+        qw = self._q_wp[self.index]
+        dot = abs(q[0] * qw[0] + q[1] * qw[1] + q[2] * qw[2] + q[3] * qw[3])
+        self.orientation_error_rad = 2.0 * math.acos(min(1.0, dot))
+        eps = self.orientation_epsilon
+        return eps is None or self.orientation_error_rad < eps
+
+
+def _qmul(a, b) -> tuple[float, float, float, float]:
+    """Quaternion product ``a b`` (w, x, y, z): the rotation ``b``, then ``a``."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
+
+
+def _slerp(a, b, s: float) -> tuple[float, float, float, float]:
+    """The unit quaternion a share ``s`` (0..1) of the way from ``a`` to ``b``, the shorter
+    way round."""
+    dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    if dot < 0.0:
+        b, dot = tuple(-c for c in b), -dot
+    if s >= 1.0:
+        return b
+    if dot > 0.9995:  # nearly equal: a normalised lerp (the slerp's limit)
+        q = [a[i] + s * (b[i] - a[i]) for i in range(4)]
+    else:
+        th = math.acos(dot)
+        ka, kb = math.sin((1.0 - s) * th) / math.sin(th), math.sin(s * th) / math.sin(th)
+        q = [ka * a[i] + kb * b[i] for i in range(4)]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q[0] / n, q[1] / n, q[2] / n, q[3] / n
+
+
+def _quat_to_rotvec(q) -> tuple[float, float, float]:
+    """Rotation vector (rad, angle in [0, pi]) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    k = 2.0 * math.atan2(n, w) / n
+    return x * k, y * k, z * k

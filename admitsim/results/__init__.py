@@ -13,6 +13,8 @@ Three modules, one concern each:
 * :mod:`admitsim.results.compliance`: Table 4 (accuracy against compliance), the push table
   and the push figure, for runs that were pushed or pressed (:func:`table4`,
   :func:`push_table`, :func:`fig_push_displacement`).
+* :mod:`admitsim.results.six_axes`: Table 5 (the off-centre payload: orientation sag, torque
+  compensation, centre of mass) and its figure (:func:`table5`, :func:`fig_orientation_sag`).
 
 Everything is importable from here: ``from admitsim.results import collect, write_tables``.
 """
@@ -35,6 +37,7 @@ from admitsim.results.runs import (
     runs_frame,
 )
 from admitsim.results.compliance import fig_push_displacement, push_table, table4
+from admitsim.results.six_axes import fig_orientation_sag, table5
 from admitsim.results.tables import (
     Table,
     general_table,
@@ -56,6 +59,7 @@ __all__ = [
     "Table",
     "collect",
     "find_run_dirs",
+    "fig_orientation_sag",
     "fig_push_displacement",
     "general_table",
     "match_paper",
@@ -67,6 +71,7 @@ __all__ = [
     "table2",
     "table3",
     "table4",
+    "table5",
     "tables_for",
     "write_tables",
 ]

@@ -109,7 +109,9 @@ def paper_experiment(k: float | Sequence[float], compensation: bool, payload_mas
                      task: dict | None = None, m: float = PAPER_M_KG,
                      b: float | Sequence[float] | None = None,
                      damping_ratio: float = 1.0, anti_windup: bool = False,
-                     inertia_compensation: bool = False) -> int | None:
+                     inertia_compensation: bool = False, payload_shape: str = "cube",
+                     com_offset_m: Sequence[float] = (0.0, 0.0, 0.0),
+                     rot_mode: str = "hold") -> int | None:
     """The paper experiment (1-4) with this setting, else None.
 
     Parameters
@@ -130,8 +132,14 @@ def paper_experiment(k: float | Sequence[float], compensation: bool, payload_mas
         Damping, N·s/m (None: from the damping ratio, Eq. 16).
     anti_windup, inertia_compensation : bool
         This project's options past the paper (any of them on: not a paper experiment).
+    payload_shape, com_offset_m, rot_mode : str, (3,) sequence, str
+        The payload's shape and centre of mass (the paper's: a cube held at its centre) and
+        the orientation control (the paper's: ``hold``); anything else is past the paper.
     """
     if anti_windup or inertia_compensation:
+        return None
+    if payload_shape != "cube" or any(float(v) != 0.0 for v in com_offset_m) \
+            or rot_mode != "hold":
         return None
     if not math.isclose(float(payload_mass_kg), PAPER_PAYLOAD_KG, rel_tol=_REL):
         return None
@@ -167,4 +175,8 @@ def match_paper(run: Run) -> int | None:
                             task=cfg.get("task"), m=cfg.get("m", PAPER_M_KG), b=cfg.get("b"),
                             damping_ratio=cfg.get("damping_ratio", 1.0),
                             anti_windup=bool(cfg.get("anti_windup", False)),
-                            inertia_compensation=bool(cfg.get("inertia_compensation", False)))
+                            inertia_compensation=bool(cfg.get("inertia_compensation", False)),
+                            payload_shape=str((cfg.get("payload") or {}).get("shape", "cube")),
+                            com_offset_m=(cfg.get("payload") or {}).get("com_offset_m")
+                            or (0.0, 0.0, 0.0),
+                            rot_mode=str((cfg.get("rot") or {}).get("mode", "hold")))

@@ -312,8 +312,10 @@ def _sortable(x: Any):
 def tables_for(coll: Collection) -> list[Table]:
     """Tables 2 and 3, the sweep table when some run does not fit the paper's settings, and
     Table 4 and the push table when some run was pushed or pressed
-    (:mod:`admitsim.results.compliance`)."""
+    (:mod:`admitsim.results.compliance`), Table 5 when some run carried an off-centre payload
+    (:mod:`admitsim.results.six_axes`)."""
     from admitsim.results.compliance import compliance_runs, push_table, table4
+    from admitsim.results.six_axes import six_axes_runs, table5
 
     tables = [table2(coll.runs), table3(coll.runs)]
     if any(r.paper_exp is None for r in coll.runs):
@@ -322,6 +324,8 @@ def tables_for(coll: Collection) -> list[Table]:
         tables.append(table4(coll.runs))
         if not push_table(coll.runs).shown.empty:
             tables.append(push_table(coll.runs))
+    if six_axes_runs(coll.runs):
+        tables.append(table5(coll.runs))
     return tables
 
 

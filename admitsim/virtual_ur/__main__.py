@@ -51,6 +51,10 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--robot", default="pybullet",
                     help="'pybullet' or module:factory taking a TrialConf (tests: "
                          "tests.fakes:FakeBackend)")
+    ap.add_argument("--tcp-offset", default=None, metavar="X,Y,Z",
+                    help="the TCP's offset from the flange, flange frame, m, as set on the "
+                         "pendant (default: the PyBullet gripper's 0,0,0.2; 0,0,0 for "
+                         "another robot)")
     ap.add_argument("--seed", type=int, default=None, help="scene seed (default: conf seed)")
     ap.add_argument("--fault", action="append", default=[],
                     help="KIND[=TARGET][@DELAY][:MAGNITUDE[:DURATION]], DELAY s after the "
@@ -64,6 +68,23 @@ def _parser() -> argparse.ArgumentParser:
                          "ended, killed or not (the tests and the bench start it so)")
     ap.add_argument("-v", "--verbose", action="store_true", help="log every controller event")
     return ap
+
+
+def _tcp_offset(text: str | None, robot: str) -> list[float]:
+    """``--tcp-offset X,Y,Z`` as the controller's 6-vector (no rotation)."""
+    if text is None:
+        if robot != "pybullet":
+            return [0.0] * 6
+        from admitsim.robots.ur5e import GRIPPER
+
+        return [0.0, 0.0, GRIPPER.tcp_z, 0.0, 0.0, 0.0]
+    try:
+        xyz = [float(v) for v in text.split(",")]
+    except ValueError:
+        xyz = []
+    if len(xyz) != 3:
+        raise ValueError(f"--tcp-offset must be three numbers X,Y,Z (m), got {text!r}")
+    return xyz + [0.0, 0.0, 0.0]
 
 
 def _stop_at_eof(vur) -> None:
@@ -89,12 +110,13 @@ def main(argv: list[str] | None = None) -> int:
         check_loopback(args.host)
         faults = [parse_fault(f) for f in args.fault]
         backend, conf = make_from_conf(args.overrides, args.robot)
+        tcp_offset = _tcp_offset(args.tcp_offset, args.robot)
     except (ValueError, ConfigError) as err:
         print(f"virtual_ur: {err}", file=sys.stderr)
         return 2
     seed = args.seed if args.seed is not None else conf.seed
     vur = VirtualUR(backend, args.host, seed=seed, remote_control=not args.local_control,
-                    faults=faults, log_dir=args.log_dir)
+                    faults=faults, log_dir=args.log_dir, tcp_offset=tcp_offset)
     # Everything loaded so far (PyBullet, NumPy, Hydra, the scene: 67 000 objects) lives as
     # long as the process. Out of the collector's sight, a full collection takes microseconds
     # instead of the 31-55 ms measured without this, 15-25 missed 2 ms cycles.

@@ -101,12 +101,23 @@ class VirtualUR:
         Where to write the uploaded scripts (``script_<sha>.urscript``).
     realtime : bool
         Step the arm at the wall-clock control rate (False: as fast as possible; tests only).
+    tcp_offset : (6,) sequence
+        The TCP's pose in the flange frame (m, rotation vector), as set on the pendant: where
+        the arm's ``tcp_pose`` is, seen from the flange (the PyBullet gripper: 0.2 m along z).
+        RTDE's ``tcp_offset`` and ``getTCPOffset`` report it; the FT outputs use it to move the
+        torque between the TCP and the flange (:mod:`admitsim.virtual_ur.rtde_server`). Its
+        rotation must be zero (the arm's ``tcp_pose`` is the flange's orientation).
     """
 
     def __init__(self, backend: Backend, host: str = "127.0.0.1", *, seed: int | None = 0,
                  remote_control: bool = True, faults: list[Fault] | None = None,
-                 log_dir: Path | str | None = None, realtime: bool = True) -> None:
+                 log_dir: Path | str | None = None, realtime: bool = True,
+                 tcp_offset=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)) -> None:
         self.host = check_loopback(host)
+        self.tcp_offset = np.asarray(tcp_offset, dtype=float).reshape(6)
+        if np.any(self.tcp_offset[3:] != 0.0):
+            raise ValueError(f"virtual UR: tcp_offset {self.tcp_offset.tolist()} has a "
+                             "rotation; only a translation is modelled")
         self.backend = backend
         self.dt = float(backend.dt)
         self.seed = seed
@@ -190,6 +201,8 @@ class VirtualUR:
             "scripts": list(self.scripts),
             "speeding": self.speeding,
             "commanded_speed": float(np.linalg.norm(v[:3])),
+            "commanded_angular_speed": float(np.linalg.norm(v[3:])),
+            "speed_target": [float(x) for x in self.speed_target],
             "tcp_speed": float(np.linalg.norm(self.obs.tcp_twist[:3])),
             "tcp_pose": [float(x) for x in self.obs.tcp_pose],
             "payload_mass": self.payload_mass,
@@ -487,6 +500,9 @@ class VirtualUR:
             self.halt("emergency stop: injected fault")
         elif f.kind == "force_spike":
             self.spike = np.array([0.0, 0.0, f.magnitude, 0.0, 0.0, 0.0])
+            self.spike_until = self.t + f.duration_s
+        elif f.kind == "torque_spike":
+            self.spike = np.array([0.0, 0.0, 0.0, f.magnitude, 0.0, 0.0])
             self.spike_until = self.t + f.duration_s
         elif f.kind == "drop_connection":
             # A dead link: RTDE traffic stops both ways (the watchdog sees no inputs) for the

@@ -6,8 +6,8 @@ start of the next control script (``@boot``: at once, before any script, for fau
 backend's read-only checks must see). What each kind does is in :data:`FAULT_KINDS`; the
 controller applies them (:meth:`admitsim.virtual_ur.controller.VirtualUR.inject`).
 
-Examples: ``protective_stop@4``, ``force_spike@5:90:0.3``, ``drop_connection@4::2``,
-``hang=setPayload``, ``hang=speedL@1``, ``ft_frozen@1``, ``ft_frozen@boot``,
+Examples: ``protective_stop@4``, ``force_spike@5:90:0.3``, ``torque_spike@2:15:0.3``,
+``drop_connection@4::2``, ``hang=setPayload``, ``hang=speedL@1``, ``ft_frozen@1``, ``ft_frozen@boot``,
 ``zero_ignored:-14.7``, ``stall@1``, ``close_socket@1``, ``close_socket@1::0``.
 """
 
@@ -24,6 +24,9 @@ FAULT_KINDS: dict[str, str] = {
     "drop_connection": "a dead RTDE link for DURATION s (default 2): nothing passes either way",
     "force_spike": "MAGNITUDE N (default 100) along base +z in the FT outputs for DURATION s "
                    "(default 0.3)",
+    "torque_spike": "MAGNITUDE N·m (default 15) about base +x in the FT outputs for DURATION s "
+                    "(default 0.3): a pure couple, the same about the TCP and the flange (a "
+                    "person levering the payload)",
     "hang": "the control script never acknowledges the ur_rtde call TARGET, nor anything "
             "after it; the program keeps running and the arm keeps its last speed",
     "ft_frozen": "the FT outputs (actual_TCP_force, ft_raw_wrench) repeat their present "
@@ -50,7 +53,8 @@ HANG_TARGETS: dict[str, str] = {
     "isProgramRunning": "script_start",
 }
 
-_DEFAULTS = {"force_spike": (100.0, 0.3), "drop_connection": (0.0, 2.0),
+_DEFAULTS = {"force_spike": (100.0, 0.3), "torque_spike": (15.0, 0.3),
+             "drop_connection": (0.0, 2.0),
              "zero_ignored": (-14.7, 0.0), "close_socket": (0.0, 2.0)}
 
 
@@ -65,9 +69,11 @@ class Fault:
     delay_s : float
         s after the start of the next control script.
     magnitude : float
-        N for ``force_spike`` and ``zero_ignored``; unused otherwise.
+        N for ``force_spike`` and ``zero_ignored``, N·m for ``torque_spike``; unused
+        otherwise.
     duration_s : float
-        s for ``force_spike``, ``drop_connection`` and ``close_socket``; unused otherwise.
+        s for ``force_spike``, ``torque_spike``, ``drop_connection`` and ``close_socket``;
+        unused otherwise.
     target : str
         ``hang`` only: the ur_rtde call never acknowledged (a key of :data:`HANG_TARGETS`).
     at_boot : bool

@@ -5,12 +5,18 @@ client's control messages and hands its input packages (the control script's reg
 the controller; :func:`outputs` computes every output the controller serves from the arm's
 observation, with the controller's conventions:
 
-* ``actual_TCP_force``: the arm's base-frame wrench with the gripper in it, minus the weight
-  of the payload set by ``set_payload`` (gravity only: the real controller also removes the
-  set payload's weight and nothing else that is distal), minus the offset taken by
+* ``actual_TCP_force``: the arm's base-frame wrench with the gripper in it, torque about the
+  TCP, minus the gravity wrench of the payload set by ``set_payload`` (its weight ``m g``,
+  and its torque about the TCP ``(R (cog - d)) x m g``, with ``cog`` and the TCP offset ``d``
+  both in the flange frame, as the real controller takes them: it removes the set
+  payload's static gravity and nothing else that is distal, so the payload's inertia and
+  anything it touches stay in the reading, torque included), minus the offset taken by
   ``zero_ftsensor``.
 * ``ft_raw_wrench``: the same wrench with no payload compensation and no zeroing, in the tool
-  flange frame (:data:`admitsim.backends.rtde_backend.RAW_WRENCH_FRAME`).
+  flange frame and with its torque about the flange (the sensor's own point; the backend
+  moves it to the TCP, :data:`admitsim.backends.rtde_backend.RAW_WRENCH_FRAME`):
+  ``tau_flange = tau_tcp + d x f``.
+* ``tcp_offset``: the TCP's offset from the flange (:attr:`VirtualUR.tcp_offset`).
 * ``actual_tool_accelerometer``: the arm's ``accel_base`` rotated into the flange frame
   (+9.81 m/s² along the up direction at rest).
 
@@ -26,6 +32,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from admitsim.backends.rtde_backend import move_torque
 from admitsim.frames import GRAVITY_BASE, rotvec_to_matrix
 from admitsim.virtual_ur import rtde_protocol as rp
 from admitsim.virtual_ur.constants import (
@@ -117,12 +124,19 @@ def outputs(vur: VirtualUR, record: bool = False) -> dict:
         wrench_raw = wrench_raw + vur.spike
     wrench_raw[2] += vur.ft_fault_offset_z
     rot = rotvec_to_matrix(o.tcp_pose[3:])
+    d_base = rot @ vur.tcp_offset[:3]  # flange -> TCP, base frame
     weight = vur.payload_mass * GRAVITY_BASE
     comp = wrench_raw.copy()
     comp[:3] -= weight
-    comp[3:] -= np.cross(rot @ vur.payload_cog, weight)
+    # The payload's gravity torque about the TCP: its lever from the TCP, not the flange,
+    # crossed with m g (in floats: np.cross costs up to 0.17 ms a cycle on a loaded machine).
+    lx, ly, lz = (rot @ vur.payload_cog - d_base).tolist()
+    wx, wy, wz = weight.tolist()
+    comp[3:] -= (ly * wz - lz * wy, lz * wx - lx * wz, lx * wy - ly * wx)
     tcp_force = [float(x) for x in comp - vur.ft_offset]
-    raw_tool = [float(x) for x in np.concatenate([rot.T @ wrench_raw[:3], rot.T @ wrench_raw[3:]])]
+    f_tool = rot.T @ wrench_raw[:3]
+    tau_flange_tool = rot.T @ move_torque(wrench_raw, -d_base)[3:]
+    raw_tool = [float(x) for x in np.concatenate([f_tool, tau_flange_tool])]
     if record:
         vur.recent_force.append(comp)
     if vur.ft_freeze:
@@ -157,7 +171,8 @@ def outputs(vur: VirtualUR, record: bool = False) -> dict:
         "actual_tool_accelerometer": [float(x) for x in rot.T @ o.accel_base],
         "joint_temperatures": [30.0] * 6, "actual_joint_voltage": [48.0] * 6,
         "actual_current_window": zeros6, "actual_current_as_torque": zeros6,
-        "target_current_window": zeros6, "tcp_offset": zeros6,
+        "target_current_window": zeros6,
+        "tcp_offset": [float(x) for x in vur.tcp_offset],
         "actual_execution_time": 0.1, "speed_scaling": 1.0, "speed_scaling_combined": 1.0,
         "target_speed_fraction": 1.0, "actual_momentum": 0.0, "actual_main_voltage": 48.0,
         "actual_robot_voltage": 48.0, "actual_robot_current": 1.0,

@@ -35,7 +35,8 @@ RDY_FOR_CMD, DONE_WITH_CMD, BUSY = 1, 2, 0
 #: Command numbers of the pinned script (see ``process_cmd`` in rtde_control.script).
 CMD = {"NO_CMD": 0, "MOVEJ": 1, "MOVEL": 3, "ZERO_FT": 8, "SPEEDJ": 9, "SPEEDL": 10,
        "SERVOJ": 11, "SPEED_STOP": 15, "SERVO_STOP": 16, "SET_PAYLOAD": 17,
-       "PROTECTIVE_STOP": 31, "STOPL": 33, "STOPJ": 34, "SET_WATCHDOG": 35, "STOP_SCRIPT": 255}
+       "PROTECTIVE_STOP": 31, "STOPL": 33, "STOPJ": 34, "SET_WATCHDOG": 35, "GET_TCP_OFFSET": 40,
+       "STOP_SCRIPT": 255}
 CMD_NAMES = {v: k.lower() for k, v in CMD.items()}
 #: Commands after which the arm is meant to stand still.
 STOP_COMMANDS = {"speed_stop", "stopl", "stopj", "servo_stop", "stop_script"}
@@ -182,6 +183,13 @@ def _set_watchdog(vur: VirtualUR) -> bool:
     return True
 
 
+def _get_tcp_offset(vur: VirtualUR) -> bool:
+    # get_tcp_offset(), then pose_to_output_float_registers(0, ...): the pose in
+    # output_double_register_0..5, which ur_rtde reads once the command is "done".
+    vur.out_double[0:6] = [float(x) for x in vur.tcp_offset]
+    return True
+
+
 def _protective_stop(vur: VirtualUR) -> bool:
     vur.protective_stop("triggered by the client")
     return True
@@ -202,6 +210,7 @@ HANDLERS: dict[int, Callable[[VirtualUR], bool]] = {
     CMD["SET_PAYLOAD"]: _set_payload,
     CMD["ZERO_FT"]: _zero_ft,
     CMD["SET_WATCHDOG"]: _set_watchdog,
+    CMD["GET_TCP_OFFSET"]: _get_tcp_offset,
     CMD["PROTECTIVE_STOP"]: _protective_stop,
     CMD["STOP_SCRIPT"]: _stop_script,
 }

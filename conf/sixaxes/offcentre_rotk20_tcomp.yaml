@@ -1,0 +1,17 @@
+# @package _global_
+# Six axes (issue 17, docs/six_axes.md): the off-centre bar with the rotational admittance (K_rot = 20 N·m/rad) and the torque compensation tau_exc from the estimated mass and centre of mass (gated estimator: a twist still turns the wrist).
+defaults:
+  - /scenario: offcentre
+k: 300.0
+# A 3 s dwell at the lift waypoint (4): the sags are measured at rest (the window of sag_mm
+# ends settle_s = 3 s after the lift), and the estimates of the mass and of the centre of
+# mass have the time they need before the arm moves on to the shelf.
+task:
+  dwell_s: [0.0, 0.0, 0.0, 3.0, 0.0, 0.0]
+compensation: true
+estimator:
+  mode: gated
+rot:
+  mode: admittance
+  k: 20.0
+  torque_compensation: true
