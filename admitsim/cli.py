@@ -188,31 +188,51 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
     ConfigError
         For the first bad job, with the one line to show the user.
     """
-    import copy
-
     from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from admitsim.params import check_key
 
     check_output_dir("hydra.sweep.dir", _output_dir(master, "hydra.sweep.dir"))
     choices = set(OmegaConf.to_container(master.hydra.runtime.choices).keys())
     referenced = _interpolated_keys(master)
     parser = OverridesParser.create()
+    # A sweep's jobs share most of their override strings (all but the swept one, often):
+    # each distinct string is parsed once.
+    parsed_lines: dict[str, Any] = {}
+    kinds: dict[str, bool] = {}
+
+    def parse(line: str):
+        p = parsed_lines.get(line)
+        if p is None:
+            p = parsed_lines[line] = parser.parse_override(line)
+            kinds[line] = _is_value_override(p, choices, referenced)
+        return p
+
     composed: dict[tuple[str, ...], TrialConf] = {}
     checked: list[TrialConf] = []
     for job in jobs:
-        parsed = parser.parse_overrides(list(job))
-        fast = [p for p in parsed if _is_value_override(p, choices, referenced)]
-        groups = tuple(p.input_line for p in parsed if p not in fast)
+        parsed = [parse(line) for line in job]
+        fast = [p for line, p in zip(job, parsed) if kinds[line]]
+        groups = tuple(line for line in job if not kinds[line])
         base = composed.get(groups)
         if base is None:
             try:
                 base = composed[groups] = validate(load(list(groups)))
             except ConfigError as err:
                 raise _in_job(err, job) from None
-        tc = copy.deepcopy(base)
+        keys = [p.key_or_group for p in fast]
         try:
+            # The base passed every check; the job differs from it in `keys` alone. Copy what
+            # those keys change (the dataclasses on their paths, not the tree), check each
+            # changed field against its declaration and every cross-field rule: the checks a
+            # full validate() makes that the job's values can fail.
+            tc = _copy_paths(base, keys)
             for p in fast:
                 _assign(tc, p.key_or_group, p.value())
-            checked.append(validate(tc))
+            for key in keys:
+                check_key(tc, key)
+            tc.check()
+            checked.append(tc)
             if tc.stability_check == "refuse":
                 # Refusing must happen before anything runs; a warning is each job's own
                 # (admitsim.commands.run), so that a large sweep does not wait for them.
@@ -220,6 +240,31 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
         except ConfigError as err:
             raise _in_job(err, job) from None
     return SweepCheck(jobs=checked, compositions=len(composed))
+
+
+def _copy_paths(tc: TrialConf, keys: Sequence[str]) -> TrialConf:
+    """A copy of ``tc`` that shares every part but the dataclasses on the paths of ``keys``
+    (``backend.speed_cap`` copies the TrialConf and its backend): setting those keys on the
+    copy leaves ``tc`` as it was. A key that names no field is left for :func:`_assign` to
+    report."""
+    import copy
+    from dataclasses import is_dataclass
+
+    out = copy.copy(tc)
+    done: set[str] = set()
+    for key in keys:
+        obj, path = out, ""
+        for part in key.split(".")[:-1]:
+            child = getattr(obj, part, None)
+            if not is_dataclass(child):
+                break
+            path += part + "."
+            if path not in done:
+                child = copy.copy(child)
+                setattr(obj, part, child)
+                done.add(path)
+            obj = child
+    return out
 
 
 def _in_job(err: ConfigError, job: Sequence[str]) -> ConfigError:
@@ -368,8 +413,19 @@ def one_line(err: BaseException, argv: Sequence[str] = ()) -> str | None:
         return f"admitsim: {_missing_option(err)}"
     if isinstance(err, SearchPathException):
         return f"admitsim: {str(err).splitlines()[0]}"
-    cause = err.__cause__
+    # Hydra raises some composition errors from inside an ``except`` without ``from``: the
+    # OmegaConf error is then the context, not the cause (a preset's key that the chosen
+    # backend's schema lacks: +scenario=offcentre with backend=rtde).
+    cause = err.__cause__ or err.__context__
     if isinstance(err, ConfigCompositionException) and isinstance(cause, OmegaConfBaseException):
+        where = _config_named_in(err)
+        from omegaconf.errors import ConfigAttributeError, ConfigKeyError
+
+        key = getattr(cause, "full_key", None)
+        if where and key and isinstance(cause, (ConfigAttributeError, ConfigKeyError)):
+            # The key is the preset's, not the user's: say which file sets it.
+            return (f"admitsim: invalid config: {where} sets {key}, a key this config does "
+                    "not have (a preset for another backend?); --help lists every key")
         return f"admitsim: {_omegaconf_line(cause, argv)}"
     if isinstance(err, OmegaConfBaseException):
         return f"admitsim: {_omegaconf_line(err, argv)}"
@@ -391,6 +447,15 @@ def one_line(err: BaseException, argv: Sequence[str] = ()) -> str | None:
         # group): their text is the only field these exceptions have; keep its first line.
         return f"admitsim: invalid config: {str(err).strip().splitlines()[0]}"
     return None
+
+
+def _config_named_in(err: BaseException) -> str | None:
+    """The config file a composition error names (``In 'scenario/offcentre': ...``), the one
+    field of Hydra's message that says which file set the bad key."""
+    import re
+
+    m = re.match(r"In '([^']+)':", str(err))
+    return m.group(1) if m else None
 
 
 def _raised_in_hydra(err: BaseException) -> bool:

@@ -28,7 +28,8 @@ import typing
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from typing import Any, Iterator, Sequence
 
-__all__ = ["ParamError", "ParamInfo", "check_params", "describe_params", "flag", "param"]
+__all__ = ["ParamError", "ParamInfo", "check_key", "check_params", "describe_params", "flag",
+           "param"]
 
 _META = "admitsim"
 
@@ -275,6 +276,34 @@ def check_params(obj: Any, prefix: str = "") -> None:
                     check_params(v, f"{key}.{k}.")
         else:
             check_value(key, value, hint, info)
+
+
+def check_key(obj: Any, key: str) -> None:
+    """Check one field of a dataclass tree, named by its dotted key (``payload.mass``),
+    against its declaration: what :func:`check_params` checks of that field and nothing else.
+
+    For a tree that passed :func:`check_params` and then had this one field set (a sweep's
+    value override): checking the field alone is the same check, at a fraction of the cost.
+
+    Raises
+    ------
+    ParamError
+        On a bad value; KeyError if ``key`` names no field.
+    """
+    *path, name = key.split(".")
+    prefix = ""
+    for part in path:
+        obj = getattr(obj, part)
+        prefix += part + "."
+    for fname, hint, info in _plan(type(obj)):
+        if fname == name:
+            value = getattr(obj, name)
+            if is_dataclass(value):
+                check_params(value, key + ".")
+            else:
+                check_value(key, value, hint, info)
+            return
+    raise KeyError(key)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -326,6 +326,18 @@ def test_the_sweep_check_gives_the_config_a_composition_gives(job):
     assert all(type(a) is type(b) for a, b in zip(_leaves(got), _leaves(want)))
 
 
+def test_the_sweep_checks_jobs_apart_and_runs_every_cross_field_rule():
+    """Each job gets its own copy of what it changes (a nested value of one job does not leak
+    into the next, nor into the shared base), and a rule across fields that only one job
+    breaks refuses the sweep (the shortcut checks the changed fields and every rule)."""
+    check, _ = _sweep_check(["backend.speed_cap=0.3,0.4", "payload.mass=0.5,2"])
+    caps = [(j.backend.speed_cap, j.payload.mass) for j in check.jobs]
+    assert caps == [(0.3, 0.5), (0.3, 2.0), (0.4, 0.5), (0.4, 2.0)]
+    assert check.jobs[0].task is check.jobs[1].task  # untouched parts are shared, not copied
+    with pytest.raises(ConfigError, match="task.release_waypoint"):
+        _sweep_check(["task.release_waypoint=6,9"])
+
+
 def _leaves(x):
     if isinstance(x, dict):
         for v in x.values():
@@ -361,3 +373,10 @@ def test_stability_check_warns_refuses_or_stays_quiet():
     refused = refusal([*UNSTABLE, "stability_check=refuse"])
     assert "stability_check='refuse'" in refused and "UNSTABLE" in refused
     assert "stability_check" in refusal(["-m", "seed=0,1", *UNSTABLE, "stability_check=refuse"])
+
+
+def test_a_preset_key_the_backend_lacks_is_one_line_naming_the_preset():
+    """The off-centre scene preset sets backend.scene, which the RTDE schema has not: the line
+    names the preset and the key (Hydra raises it as the context of its own error)."""
+    line = refusal(["exp=3", "backend=rtde", "backend.host=127.0.0.5", "+scenario=offcentre"])
+    assert "scenario/offcentre sets backend.scene" in line and "\n" not in line
