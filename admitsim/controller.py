@@ -206,8 +206,9 @@ class MassAdaptiveController:
         self.conditioner = ForceConditioner.from_conf(params.estimator)
         self.estimator = make_estimator(params.estimator, params.gripper_mass_kg, self.dt)
         self._sample = EstimatorSample()
-        self.sequencer = WaypointSequencer.from_conf(params.task, speed_cap=params.speed_cap,
-                                                     acceleration=params.acceleration)
+        self.sequencer = WaypointSequencer.from_conf(
+            params.task, speed_cap=params.speed_cap, acceleration=params.acceleration,
+            angular_speed_cap=params.rot.angular_speed_cap)
         self._gripper_weight = gripper_weight_base(params.gripper_mass_kg).tolist()
         self._q_ref = (1.0, 0.0, 0.0, 0.0)
         rot = params.rot

@@ -188,3 +188,52 @@ def test_bad_orientations_are_one_line_naming_the_key(overrides, key, allowed):
         validate(compose(["exp=3"] + overrides))
     line = str(err.value)
     assert "\n" not in line and key in line and allowed in line, line
+
+
+def test_a_turn_is_planned_within_its_angular_limits():
+    """With angular limits (the controller's cap times the reference's fraction), a short move
+    with a large turn (20 mm and 25°, as the reorient preset's tilts) takes the time the turn
+    needs: rot0 turns at most at the angular speed limit (0.5 rad/s here), monotonically about
+    one axis, and arrives with p0 (the path, slower than it could be, arrives with it). Without
+    the limits the turn would follow the 20 mm path's share: 2.3 rad/s, over the 1 rad/s cap."""
+    wps = [[0, 0, 0.2], [0.02, 0, 0.2]]
+    gen = RuckigReference(0.25, 1.0, 10.0, 0.5, 1.0, 10.0)
+    seq = WaypointSequencer(wps, epsilon=0.0035, timeout_s=20.0, grasp_waypoint=1,
+                            release_waypoint=2, gripper_wait_s=0.0,
+                            orientations=[None, TILT], reference=gen)
+    seq.reset(0.0, p_start=wps[0], rot_start=TOOL_DOWN)
+    t, dt, rots, p0 = 0.0, 0.002, [], []
+    while seq.index < 1 and t < 5:
+        ref = seq.update(t, list(seq.ref.p0) + TOOL_DOWN)
+        t += dt
+    start = t
+    while t < start + 5:
+        ref = seq.update(t, list(seq.ref.p0) + TOOL_DOWN)
+        rots.append(list(ref.rot0))
+        p0.append(list(ref.p0))
+        t += dt
+        if seq.generator.arrived:
+            break
+    angles = np.array([angle_between(r, TOOL_DOWN) for r in rots])
+    rate = np.diff(angles) / dt
+    assert rate.max() <= 0.5 * (1 + 1e-6), rate.max()
+    assert np.all(rate >= -1e-9)
+    assert gen.duration >= 25 * DEG / 0.5
+    assert angles[-1] == pytest.approx(25 * DEG, abs=1e-9)
+    assert p0[-1] == pytest.approx(wps[1], abs=1e-12)
+
+
+def test_no_turn_plans_exactly_the_path_alone():
+    """A segment without a turn (or a generator without angular limits) is the one-degree-of-
+    freedom plan, to the last digit: the paper's presets with task.reference=ruckig do not
+    change."""
+    a = RuckigReference(0.25, 1.0, 10.0)
+    b = RuckigReference(0.25, 1.0, 10.0, 0.5, 1.0, 10.0)
+    for g in (a, b):
+        g.reset(0.0, [0.4, -0.15, 0.025])
+        g.start(0.0, [0.4, -0.15, 0.22])
+    assert a.duration == b.duration and b.turn_fraction is None
+    for ti in np.arange(0.0, a.duration, 0.01):
+        a.sample(ti)
+        b.sample(ti)
+        assert a.p == b.p and a.v == b.v and a.a == b.a

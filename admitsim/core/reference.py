@@ -28,6 +28,14 @@ The limits are fractions of the arm's own: ``task.reference_speed_fraction`` of
 sets what the arm may do and the reference always stays inside it, with room left for what
 the forces add to ``p_a``. Samples are taken at the trial's time, so a late tick on a real
 robot reads the profile further along instead of slowing it down.
+
+A segment that also turns the tool (``task.orientations``) plans a second degree of freedom, the
+angle along the turn's geodesic, within angular limits (the same fractions of the rotational
+controller's ``rot.angular_speed_cap`` and of speedL's angular acceleration, the same jerk
+number in rad/s³), synchronised by ruckig so that turn and path start and arrive together: the
+slower of the two sets the segment's time. :attr:`ReferenceGenerator.turn_fraction` is the
+share of the turn made; the sequencer slerps the orientation by it. Without a turn the plan is
+the one-degree-of-freedom plan above, exactly.
 """
 
 from __future__ import annotations
@@ -53,6 +61,9 @@ class ReferenceGenerator:
     arrived: bool = True
     #: Time the current segment takes from its start to its arrival, s (0 for a step).
     duration: float = 0.0
+    #: Share (0..1) of the current segment's turn made (None: the generator plans no turn,
+    #: and the orientation follows the share of the path).
+    turn_fraction: float | None = None
 
     def __init__(self) -> None:
         self.p: list[float] = [0.0, 0.0, 0.0]
@@ -64,8 +75,10 @@ class ReferenceGenerator:
         self.p[0], self.p[1], self.p[2] = (float(x) for x in p)
         self.arrived = True
 
-    def start(self, t: float, target) -> None:
-        """Head for ``target`` (3 floats, m) from the current reference, beginning at ``t``."""
+    def start(self, t: float, target, turn_rad: float = 0.0) -> None:
+        """Head for ``target`` (3 floats, m) from the current reference, beginning at ``t``,
+        turning the tool by ``turn_rad`` (rad, the angle of the segment's rotation) on the
+        way."""
         raise NotImplementedError
 
     def sample(self, t: float) -> None:
@@ -75,7 +88,7 @@ class ReferenceGenerator:
 class StepReference(ReferenceGenerator):
     """The paper's reference: ``p0`` jumps to the target and stays (``v`` and ``a`` None)."""
 
-    def start(self, t: float, target) -> None:
+    def start(self, t: float, target, turn_rad: float = 0.0) -> None:
         self.p[0], self.p[1], self.p[2] = (float(x) for x in target)
         self.arrived = True
 
@@ -91,9 +104,14 @@ class RuckigReference(ReferenceGenerator):
         Acceleration limit along the path, m/s².
     max_jerk : float
         Jerk limit along the path, m/s³.
+    max_angular_speed, max_angular_accel, max_angular_jerk : float, optional
+        Limits of a turn along the segment, rad/s, rad/s², rad/s³ (None: a turn is not
+        planned, the orientation follows the share of the path).
     """
 
-    def __init__(self, max_speed: float, max_accel: float, max_jerk: float) -> None:
+    def __init__(self, max_speed: float, max_accel: float, max_jerk: float,
+                 max_angular_speed: float | None = None, max_angular_accel: float | None = None,
+                 max_angular_jerk: float | None = None) -> None:
         import ruckig  # a core dependency; imported here so that the step reference needs none
 
         super().__init__()
@@ -103,9 +121,20 @@ class RuckigReference(ReferenceGenerator):
                 raise ValueError(f"ruckig reference: {name} must be > 0, got {value}")
         self.max_speed, self.max_accel, self.max_jerk = (float(max_speed), float(max_accel),
                                                          float(max_jerk))
+        angular = (max_angular_speed, max_angular_accel, max_angular_jerk)
+        if any(v is not None for v in angular):
+            for name, value in zip(("max_angular_speed", "max_angular_accel",
+                                    "max_angular_jerk"), angular):
+                if value is None or not (math.isfinite(value) and value > 0):
+                    raise ValueError(f"ruckig reference: {name} must be > 0, got {value}")
+            self.angular: tuple[float, float, float] | None = tuple(float(v) for v in angular)
+        else:
+            self.angular = None
         self._ruckig = ruckig
         self._otg = ruckig.Ruckig(1)
         self._traj = ruckig.Trajectory(1)
+        self._otg2 = self._traj2 = None  # the path and the turn, planned together
+        self._turn = 0.0
         self.v = [0.0, 0.0, 0.0]
         self.a = [0.0, 0.0, 0.0]
         self._origin = [0.0, 0.0, 0.0]
@@ -119,8 +148,9 @@ class RuckigReference(ReferenceGenerator):
             self.v[i] = self.a[i] = 0.0
         self.duration = 0.0
 
-    def start(self, t: float, target) -> None:
-        """Plan the segment from the current reference to ``target``.
+    def start(self, t: float, target, turn_rad: float = 0.0) -> None:
+        """Plan the segment from the current reference to ``target``, and the turn of
+        ``turn_rad`` along it when the generator has angular limits.
 
         Raises
         ------
@@ -135,18 +165,47 @@ class RuckigReference(ReferenceGenerator):
         self._target = [float(x) for x in target]
         self._unit = [x / length for x in d] if length > 0 else [0.0, 0.0, 0.0]
         self._t0 = float(t)
-        inp = self._ruckig.InputParameter(1)
-        inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
-        inp.target_position, inp.target_velocity, inp.target_acceleration = [length], [0.0], [0.0]
-        inp.max_velocity = [self.max_speed]
-        inp.max_acceleration = [self.max_accel]
-        inp.max_jerk = [self.max_jerk]
-        result = self._otg.calculate(inp, self._traj)
-        if result not in (self._ruckig.Result.Working, self._ruckig.Result.Finished):
-            raise RuntimeError(f"ruckig could not plan {length:.4f} m: {result}")
-        self.duration = float(self._traj.duration)
+        turn = float(turn_rad)
+        self._turn = turn if (self.angular is not None and turn > 0.0) else 0.0
+        self.turn_fraction = 0.0 if self._turn > 0.0 else None
+        if self._turn > 0.0:
+            self._plan_with_turn(length, self._turn)
+        else:
+            inp = self._ruckig.InputParameter(1)
+            inp.current_position, inp.current_velocity, inp.current_acceleration = \
+                [0.0], [0.0], [0.0]
+            inp.target_position, inp.target_velocity, inp.target_acceleration = \
+                [length], [0.0], [0.0]
+            inp.max_velocity = [self.max_speed]
+            inp.max_acceleration = [self.max_accel]
+            inp.max_jerk = [self.max_jerk]
+            result = self._otg.calculate(inp, self._traj)
+            if result not in (self._ruckig.Result.Working, self._ruckig.Result.Finished):
+                raise RuntimeError(f"ruckig could not plan {length:.4f} m: {result}")
+            self.duration = float(self._traj.duration)
         self.arrived = False
         self.sample(t)
+
+    def _plan_with_turn(self, length: float, turn: float) -> None:
+        """The path length and the turn's angle as two degrees of freedom, synchronised in
+        time (ruckig's default): both start and arrive together, the slower sets the time."""
+        rk = self._ruckig
+        if self._otg2 is None:
+            self._otg2, self._traj2 = rk.Ruckig(2), rk.Trajectory(2)
+        inp = rk.InputParameter(2)
+        inp.current_position, inp.current_velocity = [0.0, 0.0], [0.0, 0.0]
+        inp.current_acceleration = [0.0, 0.0]
+        inp.target_position, inp.target_velocity = [length, turn], [0.0, 0.0]
+        inp.target_acceleration = [0.0, 0.0]
+        w, dw, ddw = self.angular  # type: ignore[misc]
+        inp.max_velocity = [self.max_speed, w]
+        inp.max_acceleration = [self.max_accel, dw]
+        inp.max_jerk = [self.max_jerk, ddw]
+        result = self._otg2.calculate(inp, self._traj2)
+        if result not in (rk.Result.Working, rk.Result.Finished):
+            raise RuntimeError(f"ruckig could not plan {length:.4f} m and {turn:.4f} rad: "
+                               f"{result}")
+        self.duration = float(self._traj2.duration)
 
     def sample(self, t: float) -> None:
         if self.arrived:
@@ -158,8 +217,14 @@ class RuckigReference(ReferenceGenerator):
             for i in range(3):
                 p[i], v[i], a[i] = self._target[i], 0.0, 0.0
             self.arrived = True
+            if self.turn_fraction is not None:
+                self.turn_fraction = 1.0
             return
-        (s,), (sd,), (sdd,) = self._traj.at_time(max(tau, 0.0))
+        if self._turn > 0.0:
+            (s, th), (sd, _), (sdd, _) = self._traj2.at_time(max(tau, 0.0))
+            self.turn_fraction = min(1.0, max(0.0, th / self._turn))
+        else:
+            (s,), (sd,), (sdd,) = self._traj.at_time(max(tau, 0.0))
         o, u = self._origin, self._unit
         for i in range(3):
             p[i] = o[i] + s * u[i]
@@ -168,7 +233,8 @@ class RuckigReference(ReferenceGenerator):
 
 
 def make_reference(kind: str, speed_cap: float, acceleration: float, speed_fraction: float,
-                   accel_fraction: float, max_jerk: float) -> ReferenceGenerator:
+                   accel_fraction: float, max_jerk: float,
+                   angular_speed_cap: float | None = None) -> ReferenceGenerator:
     """The generator a task asks for (``task.reference``), with its limits from the arm's.
 
     Parameters
@@ -182,10 +248,17 @@ def make_reference(kind: str, speed_cap: float, acceleration: float, speed_fract
         The reference's limits as fractions of those two (``task.reference_*_fraction``).
     max_jerk : float
         The reference's jerk limit (``task.reference_jerk``), m/s³.
+    angular_speed_cap : float, optional
+        The controller's angular speed cap (``rot.angular_speed_cap``), rad/s: with it a
+        segment's turn is planned within ``speed_fraction`` of it, ``accel_fraction`` of
+        ``acceleration`` (speedL's angular acceleration has the same number, rad/s²) and the
+        same jerk number (rad/s³).
     """
     if kind == "step":
         return StepReference()
     if kind == "ruckig":
+        angular = ((None, None, None) if angular_speed_cap is None else
+                   (speed_fraction * angular_speed_cap, accel_fraction * acceleration, max_jerk))
         return RuckigReference(speed_fraction * speed_cap, accel_fraction * acceleration,
-                               max_jerk)
+                               max_jerk, *angular)
     raise ValueError(f"reference must be one of {REFERENCES}, got {kind!r}")

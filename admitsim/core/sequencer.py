@@ -167,9 +167,11 @@ class TaskConf:
 
 
 def reference_of(task: TaskConf, speed_cap: float | None = None,
-                 acceleration: float | None = None) -> ReferenceGenerator:
+                 acceleration: float | None = None,
+                 angular_speed_cap: float | None = None) -> ReferenceGenerator:
     """The reference generator of ``task.reference``, its limits as fractions of the arm's
-    ``speed_cap`` (m/s) and ``acceleration`` (m/s²)."""
+    ``speed_cap`` (m/s) and ``acceleration`` (m/s²), and with ``task.orientations`` of the
+    controller's ``angular_speed_cap`` (rad/s) for the turns."""
     if task.reference == "step":
         return StepReference()
     if speed_cap is None or acceleration is None:
@@ -177,7 +179,8 @@ def reference_of(task: TaskConf, speed_cap: float | None = None,
                          "acceleration")
     return make_reference(task.reference, speed_cap, acceleration,
                           task.reference_speed_fraction, task.reference_accel_fraction,
-                          task.reference_jerk)
+                          task.reference_jerk,
+                          angular_speed_cap if task.orientations else None)
 
 
 class Phase(IntEnum):
@@ -361,12 +364,24 @@ class WaypointSequencer:
             self._q_from, self._q_to = self._q_to, self._q_wp[index]
             self._rot_fraction = -1.0
 
+    def _turn_rad(self) -> float:
+        """The angle the current segment turns the tool by, rad (0 while the start
+        orientation, and with it the waypoints' orientations, is not known)."""
+        if self._q_wp is None:
+            return 0.0
+        a, b = self._q_from, self._q_to
+        dot = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
+        return 2.0 * math.acos(min(1.0, dot))
+
     def _sample_rotation(self) -> None:
         """``rot0`` at the reference's place on the current segment (a slerp between the
-        segment's two orientations by the share of the path covered)."""
+        segment's two orientations by the share of the turn the generator planned, or of the
+        path covered when it plans none)."""
         gen = self.generator
         o, u, length = self._seg
-        if gen.arrived or length <= 0.0:
+        if gen.turn_fraction is not None:
+            frac = gen.turn_fraction
+        elif gen.arrived or length <= 0.0:
             frac = 1.0
         else:
             p = gen.p
@@ -379,7 +394,8 @@ class WaypointSequencer:
 
     @classmethod
     def from_conf(cls, task: TaskConf, *, speed_cap: float | None = None,
-                  acceleration: float | None = None) -> "WaypointSequencer":
+                  acceleration: float | None = None,
+                  angular_speed_cap: float | None = None) -> "WaypointSequencer":
         """The sequencer of a task's config (its keys are this class's arguments).
 
         ``speed_cap`` (m/s) and ``acceleration`` (m/s²) are the arm's limits
@@ -389,7 +405,7 @@ class WaypointSequencer:
         return cls(task.waypoints, epsilon=task.epsilon, timeout_s=task.timeout_s,
                    grasp_waypoint=task.grasp_waypoint, release_waypoint=task.release_waypoint,
                    gripper_wait_s=task.gripper_wait_s,
-                   reference=reference_of(task, speed_cap, acceleration),
+                   reference=reference_of(task, speed_cap, acceleration, angular_speed_cap),
                    dwell_s=task.dwell_s, contact_waypoints=task.contact_waypoints,
                    orientations=task.orientations,
                    orientation_epsilon=task.orientation_epsilon)
@@ -418,7 +434,7 @@ class WaypointSequencer:
         self.phase = Phase.APPROACH
         if self._q_rel is not None:
             self._begin_segment(self.index)
-        self.generator.start(t, self._wp[self.index])
+        self.generator.start(t, self._wp[self.index], self._turn_rad())
         if self.index == self.grasp_index + 1:
             self.t_lift = t
             self._carrying = True
