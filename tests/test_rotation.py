@@ -289,19 +289,7 @@ def _offcentre_hold(tmp_path, *overrides):
     return c, run_trial(c, tmp_path, quiet=True)
 
 
-def _offcentre_available() -> bool:
-    from admitsim.config import PayloadConf
-
-    return hasattr(PayloadConf(), "com_offset_m")
-
-
-needs_bar = pytest.mark.skipif(not _offcentre_available(),
-                               reason="payload.com_offset_m (engineer A's off-centre payload) "
-                               "is not in admitsim/config.py yet")
-
-
 @pytest.mark.sim
-@needs_bar
 def test_orientation_sag_without_torque_compensation_is_tau_over_k(tmp_path):
     """Without torque compensation the bar's gravity torque, 1.5 kg x g x 0.1 m = 1.47 N·m,
     turns the wrist by tau / K_r = 4.2 deg at K_r = 20 N·m/rad (within 10 %); the translational
@@ -315,7 +303,6 @@ def test_orientation_sag_without_torque_compensation_is_tau_over_k(tmp_path):
 
 
 @pytest.mark.sim
-@needs_bar
 def test_orientation_sag_with_torque_compensation_is_under_half_a_degree(tmp_path):
     """tau_exc = m_hat r_hat x (p'' - g) from the estimates cancels the gravity torque: the
     wrist holds its orientation within 0.5 deg (measured 0.02 deg)."""
@@ -326,7 +313,6 @@ def test_orientation_sag_with_torque_compensation_is_under_half_a_degree(tmp_pat
 
 
 @pytest.mark.sim
-@needs_bar
 @pytest.mark.parametrize("mode", ["gated", "continuous"])
 def test_a_twist_of_the_payload_turns_the_wrist_by_tau_over_k_with_a_held_estimate(tmp_path,
                                                                                    mode):
@@ -367,3 +353,20 @@ def test_a_twist_of_the_payload_turns_the_wrist_by_tau_over_k_with_a_held_estima
         assert d_theta == pytest.approx(tau_push / c.rot.k, rel=0.12)
     else:
         assert abs(d_theta) < 0.1 * tau_push / c.rot.k
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_reorientation_while_carrying_makes_the_whole_centre_of_mass_known(tmp_path):
+    """The reorient preset (+-25 deg about base x and y while carrying) makes every component
+    of r observable: the bar's centre of mass (0.1, 0, 0) m is recovered within 5 mm on each
+    axis from the trial's own wrench, every standard error is finite and under 5 mm, and the
+    task completes with the torque compensation (measured: 1.6-2.1 mm off in r_z)."""
+    from admitsim.trial import run_trial
+
+    c = conf("+sixaxes=reorient_rotk20_tcomp")
+    m = run_trial(c, tmp_path, quiet=True)
+    assert m["completed"], m["failure_reason"]
+    r, std = np.asarray(m["com_estimate_m"]), m["com_estimate_std_m"]
+    assert np.abs(r - [0.1, 0.0, 0.0]).max() < 0.005, r
+    assert all(v is not None and 0 < v < 0.005 for v in std), std
