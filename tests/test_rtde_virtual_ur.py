@@ -406,3 +406,31 @@ def test_the_virtual_ur_publishes_the_torque_as_a_ur_does():
     assert np.abs(comp).max() < 1e-12, comp
     lever_at_flange = np.cross(arm.rot @ (r + d), arm.f) - arm.tau
     assert np.linalg.norm(lever_at_flange) == pytest.approx(1.24, abs=0.01)
+
+
+@pytest.mark.sim
+def test_the_virtual_urs_arm_is_pushed_as_a_simulated_trials_is():
+    """The virtual UR's arm takes the same configured pushes as a simulated trial (issue 14:
+    the real-robot path rehearsed with them): a 20 N push down on the empty gripper from the
+    start, with the arm held still, reads on the wrist sensor as 20 N more down (within 2 %),
+    and stops when the push ends."""
+    from admitsim.disturbances import DisturbedBackend
+    from admitsim.virtual_ur.__main__ import make_from_conf
+
+    backend, _ = make_from_conf(["push.force_N=[0,0,-20]", "push.body=gripper",
+                                 "push.after_waypoint=1", "push.delay_s=0.2",
+                                 "push.duration_s=0.4"])
+    try:
+        assert isinstance(backend, DisturbedBackend)
+        obs = backend.reset(0)
+        fz = []
+        for _ in range(400):  # 0.8 s at 2 ms: before, during and after the push
+            backend.command(np.zeros(6))
+            obs = backend.read()
+            fz.append(float(obs.wrench_base[2]))
+        fz = np.asarray(fz)
+        before, during, after = fz[50:90].mean(), fz[200:280].mean(), fz[360:].mean()
+        assert during - before == pytest.approx(-20.0, rel=0.02), (before, during)
+        assert abs(after - before) < 0.4, (before, after)
+    finally:
+        backend.close()

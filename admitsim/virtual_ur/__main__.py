@@ -25,7 +25,8 @@ __all__ = ["main", "make_from_conf"]
 
 def make_from_conf(overrides: list[str], robot: str = "pybullet"):
     """Build the virtual UR's arm: the PyBullet scene (``robot='pybullet'``) or any
-    ``module:factory`` taking a TrialConf, from ``conf/`` with Hydra overrides.
+    ``module:factory`` taking a TrialConf, from ``conf/`` with Hydra overrides, with the
+    pushes those configure (:class:`~admitsim.disturbances.DisturbedBackend`).
 
     Returns ``(backend, trial_conf)``.
     """
@@ -38,7 +39,19 @@ def make_from_conf(overrides: list[str], robot: str = "pybullet"):
     spec = "admitsim.backends.pybullet_backend:from_trial_conf" if robot == "pybullet" else robot
     module, _, factory = spec.partition(":")
     fn = getattr(import_module(module), factory)
-    return fn(conf), conf
+    backend = fn(conf)
+    # Configured pushes (push.*, disturbance=...) act on the virtual UR's arm as on a simulated
+    # trial's: the same wrapper, following the task with a sequencer of its own on the arm's
+    # own readings, so an RTDE client is rehearsed with them (its own config refuses pushes: a
+    # real robot is pushed by a person). The trial's faults are not the controller's: those are
+    # --fault.
+    from admitsim.disturbances import DisturbedBackend, configured_pushes
+
+    pushes = configured_pushes(conf)
+    if pushes:
+        backend = DisturbedBackend(backend, pushes, conf.task, conf.backend.speed_cap,
+                                   conf.backend.acceleration)
+    return backend, conf
 
 
 def _parser() -> argparse.ArgumentParser:
