@@ -209,15 +209,23 @@ class DisturbedBackend(Backend):
 
     def reset(self, seed: int | None = None) -> Observation:
         obs = self.inner.reset(seed)
+        self._ticks = [0] * len(self.schedule.pushes)
+        self.restart_task(obs)
+        return obs
+
+    def restart_task(self, obs: Observation | None = None) -> None:
+        """Follow the task from its first waypoint again, from ``obs`` (default: the last
+        reading). ``reset`` does it; the virtual UR does it when a client's control script
+        starts, which is when that client's trial begins (its arm was reset at boot)."""
+        obs = self.inner.read() if obs is None else obs
         # Built and reset as the controller's sequencer is (MassAdaptiveController), so this
         # one sees the same waypoint become the reference at the same tick.
         self._seq = WaypointSequencer.from_conf(self.task, **self._limits)
         self._seq.reset(obs.t, obs.tcp_pose[:3].tolist())
         self.schedule.reset()
-        self._ticks = [0] * len(self.schedule.pushes)
+        self._forces = {}
         self._t_last: float | None = None
         self._observe(obs)
-        return obs
 
     def _observe(self, obs: Observation) -> None:
         if self._t_last is not None and obs.t <= self._t_last:

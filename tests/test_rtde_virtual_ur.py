@@ -432,5 +432,12 @@ def test_the_virtual_urs_arm_is_pushed_as_a_simulated_trials_is():
         before, during, after = fz[50:90].mean(), fz[200:280].mean(), fz[360:].mean()
         assert during - before == pytest.approx(-20.0, rel=0.02), (before, during)
         assert abs(after - before) < 0.4, (before, after)
+        # A client's set-up may take longer than a waypoint's timeout: the pushes' sequencer
+        # has none, and a control script's start (load_script) makes it follow the task from
+        # its first waypoint again.
+        assert backend.task.timeout_s == float("inf")
+        backend._seq.fail("test")
+        backend.restart_task()
+        assert not backend._seq.finished and backend._seq.index == 1
     finally:
         backend.close()

@@ -12,8 +12,10 @@ Then, in another shell: ``python run.py exp=3 backend=rtde backend.host=127.0.0.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import logging
+import math
 import signal
 import sys
 import threading
@@ -49,7 +51,11 @@ def make_from_conf(overrides: list[str], robot: str = "pybullet"):
 
     pushes = configured_pushes(conf)
     if pushes:
-        backend = DisturbedBackend(backend, pushes, conf.task, conf.backend.speed_cap,
+        # Its sequencer only times the pushes: no waypoint timeout of its own (the client's
+        # trial ends on its own), and it starts over with each control script (load_script),
+        # so however long a client's set-up takes, the task is followed from its beginning.
+        task = dataclasses.replace(conf.task, timeout_s=math.inf)
+        backend = DisturbedBackend(backend, pushes, task, conf.backend.speed_cap,
                                    conf.backend.acceleration)
     return backend, conf
 

@@ -258,3 +258,6 @@ def load_script(vur: VirtualUR, text: str) -> None:
         vur.out_int[0] = RDY_FOR_CMD
         vur.event("script_started", f"sha256={script.sha256[:12]} lines={text.count(chr(10))}")
         vur.arm_faults()
+        restart = getattr(vur.backend, "restart_task", None)
+        if restart is not None:  # configured pushes: timed from this client's trial
+            restart(vur.obs)
