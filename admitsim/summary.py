@@ -25,7 +25,7 @@ from admitsim.core.metrics import (
     tracking_metrics,
     trial_metrics,
 )
-from admitsim.disturbances import compliance_metrics
+from admitsim.disturbances import compliance_metrics, configured_pushes
 from admitsim.recorder import read_timeseries
 from admitsim.results.paper import (
     PAPER_M_KG,
@@ -58,7 +58,8 @@ def describe_run(conf: TrialConf) -> str:
     paper's other settings: virtual mass ``M8kg``, damping ``zeta0.7`` or ``b50`` (N·s/m),
     ``own-task`` for waypoints or thresholds other than the default task's, ``ruckig`` for a
     generated reference, ``anti-windup`` and ``inertia`` for those options, ``rotk20`` (and
-    ``-tcomp``) for a rotational admittance (and its torque compensation), ``bar-com100_0_0mm``
+    ``-tcomp``) for a rotational admittance (and its torque compensation), ``est-gated`` for an
+    estimator mode other than the paper's, ``pushed`` for configured pushes, ``bar-com100_0_0mm``
     for an off-centre payload (its shape and centre of mass, mm). Contains no
     ``/`` and no ``=``, so it can name a folder and pass through Hydra's override parser.
     """
@@ -83,6 +84,10 @@ def describe_run(conf: TrialConf) -> str:
     if conf.rot.mode != "hold":
         parts.append(f"rotk{per_axis_text(conf.rot.k)}"
                      + ("-tcomp" if conf.rot.torque_compensation else ""))
+    if conf.estimator.mode != "continuous":
+        parts.append(f"est-{conf.estimator.mode}")
+    if configured_pushes(conf):
+        parts.append("pushed")
     com = conf.payload.com_offset_m
     if conf.payload.shape != "cube" or any(v != 0 for v in com):
         parts.append(f"{conf.payload.shape}-com" + "_".join(f"{1000 * v:g}" for v in com) + "mm")
@@ -108,7 +113,9 @@ def run_label(conf: TrialConf) -> str:
                            anti_windup=conf.anti_windup,
                            inertia_compensation=conf.inertia_compensation,
                            payload_shape=conf.payload.shape,
-                           com_offset_m=conf.payload.com_offset_m, rot_mode=conf.rot.mode)
+                           com_offset_m=conf.payload.com_offset_m, rot_mode=conf.rot.mode,
+                           estimator_mode=conf.estimator.mode,
+                           pushed=bool(configured_pushes(conf)))
     return f"exp{exp}" if exp is not None else describe_run(conf)
 
 

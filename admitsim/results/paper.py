@@ -111,7 +111,8 @@ def paper_experiment(k: float | Sequence[float], compensation: bool, payload_mas
                      damping_ratio: float = 1.0, anti_windup: bool = False,
                      inertia_compensation: bool = False, payload_shape: str = "cube",
                      com_offset_m: Sequence[float] = (0.0, 0.0, 0.0),
-                     rot_mode: str = "hold") -> int | None:
+                     rot_mode: str = "hold", estimator_mode: str = "continuous",
+                     pushed: bool = False) -> int | None:
     """The paper experiment (1-4) with this setting, else None.
 
     Parameters
@@ -135,11 +136,14 @@ def paper_experiment(k: float | Sequence[float], compensation: bool, payload_mas
     payload_shape, com_offset_m, rot_mode : str, (3,) sequence, str
         The payload's shape and centre of mass (the paper's: a cube held at its centre) and
         the orientation control (the paper's: ``hold``); anything else is past the paper.
+    estimator_mode, pushed : str, bool
+        The mass estimator (the paper's: ``continuous``, Eq. 12) and whether configured pushes
+        acted on the arm: another estimator or a push is past the paper.
     """
     if anti_windup or inertia_compensation:
         return None
     if payload_shape != "cube" or any(float(v) != 0.0 for v in com_offset_m) \
-            or rot_mode != "hold":
+            or rot_mode != "hold" or estimator_mode != "continuous" or pushed:
         return None
     if not math.isclose(float(payload_mass_kg), PAPER_PAYLOAD_KG, rel_tol=_REL):
         return None
@@ -179,4 +183,8 @@ def match_paper(run: Run) -> int | None:
                             payload_shape=str((cfg.get("payload") or {}).get("shape", "cube")),
                             com_offset_m=(cfg.get("payload") or {}).get("com_offset_m")
                             or (0.0, 0.0, 0.0),
-                            rot_mode=str((cfg.get("rot") or {}).get("mode", "hold")))
+                            rot_mode=str((cfg.get("rot") or {}).get("mode", "hold")),
+                            estimator_mode=str((cfg.get("estimator") or {})
+                                               .get("mode", "continuous")),
+                            pushed=any(p.get("t_start_s") is not None
+                                       for p in mt.get("pushes") or []))
