@@ -166,9 +166,11 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
     ``~`` edits, dicts, list elements, and any key an interpolation of the config reads, such
     as ``exp``); each group is composed once with Hydra's loader and validated. A job's other
     overrides (``key=value`` on a declared scalar or list field) are then applied to a copy of
-    that group's validated dataclasses, each value converted by OmegaConf exactly as in a
-    composition (a structured node of the field's dataclass), and the job is validated again
-    (:func:`admitsim.config.validate`).
+    the dataclasses they change (the rest is shared with the group's validated config), each
+    value converted by OmegaConf exactly as in a composition (a structured node of the field's
+    dataclass); each changed field is checked against its declaration
+    (:func:`admitsim.params.check_key`) and then every cross-field rule (``TrialConf.check``):
+    all that :func:`admitsim.config.validate` checks that the job's values can fail.
 
     Parameters
     ----------
