@@ -395,7 +395,9 @@ def one_line(err: BaseException, argv: Sequence[str] = ()) -> str | None:
     not a user's mistake (then it is shown as it is).
 
     Made from the exceptions' fields (the override, the missing option and the options there
-    are, the key and value OmegaConf names), never from their English messages. ``argv``
+    are, the key and value OmegaConf names), not from their English messages; the one
+    exception is the config file a composition error names (``In 'scenario/offcentre':``),
+    which no field carries. ``argv``
     supplies the value the user typed where the exception does not carry it.
     """
     from hydra.errors import (

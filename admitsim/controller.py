@@ -84,11 +84,16 @@ from admitsim.core.rotation import (
     TorqueFilter,
     excitation_torque,
     gripper_torque_base,
-    quat_rotate,
     rot_admittance_params,
 )
 from admitsim.core.sequencer import Reference, TaskConf, WaypointSequencer
-from admitsim.frames import cap_norm, gripper_weight_base, orientation_error, rotvec_to_quat
+from admitsim.frames import (
+    cap_norm,
+    gripper_weight_base,
+    orientation_error,
+    quat_rotate,
+    rotvec_to_quat,
+)
 from admitsim.robots.ur5e import GRIPPER
 
 __all__ = ["ControllerParams", "MassAdaptiveController", "TickOutput"]
@@ -105,8 +110,7 @@ def _gripper_com_tcp(backend_conf) -> tuple[float, float, float]:
     g = GRIPPER
     cog = getattr(backend_conf, "gripper_cog", None)
     if cog is None:
-        z = (g.body_mass * g.body_size[2] / 2 + 2 * g.finger_mass * g.pad_center_z) / g.mass
-        cog = (0.0, 0.0, z)
+        cog = (0.0, 0.0, g.com_z)
     return float(cog[0]), float(cog[1]), float(cog[2]) - g.tcp_z
 
 

@@ -17,6 +17,12 @@ __all__ = [
     "cap_norm",
     "gripper_weight_base",
     "matrix_to_rotvec",
+    "quat_mul",
+    "quat_rotate",
+    "quat_rotate_inv",
+    "quat_slerp",
+    "quat_to_rotvec",
+    "quat_unit",
     "orientation_error",
     "quat_to_matrix",
     "rotvec_to_matrix",
@@ -107,6 +113,65 @@ def orientation_error(q_ref, q) -> tuple[float, float, float]:
         return 2.0 * x, 2.0 * y, 2.0 * z
     k = 2.0 * math.atan2(n, w) / n
     return x * k, y * k, z * k
+
+
+_IDENTITY = (1.0, 0.0, 0.0, 0.0)
+
+
+def quat_to_rotvec(q) -> tuple[float, float, float]:
+    """Rotation vector (rad, angle in [0, pi]) of a unit quaternion ``(w, x, y, z)``."""
+    return orientation_error(q, _IDENTITY)
+
+
+def quat_mul(a, b) -> tuple[float, float, float, float]:
+    """Hamilton product ``a b`` (the rotation ``b`` first, then ``a``)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
+
+
+def quat_rotate(q, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``R(q) v`` for a unit quaternion ``q`` (tool -> base for the TCP's orientation)."""
+    w, qx, qy, qz = q
+    # v + 2 w (u x v) + 2 u x (u x v), u = (qx, qy, qz)
+    tx = 2.0 * (qy * z - qz * y)
+    ty = 2.0 * (qz * x - qx * z)
+    tz = 2.0 * (qx * y - qy * x)
+    return (x + w * tx + qy * tz - qz * ty, y + w * ty + qz * tx - qx * tz,
+            z + w * tz + qx * ty - qy * tx)
+
+
+def quat_rotate_inv(q, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``R(q)^T v`` (base -> tool)."""
+    return quat_rotate((q[0], -q[1], -q[2], -q[3]), x, y, z)
+
+
+def quat_unit(q) -> tuple[float, float, float, float]:
+    """``q`` scaled to unit norm."""
+    w, x, y, z = q
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    return w * n, x * n, y * n, z * n
+
+
+def quat_slerp(a, b, s: float) -> tuple[float, float, float, float]:
+    """The unit quaternion a share ``s`` (0..1) of the way from ``a`` to ``b``, the shorter
+    way round."""
+    dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+    if dot < 0.0:
+        b, dot = tuple(-c for c in b), -dot
+    if s >= 1.0:
+        return b
+    if dot > 0.9995:  # nearly equal: a normalised lerp (the slerp's limit)
+        q = [a[i] + s * (b[i] - a[i]) for i in range(4)]
+    else:
+        th = math.acos(dot)
+        ka, kb = math.sin((1.0 - s) * th) / math.sin(th), math.sin(s * th) / math.sin(th)
+        q = [ka * a[i] + kb * b[i] for i in range(4)]
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q[0] / n, q[1] / n, q[2] / n, q[3] / n
 
 
 def gripper_weight_base(gripper_mass_kg: float) -> np.ndarray:

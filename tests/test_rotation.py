@@ -20,10 +20,15 @@ from admitsim.core.rotation import (
     TorqueFilter,
     excitation_torque,
     gripper_torque_base,
+)
+from admitsim.frames import (
+    G,
+    orientation_error,
     quat_mul,
     quat_rotate,
+    rotvec_to_matrix,
+    rotvec_to_quat,
 )
-from admitsim.frames import G, orientation_error, rotvec_to_matrix, rotvec_to_quat
 from admitsim.summary import run_label
 
 DT = 0.002

@@ -58,7 +58,6 @@ Plain floats throughout: the controller calls these every tick.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -72,12 +71,19 @@ from admitsim.core.admittance import (
 )
 from admitsim.core.com_estimator import ComEstimate, ComEstimator
 from admitsim.core.filters import MovingAverage
-from admitsim.frames import G, orientation_error, rotvec_to_quat
+from admitsim.frames import (
+    G,
+    orientation_error,
+    quat_mul,
+    quat_rotate,
+    quat_rotate_inv,
+    quat_unit,
+    rotvec_to_quat,
+)
 from admitsim.params import ParamError, check_value, flag, info_of, param
 
 __all__ = ["COM_SOURCES", "ROT_MODES", "HeldCom", "RotConf", "RotationalAdmittance",
-           "TorqueFilter", "excitation_torque", "gripper_torque_base", "quat_mul",
-           "quat_rotate", "rot_admittance_params"]
+           "TorqueFilter", "excitation_torque", "gripper_torque_base", "rot_admittance_params"]
 
 #: ``rot.mode``: the paper's proportional hold, or the rotational admittance.
 ROT_MODES = ("hold", "admittance")
@@ -157,43 +163,6 @@ def rot_admittance_params(conf: RotConf) -> AdmittanceParams:
     if b is None:
         b = [critical_damping(mi, ki, conf.damping_ratio) for mi, ki in zip(m, k)]
     return AdmittanceParams(m=np.array(m), b=np.array(b), k=np.array(k))
-
-
-# ---------------------------------------------------------------------------------------------
-# Quaternions in plain floats, (w, x, y, z)
-# ---------------------------------------------------------------------------------------------
-
-
-def quat_mul(a, b) -> tuple[float, float, float, float]:
-    """Hamilton product ``a b`` (the rotation ``b`` first, then ``a``)."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
-
-
-def quat_rotate(q, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """``R(q) v`` for a unit quaternion ``q`` (tool -> base for the TCP's orientation)."""
-    w, qx, qy, qz = q
-    # v + 2 w (u x v) + 2 u x (u x v), u = (qx, qy, qz)
-    tx = 2.0 * (qy * z - qz * y)
-    ty = 2.0 * (qz * x - qx * z)
-    tz = 2.0 * (qx * y - qy * x)
-    return (x + w * tx + qy * tz - qz * ty, y + w * ty + qz * tx - qx * tz,
-            z + w * tz + qx * ty - qy * tx)
-
-
-def quat_rotate_inv(q, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """``R(q)^T v`` (base -> tool)."""
-    return quat_rotate((q[0], -q[1], -q[2], -q[3]), x, y, z)
-
-
-def _unit(q) -> tuple[float, float, float, float]:
-    w, x, y, z = q
-    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    return w * n, x * n, y * n, z * n
 
 
 # ---------------------------------------------------------------------------------------------
@@ -292,8 +261,8 @@ class RotationalAdmittance:
 
     def reset(self, q_a, q_ref=None) -> None:
         """Start at rest at ``q_a`` against the reference ``q_ref`` (default ``q_a``)."""
-        self.q_a = _unit(q_a)
-        theta = orientation_error(self.q_a, self.q_a if q_ref is None else _unit(q_ref))
+        self.q_a = quat_unit(q_a)
+        theta = orientation_error(self.q_a, self.q_a if q_ref is None else quat_unit(q_ref))
         self.rule.reset(theta, p0=(0.0, 0.0, 0.0))
 
     @property
@@ -331,7 +300,7 @@ class RotationalAdmittance:
         pa[0], pa[1], pa[2] = th
         w = self.rule.step(dt, torque, (0.0, 0.0, 0.0), tau_exc,
                            omega_ref if moving else None)
-        self.q_a = _unit(quat_mul(rotvec_to_quat(pa[0], pa[1], pa[2]), q_ref))
+        self.q_a = quat_unit(quat_mul(rotvec_to_quat(pa[0], pa[1], pa[2]), q_ref))
         return w
 
 

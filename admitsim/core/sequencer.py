@@ -37,7 +37,7 @@ from admitsim.core.reference import (
     StepReference,
     make_reference,
 )
-from admitsim.frames import rotvec_to_quat
+from admitsim.frames import quat_mul, quat_slerp, quat_to_rotvec, rotvec_to_quat
 from admitsim.params import ParamError, param
 
 __all__ = ["GripperCommand", "Phase", "Reference", "TaskConf", "WaypointSequencer",
@@ -346,7 +346,7 @@ class WaypointSequencer:
         w, x, y, z = q_start
         if w < 0.0:
             q_start = (-w, -x, -y, -z)
-        self._q_wp = [_qmul(q, q_start) for q in self._q_rel]
+        self._q_wp = [quat_mul(q, q_start) for q in self._q_rel]
         self._q_from, self._q_to = q_start, self._q_wp[self.index]
         self._rot0 = [0.0, 0.0, 0.0]
         self._rot_fraction = -1.0  # forces the first _sample_rotation to write rot0
@@ -389,7 +389,7 @@ class WaypointSequencer:
             frac = min(1.0, max(0.0, frac))
         if frac != self._rot_fraction:
             self._rot_fraction = frac
-            rx, ry, rz = _quat_to_rotvec(_slerp(self._q_from, self._q_to, frac))
+            rx, ry, rz = quat_to_rotvec(quat_slerp(self._q_from, self._q_to, frac))
             self._rot0[0], self._rot0[1], self._rot0[2] = rx, ry, rz
 
     @classmethod
@@ -503,43 +503,3 @@ class WaypointSequencer:
         self.orientation_error_rad = 2.0 * math.acos(min(1.0, dot))
         eps = self.orientation_epsilon
         return eps is None or self.orientation_error_rad < eps
-
-
-def _qmul(a, b) -> tuple[float, float, float, float]:
-    """Quaternion product ``a b`` (w, x, y, z): the rotation ``b``, then ``a``."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
-
-
-def _slerp(a, b, s: float) -> tuple[float, float, float, float]:
-    """The unit quaternion a share ``s`` (0..1) of the way from ``a`` to ``b``, the shorter
-    way round."""
-    dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
-    if dot < 0.0:
-        b, dot = tuple(-c for c in b), -dot
-    if s >= 1.0:
-        return b
-    if dot > 0.9995:  # nearly equal: a normalised lerp (the slerp's limit)
-        q = [a[i] + s * (b[i] - a[i]) for i in range(4)]
-    else:
-        th = math.acos(dot)
-        ka, kb = math.sin((1.0 - s) * th) / math.sin(th), math.sin(s * th) / math.sin(th)
-        q = [ka * a[i] + kb * b[i] for i in range(4)]
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return q[0] / n, q[1] / n, q[2] / n, q[3] / n
-
-
-def _quat_to_rotvec(q) -> tuple[float, float, float]:
-    """Rotation vector (rad, angle in [0, pi]) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    n = math.sqrt(x * x + y * y + z * z)
-    if n < 1e-12:
-        return 2.0 * x, 2.0 * y, 2.0 * z
-    k = 2.0 * math.atan2(n, w) / n
-    return x * k, y * k, z * k

@@ -102,6 +102,12 @@ class GripperModel:
     def mass(self) -> float:
         return self.body_mass + 2 * self.finger_mass
 
+    @property
+    def com_z(self) -> float:
+        """The centre of mass of housing and fingers along the flange z, m (on the axis)."""
+        return (self.body_mass * self.body_size[2] / 2
+                + 2 * self.finger_mass * self.pad_center_z) / self.mass
+
 
 GRIPPER = GripperModel()
 
