@@ -12,7 +12,9 @@ are taken within one run (the machines are shared and noisy), and no test assert
    physics; MuJoCo >= 40x real time.
 3. ``tables``: ``python run.py -m exp=1,2,3,4`` plus the tables command, wall time.
    Target <= 20 s.
-4. ``scaling``: 16 trials with the joblib launcher on 1 worker against 2. Target >= 1.8x.
+4. ``scaling``: 16 trials with the joblib launcher on 1 worker against 2, and what the
+   machine itself gives two processes (one trial process alone against two at once). Target: the
+   sweep's speedup at least 90 % of the machine's (``scaling_efficiency`` >= 0.9).
 5. ``rtde``: tick period of the real-robot loop against the virtual UR over 10 s: p50, p99,
    overruns. Target p99 <= 2.5 ms and no tick over 10 ms.
 6. ``memory``: peak resident memory of one trial and of a 4-job joblib sweep, and the RSS of
@@ -314,9 +316,11 @@ def bench_scaling(smoke: bool) -> dict:
             walls[jobs], _, _, _ = run_measured(
                 RUN + ["-m", "exp=1,2,3,4", f"seed={seeds}", f"hydra.launcher.n_jobs={jobs}",
                        f"hydra.sweep.dir={d}", *extra])
+    machine_speedup = _machine_parallel_speedup(smoke)
+    speedup = walls[1] / walls[2]
     return {"trials": n, "one_worker_s": walls[1], "two_workers_s": walls[2],
-            "speedup": walls[1] / walls[2],
-            "machine_two_process_speedup": _machine_parallel_speedup(smoke)}
+            "speedup": speedup, "machine_two_process_speedup": machine_speedup,
+            "scaling_efficiency": speedup / machine_speedup}
 
 
 def bench_memory(smoke: bool) -> dict:
@@ -387,7 +391,7 @@ TARGETS = {
     "trial": [("pybullet.ratio", "<=", 1.5, "x its physics, PyBullet"),
               ("mujoco.real_time_factor", ">=", 40.0, "x real time, MuJoCo")],
     "tables": ("total_s", "<=", 20.0, "s"),
-    "scaling": ("speedup", ">=", 1.8, "x with 2 workers"),
+    "scaling": ("scaling_efficiency", ">=", 0.9, "of the machine's 2-process speedup"),
     "startup": ("first_job_1000_s", "<=", 10.0, "s to the first trial of 1,000 jobs"),
     "rtde": ("p99_ms", "<=", 2.5, "ms p99"),
     "memory": ("one_trial_peak_mb", "<=", 400.0, "MB one trial"),

@@ -11,14 +11,18 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_every_package_of_the_tree_is_in_pyproject():
     """pyproject lists its packages (the config tree installs as admitsim.conf, which no
     search of the source finds): a package missing from that list would be missing from a
-    wheel, so every folder with an __init__.py must be listed, and nothing else."""
+    wheel, so every folder with an __init__.py must be listed, and every folder of conf/
+    (as admitsim.conf.<group>), and nothing else."""
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
                  ["packages"])
     found = {".".join(p.parent.relative_to(ROOT).parts)
              for p in (ROOT / "admitsim").rglob("__init__.py")}
     found |= {".".join(p.parent.relative_to(ROOT).parts)
               for p in (ROOT / "hydra_plugins").rglob("__init__.py")}
-    assert listed - {"admitsim.conf"} == found
+    assert {p for p in listed if not p.startswith("admitsim.conf")} == found
+    conf = {".".join(("admitsim", "conf") + d.relative_to(ROOT / "conf").parts)
+            for d in [ROOT / "conf", *(ROOT / "conf").rglob("*")] if d.is_dir()}
+    assert {p for p in listed if p.startswith("admitsim.conf")} == conf
     assert "runners" not in listed  # a generic top-level name: the repo's shims, not installed
 
 
