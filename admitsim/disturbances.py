@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from admitsim.backends.base import Backend, GripperCommand, Observation
-from admitsim.core.metrics import contact_metrics, push_metrics, steady_slice
+from admitsim.core.metrics import contact_metrics, detect_pushes, push_metrics, steady_slice
 from admitsim.core.sequencer import TaskConf, WaypointSequencer
 from admitsim.params import ParamError, check_params, param
 
@@ -266,7 +266,8 @@ class DisturbedBackend(Backend):
 
 def compliance_metrics(trial: TrialConf, data: dict) -> dict:
     """The compliance metrics of a run (:mod:`admitsim.core.metrics`): ``pushes`` (one entry
-    per configured push), ``contact_force_peak_N`` and ``contact_force_steady_N`` (the first
+    per configured push; with none configured, one per push found in the readings,
+    :func:`admitsim.core.metrics.detect_pushes`), ``contact_force_peak_N`` and ``contact_force_steady_N`` (the first
     of ``task.contact_waypoints``; None without one).
 
     Parameters
@@ -287,6 +288,11 @@ def compliance_metrics(trial: TrialConf, data: dict) -> dict:
     for push, window in zip(pushes, schedule.windows(np.asarray(data["t_s"]), waypoint)):
         steady = None if window is None else push.steady(window.stop - window.start)
         out["pushes"].append(push_metrics(data, push.force_N, window, steady))
+    if not pushes and "phase" in data and len(data["t_s"]) > 1:
+        # Nothing configured (a real robot, where a person pushes): the pushes in the readings.
+        delay_s = 0.5 * (trial.estimator.force_window - 1) * float(np.median(np.diff(data["t_s"])))
+        for window, force in detect_pushes(data, delay_s, trial.task.contact_waypoints):
+            out["pushes"].append({**push_metrics(data, force, window), "source": "detected"})
     if trial.task.contact_waypoints:
         rows = np.flatnonzero(waypoint == trial.task.contact_waypoints[0])
         window = slice(int(rows[0]), int(rows[-1]) + 1) if rows.size else None

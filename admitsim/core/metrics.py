@@ -39,6 +39,9 @@ with one entry per configured push (:func:`push_metrics`):
 * ``mass_estimate_kg``: the mean estimate over the steady part (a push absorbed as "mass"
   shows here).
 * ``t_start_s``, ``t_end_s``: the times of the push's first and last rows, s.
+* ``source``: ``configured`` (a push of the run's config: its force and rows are known) or
+  ``detected`` (found in the readings by :func:`detect_pushes`, as on a real robot, where a
+  person pushes: its rows and force are estimated from the conditioned external force).
 
 and, for the contact scenario (:func:`contact_metrics`, None without a contact waypoint):
 
@@ -59,7 +62,7 @@ from admitsim.core.sequencer import Phase
 from admitsim.frames import G
 
 __all__ = ["COMPLIANCE_COLUMNS", "METRIC_COLUMNS", "ROTATION_COLUMNS", "STEADY_FRACTION",
-           "com_estimate", "contact_metrics", "mass_stats", "orientation_sag_deg", "overshoot",
+           "com_estimate", "contact_metrics", "detect_pushes", "mass_stats", "orientation_sag_deg", "overshoot",
            "push_metrics", "rmse", "sag", "segment", "spring_sag_mm", "steady_slice",
            "task_time", "time_at_cap", "tracking_lag", "tracking_metrics", "trial_metrics"]
 
@@ -230,7 +233,7 @@ def tracking_metrics(data: dict, waypoints, speed_cap: float) -> dict:
 
 
 #: The time-series columns :func:`push_metrics` and :func:`contact_metrics` read.
-COMPLIANCE_COLUMNS = ("t_s", "waypoint", "tcp_x_m", "tcp_y_m", "tcp_z_m", "fext_x_N",
+COMPLIANCE_COLUMNS = ("t_s", "waypoint", "phase", "tcp_x_m", "tcp_y_m", "tcp_z_m", "fext_x_N",
                       "fext_y_N", "fext_z_N", "mass_est_kg")
 
 #: The time-series columns of the orientation metrics (:func:`trial_metrics`).
@@ -373,7 +376,8 @@ def push_metrics(data: dict, force_N, window: slice | None, steady: slice | None
     f = np.asarray(force_N, dtype=float)
     out = {"force_N": f.tolist(), "displacement_mm": None, "stiffness_N_per_m": None,
            "peak_displacement_mm": None, "return_error_mm": None, "peak_force_N": None,
-           "mass_estimate_kg": None, "t_start_s": None, "t_end_s": None}
+           "mass_estimate_kg": None, "t_start_s": None, "t_end_s": None,
+           "source": "configured"}
     f_abs = float(np.linalg.norm(f))
     if window is None or f_abs == 0.0 or window.stop <= window.start:
         return out
@@ -415,3 +419,125 @@ def contact_metrics(data: dict, window: slice | None) -> dict:
     out["contact_force_peak_N"] = _finite(np.max(fz))
     out["contact_force_steady_N"] = _finite(np.mean(fz[steady_slice(len(fz))]))
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Pushes found in the readings (a real robot: nobody configures a person's push)
+# ---------------------------------------------------------------------------------------------
+
+#: A push is found where the conditioned external force leaves its value before by more than
+#: this, N: 20 times the conditioned force's noise at rest (0.1 N), and above the largest
+#: change a hold shows by itself once settled.
+DETECT_THRESHOLD_N = 2.0
+#: ... for at least this long, s (an FT spike lasts one sample and the filter spreads it).
+DETECT_MIN_S = 0.1
+#: The first part of a waypoint that is not searched: the arm moves to it, s.
+DETECT_SETTLE_S = 0.3
+#: The arm is at rest (a force before can be taken) when the TCP moved less than this over
+#: :data:`BEFORE_PUSH_S`, m.
+DETECT_REST_M = 0.5e-3
+
+
+def detect_pushes(data: dict, delay_s: float, skip_waypoints: Sequence[int] = (), *,
+                  threshold_N: float = DETECT_THRESHOLD_N, min_s: float = DETECT_MIN_S,
+                  settle_s: float = DETECT_SETTLE_S) -> list[tuple[slice, np.ndarray]]:
+    """The pushes in a run's readings, as ``(rows, force_N)``: where nobody configured them
+    (a person pushing a real arm), their rows and force come from the conditioned external
+    force, to be handed to :func:`push_metrics` like a configured push's.
+
+    Only holds are searched: the rows of one waypoint (not one of ``skip_waypoints``: a
+    contact waypoint presses on purpose; not while the gripper closes or opens), from where
+    the arm is at rest, ``settle_s`` or more after the waypoint became the reference (the
+    TCP moved less than :data:`DETECT_REST_M` over :data:`BEFORE_PUSH_S`; whether it reached
+    the waypoint does not matter: an uncompensated arm holds below it). While the arm moves,
+    the payload's inertia changes the force by as much as a push. A push begins where the
+    force leaves the *force before* by more than ``threshold_N``: its mean over
+    :data:`BEFORE_PUSH_S`, ending the filter's rise (``2 delay_s``) earlier, so that it
+    follows slow drifts and holds nothing of the push, taken where the arm was at rest and the
+    force steady (the means of its two halves within a quarter of the band: at the turning
+    point of a settling swing the arm stands still for a moment while its inertia still
+    changes the force); held from there, the push lasts
+    while the force stays out of that band (at least ``min_s``; shorter is a spike). Its rows are where the force along its
+    direction is above half its peak, moved back by ``delay_s`` (the conditioning filter's
+    delay, half its window): for a step push, the rows in which it acts. Its ``force_N`` is
+    the mean change over the steady part (the last 30 %) of those rows, as the filter shows
+    it ``delay_s`` later (and only where the filter's window lies wholly inside the push).
+
+    What it cannot see: a push smaller than ``threshold_N``, a push while the arm moves, a
+    push that begins before the arm comes to rest, and the end of a push that lasts past the
+    hold (it is cut there: the arm moved on). Anything else that presses in a hold (an
+    obstacle, a person's hand) is a push to it, as it is to the arm.
+    """
+    t = np.asarray(data["t_s"], dtype=float)
+    n = len(t)
+    if n < 2:
+        return []
+    dt = float(np.median(np.diff(t)))
+    lag = int(round(delay_s / dt))
+    n_before = max(1, int(round(BEFORE_PUSH_S / dt)))
+    n_min = max(1, int(round(min_s / dt)))
+    # The force before row i ends this many rows before it: the filter's whole rise, so that
+    # it holds none of a push that crossed the threshold at i.
+    guard = 2 * lag + 1
+    fext = _xyz(data, "fext")
+    tcp = _xyz(data, "tcp")
+    phase = np.asarray(data["phase"])
+    waypoint = np.asarray(data["waypoint"])
+    hold = (np.isin(phase, (int(Phase.APPROACH), int(Phase.DWELL)))
+            & ~np.isin(waypoint, list(skip_waypoints)))
+    # The arm at rest at row i: it moved less than DETECT_REST_M over the n_before rows to i.
+    rest = np.zeros(n, dtype=bool)
+    rest[n_before:] = np.linalg.norm(tcp[n_before:] - tcp[:-n_before], axis=1) < DETECT_REST_M
+    csum = np.vstack([np.zeros(3), np.cumsum(fext, axis=0)])
+
+    def before(i):  # the mean force over the n_before rows ending `guard` rows before i
+        return (csum[i - guard] - csum[i - guard - n_before]) / n_before
+
+    half = max(1, n_before // 2)
+
+    def steady(i):  # that force was steady: its two halves' means within a quarter band
+        late = (csum[i - guard] - csum[i - guard - half]) / half
+        early = (csum[i - guard - half] - csum[i - guard - 2 * half]) / half
+        return np.linalg.norm(late - early, axis=-1) < 0.25 * threshold_N
+
+    found = []
+    edges = np.flatnonzero(np.diff(np.r_[0, hold.astype(np.int8), 0]))
+    for a, b in zip(edges[::2], edges[1::2]):
+        for run_a, run_b in _runs_of(waypoint, a, b):
+            start = (max(int(np.searchsorted(t, t[run_a] + settle_s)), run_a + 2 * half)
+                     + guard)
+            while start < run_b:
+                i = np.arange(start, run_b)
+                dev = np.linalg.norm(fext[i] - before(i), axis=1) > threshold_N
+                onset = np.flatnonzero(dev & rest[i - guard] & steady(i))
+                if not onset.size:
+                    break
+                k = int(onset[0]) + start
+                base = before(k)
+                # The stretch ends where the force is back inside the band for n_min rows.
+                out = np.linalg.norm(fext[k:run_b] - base, axis=1) > threshold_N
+                inside = np.r_[0, np.cumsum(~out)]
+                back = np.flatnonzero(inside[n_min:] - inside[:-n_min] == n_min)
+                end = k + int(back[0]) if back.size else run_b
+                if end - k >= n_min:
+                    change = fext[k:end] - base
+                    peak = change[np.argmax(np.linalg.norm(change, axis=1))]
+                    u = peak / np.linalg.norm(peak)
+                    above = np.flatnonzero(change @ u >= 0.5 * float(peak @ u)) + k
+                    r0 = max(run_a, int(above[0]) - lag)
+                    r1 = max(r0 + 1, int(above[-1]) + 1 - lag)
+                    # The filter shows row j's force lag rows later; rows whose filter window
+                    # lies wholly inside the push are r0 + 2 lag .. r1 - 1.
+                    s0 = r0 + steady_slice(r1 - r0).start + lag
+                    rows = np.arange(min(max(s0, r0 + 2 * lag), r1 - 1), r1)
+                    found.append((slice(r0, r1), (fext[rows] - base).mean(axis=0)))
+                # Search on once the force before holds nothing of this stretch.
+                start = max(end, k + 1) + guard + n_before
+    return found
+
+
+def _runs_of(values: np.ndarray, a: int, b: int):
+    """The ``(start, stop)`` of each run of equal ``values`` in rows ``a:b``."""
+    cut = np.flatnonzero(np.diff(values[a:b])) + a + 1
+    bounds = np.r_[a, cut, b]
+    return zip(bounds[:-1].tolist(), bounds[1:].tolist())
