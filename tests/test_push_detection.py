@@ -107,7 +107,7 @@ def test_two_pushes_in_one_hold_are_two(rng):
         both[f"fext_{a}_N"] = data[f"fext_{a}_N"] + second[f"fext_{a}_N"] - (
             -1.5 * 9.81 if a == "z" else 0.0)
         both[f"tcp_{a}_m"] = data[f"tcp_{a}_m"] + second[f"tcp_{a}_m"] - data[f"tcp_{a}_m"][0]
-    (r1, f1), (r2, f2) = detect_pushes(both, DELAY_S)
+    (_, f1), (r2, f2) = detect_pushes(both, DELAY_S)
     np.testing.assert_allclose(f1, [0, 0, -10.0], atol=0.5)
     np.testing.assert_allclose(f2, [10.0, 0, 0], atol=0.5)
     assert both["t_s"][r2.start] == pytest.approx(6.0, abs=0.02)  # twice the noise: 20 ms

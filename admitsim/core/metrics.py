@@ -473,9 +473,9 @@ def detect_pushes(data: dict, delay_s: float, skip_waypoints: Sequence[int] = ()
     if n < 2:
         return []
     dt = float(np.median(np.diff(t)))
-    lag = int(round(delay_s / dt))
-    n_before = max(1, int(round(BEFORE_PUSH_S / dt)))
-    n_min = max(1, int(round(min_s / dt)))
+    lag = round(delay_s / dt)
+    n_before = max(1, round(BEFORE_PUSH_S / dt))
+    n_min = max(1, round(min_s / dt))
     # The force before row i ends this many rows before it: the filter's whole rise, so that
     # it holds none of a push that crossed the threshold at i.
     guard = 2 * lag + 1
