@@ -86,7 +86,7 @@ from admitsim.core.rotation import (
     gripper_torque_base,
     rot_admittance_params,
 )
-from admitsim.core.sequencer import Reference, TaskConf, WaypointSequencer
+from admitsim.core.sequencer import Phase, Reference, TaskConf, WaypointSequencer
 from admitsim.frames import (
     cap_norm,
     gripper_weight_base,
@@ -99,6 +99,7 @@ from admitsim.robots.ur5e import GRIPPER
 __all__ = ["ControllerParams", "MassAdaptiveController", "TickOutput"]
 
 _ZERO3 = (0.0, 0.0, 0.0)
+_GRIPPER_EVENTS = (Phase.GRASP, Phase.RELEASE)
 _NAN = float("nan")
 
 
@@ -345,6 +346,7 @@ class MassAdaptiveController:
         sample = self._sample
         sample.fresh = cond.update(f, obs.accel_base.tolist())
         sample.settled, sample.carrying = cond.settled, ref.carrying
+        sample.gripper_event = ref.phase in _GRIPPER_EVENTS  # read by the gated mode alone
         ff = sample.force = out.force_total = cond.force
         sf = sample.specific_force = out.specific_force = cond.specific_force
         est = out.estimate = self.estimator.update(sample)

@@ -4,6 +4,16 @@ gripper pressed into the table, and the gated estimator's mass error (short PyBu
 Each push trial is experiment 3's task (K = 300 N/m, 1.5 kg) holding waypoint 4 for 5 s once
 reached (8 s for two pushes), pushed 3.5 s after the lift (after the sag window) and stopped
 soon after the push: 7.5-9.5 s of simulated time.
+
+The gripper events (the paper's task, about 4 s each): PyBullet's grasp constraint takes nearly
+all of the payload's weight the moment it forms, while the payload still stands on the bin
+floor. An arm compliant along z meets that load with a move into the support, and the
+admittance behind a 100-sample force filter presses the rigid support in a limit cycle: before
+the gated mode was made rigid along z at the gripper events, its wrist read up to 124 N there
+(the RTDE force cap, 50 N, stopped every run), and the arm dipped 13.5 mm toward the shelf board
+at the release. The grasp bound is the payload's weight plus the sensor's noise (1 N per axis and
+sample: 5 N is a 5 sigma excursion of the vertical reading over the ~75 ticks the fingers hold
+the payload before the lift).
 """
 
 from __future__ import annotations
@@ -14,6 +24,8 @@ import pytest
 
 from admitsim.cli import compose
 from admitsim.config import validate
+from admitsim.core.sequencer import Phase
+from admitsim.frames import G
 from admitsim.trial import run_trial
 
 pytestmark = pytest.mark.sim
@@ -85,3 +97,47 @@ def test_gated_mass_error_within_two_percent(tmp_path, mass, k):
     assert m["completed"], m["failure_reason"]
     assert m["mass_estimate_kg"] == pytest.approx(mass, rel=0.02)
     assert abs(m["sag_mm"]) < 1.0
+
+
+NOISE_MARGIN_N = 5.0
+COLUMNS = ["phase", "waypoint", "object_detected", "tcp_z_m", "f_x_N", "f_y_N", "f_z_N",
+           "fext_x_N", "fext_y_N", "fext_z_N"]
+
+
+@pytest.mark.parametrize("mass", [1.5, 4.0])
+def test_gated_grasp_and_release_do_not_press_the_support(tmp_path, mass):
+    """Over the paper's task at K = 300 N/m (seed 0), with the gated estimator:
+
+    * from the fingers' hold on the payload to the lift, the wrist reads at most the
+      payload's weight plus the noise along z (the raw reading less the gripper's weight: a
+      press is vertical; the pads' impact as they close, one or two ticks along the closing
+      direction y, is not a press), the filtered F_ext stays within the weight plus 1 N and
+      never pushes the arm up by more than 1 N, and the TCP holds its height within 0.5 mm;
+    * through the release the TCP does not dip by more than 1 mm;
+    * the trial completes, the estimate recovers the mass within 2 % and the sag is under
+      1 mm (the fit still takes over after the lift)."""
+    conf = validate(compose(["exp=3", "estimator.mode=gated", f"payload.mass={mass}"]))
+    m = run_trial(conf, tmp_path, quiet=True)
+    assert m["completed"], m["failure_reason"]
+    assert m["mass_estimate_kg"] == pytest.approx(mass, rel=0.02)
+    assert abs(m["sag_mm"]) < 1.0
+
+    df = pd.read_parquet(tmp_path / "timeseries.parquet", columns=COLUMNS)
+    weight = mass * G
+    m_g = m["backend"]["gripper_model_mass_kg"]  # the simulated reading includes the gripper
+    grasp = np.flatnonzero(df["phase"] == Phase.GRASP)
+    lift = np.flatnonzero(df["waypoint"] == conf.task.grasp_waypoint + 1)[0]
+    held = grasp[df["object_detected"].to_numpy()[grasp]]
+    assert len(held) > 20 and held[-1] == lift - 1  # the fingers held it before the lift
+    h = df.iloc[held[0]:lift]
+    assert np.abs(h.f_z_N + m_g * G).max() < weight + NOISE_MARGIN_N
+    g = df.iloc[grasp[0]:lift]
+    fext = np.linalg.norm(np.c_[g.fext_x_N, g.fext_y_N, g.fext_z_N], axis=1)
+    assert fext.max() < weight + 1.0
+    assert g.fext_z_N.max() < 1.0  # the support never pushes the arm up: no press
+    z = h.tcp_z_m.to_numpy()
+    assert np.ptp(z) < 0.5e-3
+
+    z = df["tcp_z_m"].to_numpy()[df["phase"] == Phase.RELEASE]
+    dip_mm = 1000.0 * float(z[0] - z.min())
+    assert dip_mm < 1.0

@@ -49,11 +49,11 @@ class MassEstimator:
     def specific_force_z(self) -> float:
         return self.conditioner.specific_force[2]
 
-    def update(self, f, a, carrying: bool):
+    def update(self, f, a, carrying: bool, gripper_event: bool = False):
         c, s = self.conditioner, self.sample
         s.fresh = c.update(f, a)
         s.force, s.specific_force = c.force, c.specific_force
-        s.settled, s.carrying = c.settled, carrying
+        s.settled, s.carrying, s.gripper_event = c.settled, carrying, gripper_event
         return self.estimator.update(s)
 
 
@@ -72,13 +72,13 @@ F_NOISE = 1.2
 
 
 def run(est: MassEstimator, n: int, rng, m_u: float, accel_z=0.0, contact_up=0.0,
-        carrying=True, f_noise=F_NOISE, a_noise=0.05, history=None):
+        carrying=True, f_noise=F_NOISE, a_noise=0.05, history=None, gripper_event=False):
     out = None
     for i in range(n):
         az = accel_z(i) if callable(accel_z) else accel_z
         f = tool_force(M_G + m_u, az, contact_up) + rng.normal(0.0, f_noise, 3)
         a = specific_force(az) + rng.normal(0.0, a_noise, 3)
-        out = est.update(f, a, carrying)
+        out = est.update(f, a, carrying, gripper_event)
         if history is not None:
             history.append(out.mass_kg)
     return out
@@ -314,3 +314,38 @@ def test_gated_follows_eq12_until_the_fit_is_used(rng):
     assert est.estimator.m_fit is None and out.mass_kg == out.raw_kg
     out = run(est, 300, rng, 1.5)
     assert est.estimator.m_fit is not None and out.mass_kg == est.estimator.m_fit
+
+
+def test_gated_carries_the_fingers_load_at_the_gripper_events(rng):
+    """At a gripper event the payload rests on a support while the fingers close on it or let
+    go of it. The gated estimate is then the running Eq. (12) value where it is positive: F_exc
+    cancels the load the fingers carry (F_ext,z + F_exc,z = -m_g p''_z: the spring does not
+    sink the arm into the support). A negative value, the support pushing the held payload
+    up, is left to the spring (estimate zero). It starts at zero (an empty gripper in free
+    space) and is zero again once the event is over; the fit is fed only while carrying."""
+    est = gated()
+    assert run(est, 200, rng, 0.0, carrying=False).mass_kg == 0.0  # the approach
+    hist: list[float] = []
+    # The grasp: the fingers take 1.2 kg of a 1.5 kg payload whose rest is still on the
+    # bin floor (the table pushes up with 0.3 kg's weight).
+    out = run(est, 300, rng, 1.5, contact_up=0.3 * G, carrying=False, gripper_event=True,
+              history=hist)
+    assert hist[0] == pytest.approx(0.0, abs=0.05)  # no step in F_exc at the close command
+    assert out.mass_kg == out.raw_kg == pytest.approx(1.2, abs=0.05)
+    assert est.estimator.n_blocks == 0 and est.estimator.m_fit is None
+    f_z, a_z = est.conditioner.force[2], est.specific_force_z
+    net = (f_z + M_G * G) + excitation_force(out.mass_kg, a_z)[2]  # F_ext,z + F_exc,z
+    assert net == pytest.approx(-M_G * (a_z - G), abs=1e-9)  # the gripper's inertia alone
+    # The arm presses the payload onto the floor with 8 N: a negative Eq. (12) value, not
+    # compensated (the spring meets the press and yields).
+    out = run(est, 100, rng, 1.5, contact_up=1.5 * G + 8.0, carrying=False, gripper_event=True)
+    assert out.raw_kg == pytest.approx(-8.0 / G, abs=0.05) and out.mass_kg == 0.0
+    out = run(est, 1000, rng, 1.5)  # lifted and carried: the fit takes over
+    assert est.estimator.m_fit is not None and out.mass_kg == pytest.approx(1.5, abs=0.03)
+    # The release: open command, the payload's weight leaves the fingers.
+    out = run(est, 50, rng, 1.5, carrying=False, gripper_event=True)
+    assert out.mass_kg == out.raw_kg == pytest.approx(1.5, abs=0.1)  # not a step to zero
+    out = run(est, 250, rng, 0.0, carrying=False, gripper_event=True)
+    assert out.raw_kg == pytest.approx(0.0, abs=0.05)  # let go
+    assert out.mass_kg == max(0.0, out.raw_kg)
+    assert run(est, 10, rng, 0.0, carrying=False).mass_kg == 0.0  # the wait is over

@@ -33,7 +33,9 @@ Three modes:
   burst of accelerometer noise or a bump is not latched. A later push on the tool is then felt
   by the admittance as a force, not absorbed as "mass".
 * ``gated`` (:class:`GatedEstimator`): a least-squares fit over the free carrying segment,
-  gated by the gripper and by a contact-consistency test; see its docstring.
+  gated by the gripper and by a contact-consistency test; at the gripper events (grasp,
+  release) it cancels the load the fingers carry and leaves a support's push to the spring;
+  see its docstring.
 
 Guard (all modes): ``a_z`` only approaches zero in free fall. Below ``min_specific_force`` the
 division is not made and the last estimate is held. Estimates beyond ``max_mass_kg`` are
@@ -128,6 +130,11 @@ class EstimatorSample:
         This tick brought a new FT sample; False for a stale one (the filters held).
     settled : bool
         The filters hold only fresh samples (a full window since the last dropout).
+    gripper_event : bool
+        The task holds still at a gripper event: told to close at the grasp waypoint, the lift
+        not begun; or told to open at the release waypoint, the wait not over (the
+        sequencer's ``GRASP`` and ``RELEASE`` phases). The fingers close on, hold or let go
+        of a payload that rests on a support. Only the ``gated`` mode reads it.
     """
 
     force: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -135,6 +142,7 @@ class EstimatorSample:
     carrying: bool = False
     fresh: bool = False
     settled: bool = False
+    gripper_event: bool = False
 
 
 @dataclass
@@ -289,12 +297,50 @@ class GatedEstimator(_Eq12):
     PyBullet, moves included (0.25 N); a 10 N push is detected 16-30 ms after it begins.
 
     Compensation. ``mass_kg`` is zero with an empty gripper (no ``F_exc`` on the approach, so
-    the table, an obstacle or a hand meet the spring alone), the running Eq. (12) value
-    between the lift and the fit's first use (as in ``latched`` mode), the fit from then on,
-    held through a contact (``F_exc = m̂ (p'' - g)_z`` with the held ``m̂``, so a push meets the
-    spring alone: it moves the arm by ``F / K``), and zero again once the gripper opens.
-    ``latched`` in the output is True while a contact holds the estimate; ``std_kg`` is the
-    fit's standard error once the fit is used.
+    the table, an obstacle or a hand meet the spring alone); at a gripper event (below), the
+    running Eq. (12) value where it is positive, else zero; between the lift and the fit's
+    first use, the running Eq. (12) value (as in ``latched`` mode); the fit from then on, held
+    through a contact (``F_exc = m̂ (p'' - g)_z`` with the held ``m̂``, so a push meets the
+    spring alone: it moves the arm by ``F / K``); at the release's gripper event as at the
+    grasp's; and zero once it is over. ``latched`` in the output is True while a contact
+    holds the estimate; ``std_kg`` is the fit's standard error once the fit is used.
+
+    Gripper events. From the close command at the grasp waypoint to the lift, and from the
+    open command at the release waypoint to the end of its wait (``sample.gripper_event``:
+    the sequencer's ``GRASP`` and ``RELEASE`` phases), the fingers close on, hold or let go of
+    a payload that rests on a support. The arm is then joined to a rigid surface through the
+    payload, and the wrist's load changes while nothing should move: PyBullet's grasp
+    constraint takes 13-15 N of the 1.5 kg payload's 14.7 N the moment it forms, its weight
+    still on the bin floor; at the release the filter still holds the payload's weight for
+    0.2 s after it has gone. A spring meets a load on the fingers with a move down into the
+    support, and an admittance whose force arrives through the 100-sample filter, on an arm
+    whose stiff joint velocity loops push with full torque into a blocked direction, is a
+    limit cycle against a rigid contact (docs/compliance.md, the contact scenario). Measured
+    over the paper's task in PyBullet with ``F_exc = 0`` at the events (the held payload met
+    by the spring alone, as an empty gripper or a contact would be): the wrist read up to
+    124 N at the grasp and the arm dipped 13.5 mm toward the shelf board at the release; over
+    RTDE the 50 N force cap stopped every run at the grasp, and with the grasp fixed alone
+    one run in two at the release (422 N).
+
+    So at a gripper event ``F_exc`` carries the load the fingers carry, the running Eq. (12)
+    value, which cancels it as ``continuous`` mode does (``F_ext,z + F_exc,z = -m_g p''_z``):
+    the arm does not sink into the support, and the wrist reads the payload's weight. It
+    never carries a *negative* value, a support pushing the held payload up (the arm
+    pressing it): that force meets the spring, which yields, as every contact does in this
+    mode. Cancelling it too (rigid along z, the ``continuous`` mode's behaviour) leaves the
+    arm a position servo against the support: wherever ``p_a`` sits a few micrometres below
+    the height at which the grasp joined the arm to the support (the arm still settling onto
+    the waypoint at K = 2500 N/m), the tracking term pushes into it, and PyBullet's rigid
+    contact turns micrometres into newtons: measured over the paper's task at K = 2500,
+    ``F_ext,z`` rose to +5..+15 N by the lift (0.3-4 kg), and with a 2 s dwell at the grasp
+    the wrist read 173 N (the ``continuous`` mode the same), against +0.4..+0.7 N and 47 N
+    with the clipped value. The clipped value starts near zero (an empty gripper in free
+    space) and ends near zero (the filter has let go of the released payload within the
+    wait), so neither end steps ``F_exc``. The fit is not fed at a gripper event: it starts
+    ``latch_delay_s`` after the lift, as before. Limit: an arm held at a grasp for long while
+    its reference lies below the supported height still hops against the support (0.4 mm at
+    2.5 Hz, 40-47 N peaks, with the 2 s dwell at K = 2500): the delayed force loop against a
+    rigid contact, which only a shorter force filter or a compliant tool removes.
 
     A person or a shelf taking the payload's weight. From the wrench alone the two look the
     same: an upward force on the payload that the fit does not explain. This mode does not
@@ -307,8 +353,9 @@ class GatedEstimator(_Eq12):
     contact whose force stays inside the band is fitted as mass (at most
     ``contact_residual_N / g`` per block, averaged with the other blocks); a contact already
     present when the fit starts (a payload still resting on something ``latch_delay_s`` after
-    the lift) is taken as mass; and between the lift and the fit's first use the mode is as
-    rigid along z as ``continuous``.
+    the lift) is taken as mass; at a gripper event a downward push is absorbed as load on
+    the fingers; and between the lift and the fit's first use the mode is as rigid along z as
+    ``continuous``.
     """
 
     def __init__(self, conf: EstimatorConf, gripper_mass_kg: float, dt: float) -> None:
@@ -359,7 +406,10 @@ class GatedEstimator(_Eq12):
                 self._carry_ticks = 0
                 self._clear_fit()
             out.latched = False
-            out.mass_kg = 0.0
+            # A gripper event (grasp, release): F_exc carries the load the fingers carry (the
+            # running Eq. 12 value) and never a support's push (a negative value): see the
+            # class docstring. Else an empty gripper: no F_exc.
+            out.mass_kg = max(0.0, self._raw) if sample.gripper_event else 0.0
             return out
         self._carry_ticks += 1
         f, a = sample.force, sample.specific_force
