@@ -13,6 +13,7 @@ data can still be read.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -50,6 +51,16 @@ def _json_default(o: Any):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+@functools.cache
+def _warm_up() -> None:
+    """Build and write a first table, once per process: it also loads pandas (~0.3 s,
+    holding the GIL), which must happen before a trial runs, not at its first chunk."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    pq.write_table(pa.table({"warm_up": np.zeros(1)}), pa.BufferOutputStream())
+
+
 class Recorder:
     """Collects rows of float64 columns and streams them to Parquet in chunks.
 
@@ -74,13 +85,7 @@ class Recorder:
         bool_columns: Sequence[str] = (),
         chunk_rows: int = 5000,
     ) -> None:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        # The first table built also loads pandas (~0.3 s, holding the GIL): do it now, not
-        # at the first chunk of a running trial.
-        pq.write_table(pa.table({"warm_up": np.zeros(1)}), pa.BufferOutputStream())
-
+        _warm_up()
         self.out_dir = Path(out_dir)
         self.columns = list(columns)
         self.index = {name: i for i, name in enumerate(self.columns)}
@@ -185,7 +190,7 @@ class Recorder:
             return final
         tmp = final.with_name(final.name + ".tmp")
         schema = pq.read_schema(parts[0])
-        with pq.ParquetWriter(tmp, schema) as writer:
+        with pq.ParquetWriter(tmp, schema, **_WRITE_OPTIONS) as writer:
             for part in parts:
                 writer.write_table(pq.read_table(part))
         os.replace(tmp, final)
@@ -193,12 +198,19 @@ class Recorder:
         return final
 
 
+#: How the chunks and the joined file are encoded: Parquet's defaults but for dictionary
+#: encoding, which no float column of a time series gains from (nearly every value is
+#: distinct): without it a 2,000-row chunk of 64 columns is written in a third to a half of
+#: the time and its file is 15 % smaller; the values read back are the same.
+_WRITE_OPTIONS = {"use_dictionary": False}
+
+
 def _write_parquet(table, path: Path) -> None:
     """Write ``table`` to ``path`` through a temporary file and a rename."""
     import pyarrow.parquet as pq
 
     tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(table, tmp)
+    pq.write_table(table, tmp, **_WRITE_OPTIONS)
     os.replace(tmp, path)
 
 
@@ -215,23 +227,23 @@ def read_timeseries(run_dir: Path | str, columns: Sequence[str] | None = None):
         The data (None if there is none) and whether it is partial (read from chunks).
     """
     import pandas as pd
+    import pyarrow.parquet as pq
 
     run_dir = Path(run_dir)
     final = run_dir / TIMESERIES
     if final.exists():
-        return pd.read_parquet(final, columns=_present(final, columns)), False
+        return _read(pq.ParquetFile(final), columns), False
     parts = sorted((run_dir / CHUNKS_DIR).glob("part-*.parquet"))
     if not parts:
         return None, True
-    cols = _present(parts[0], columns)
-    return pd.concat([pd.read_parquet(p, columns=cols) for p in parts], ignore_index=True), True
+    return pd.concat([_read(pq.ParquetFile(p), columns) for p in parts], ignore_index=True), True
 
 
-def _present(path: Path, columns: Sequence[str] | None) -> list[str] | None:
-    """The requested columns that the Parquet file at ``path`` has (None: all of them)."""
-    if columns is None:
-        return None
-    import pyarrow.parquet as pq
-
-    have = set(pq.read_schema(path).names)
-    return [c for c in columns if c in have]
+def _read(pf, columns: Sequence[str] | None):
+    """The requested columns that the Parquet file ``pf`` has (None: all of them), as a
+    DataFrame: one open of the file for its schema and its data (``pd.read_parquet`` opens
+    it again and costs half as much more)."""
+    if columns is not None:
+        have = set(pf.schema_arrow.names)
+        columns = [c for c in columns if c in have]
+    return pf.read(columns=columns).to_pandas()

@@ -241,23 +241,24 @@ def test_two_backends_coexist():
 
 
 def test_dls_solves_the_damped_normal_equations():
-    """dls (one LAPACK Cholesky solve) equals J^T (J J^T + lambda^2 I)^-1 v on random arm
-    Jacobians; an engine's extra (finger) columns are ignored."""
-    from admitsim.backends.pybullet_backend import _jacobian
+    """dls (a Cholesky solve written out in floats) equals J^T (J J^T + lambda^2 I)^-1 v on
+    random arm Jacobians given column by column; a non-finite Jacobian raises."""
     from admitsim.backends.sim import DLS_DAMPING, dls
 
     rng = np.random.default_rng(3)
     for _ in range(20):
-        rows = rng.standard_normal((6, 8))
+        j = rng.standard_normal((6, 6))
         v = rng.standard_normal(6)
-        j = rows[:, :6]
         want = j.T @ np.linalg.solve(j @ j.T + DLS_DAMPING**2 * np.eye(6), v)
-        got = dls(_jacobian(tuple(map(tuple, rows))), tuple(v))
+        got = dls(j.T.ravel().tolist(), v.tolist())
         assert np.allclose(got, want, rtol=1e-9, atol=1e-12)
     # At a singularity (two equal rows) the damping keeps the answer finite and bounded.
-    rows[1] = rows[0]
-    qd = dls(rows, tuple(v))
+    j[1] = j[0]
+    qd = dls(j.T.ravel().tolist(), v.tolist())
     assert np.all(np.isfinite(qd)) and np.abs(qd).max() < 1e4
+    j[2, 3] = np.nan
+    with pytest.raises(FloatingPointError):
+        dls(j.T.ravel().tolist(), v.tolist())
 
 
 def test_quat_to_rotvec_is_the_quaternions_rotation():

@@ -269,6 +269,8 @@ class MujocoBackend(Backend):
             + [(adr["touch_robot_crossbar"], "crossbar")]
         self._pads = (adr["touch_finger_left_link"], adr["touch_finger_right_link"])
         self._jac = np.zeros((6, m.nv))
+        self._jacp, self._jacr = self._jac[:3], self._jac[3:]  # views, for mj_jacSite
+        self._jac_arm_t = self._jac[:, :6].T  # a view: the arm's columns as rows
         self._viewer = None
         if conf.gui:
             import mujoco.viewer
@@ -343,10 +345,10 @@ class MujocoBackend(Backend):
         if gripper is not None and gripper != self._grip_cmd:
             self._set_gripper(gripper)
         self._speedl.limit(tcp_velocity)
-        jac = self._jac
-        self._mj.mj_jacSite(self.model, self.data, jac[:3], jac[3:], self._tcp_site)
+        self._mj.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self._tcp_site)
         ctrl = self.data.ctrl
-        ctrl[:6] = self._speedl.joint_velocities(jac)
+        # The arm's six columns, column by column (speedL's damped least squares in floats).
+        ctrl[:6] = self._speedl.joint_velocities(self._jac_arm_t.ravel().tolist())
         # The finger motors' target moves at the finger speed (PyBullet's maxVelocity).
         goal, target = self._finger_goal, self._finger_target
         if target != goal:

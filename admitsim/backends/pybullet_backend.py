@@ -30,6 +30,14 @@ Signals, and how they are made from the physics:
   reports it); ``wrench_base`` is it rotated into the base frame with the torque moved to the
   TCP (UR's ``actual_TCP_force``). The gripper's own weight is in it
   (``wrench_includes_gripper = True``).
+* Pose and twist: ``getLinkState`` of the gripper link (the flange frame), the TCP
+  ``GRIPPER.tcp_z`` along its z. (Its link-frame pose is single precision, a few 1e-7 rad,
+  and the closed form would be exact; but exp 4's RMSE in Table 3 moves by 0.0003 mm with
+  the difference, across its last printed digit, so the engine's pose stays.)
+* Contacts: one ``getContactPoints`` of the whole scene per query, every tick while a close
+  has not made the grasp yet (the grasp needs both pads on the payload the step they touch
+  it), every :data:`CONTACT_PERIOD` ticks otherwise (the trial's collision check sees a
+  collision within 3 ticks, 6 ms; ``obs.contacts`` holds the last answer in between).
 * Accelerometer: finite difference over one control period of the flange origin's velocity
   (PyBullet's link velocity), minus gravity: ``p'' - g``, +9.81 in z at rest, in the flange
   frame (``accel_tool``) and rotated into the base (``accel_base``). It lags by half a period.
@@ -47,12 +55,18 @@ Signals, and how they are made from the physics:
   turned, where the reading's own floor is 8 mN·m, from the fingers' load held sideways).
 * speedL: :class:`admitsim.backends.sim.SpeedL` (the speed cap ``speed_cap``, the
   acceleration limit ``acceleration``, m/s² on the linear part, rad/s² on the angular part,
-  the damped least squares on PyBullet's Jacobian at the TCP, scaled down uniformly to the
-  joint speed limit, pi rad/s), executed by PyBullet's velocity motors with the UR5e's joint
-  torque limits. Tracking: the motors reach the joint velocity within one
-  physics step, so the TCP velocity follows the command one control period late (a pure
-  delay of 2 ms) plus the acceleration ramp: a 0.05 m/s step settles in 12 ms at 5 m/s²
-  (10 ms ramp + 2 ms delay; 63 % in 8 ms). Measured in ``tests/test_pybullet_backend.py``.
+  the damped least squares on the arm's Jacobian, scaled down uniformly to the joint speed
+  limit, pi rad/s), executed by PyBullet's velocity motors with the UR5e's joint torque
+  limits. The Jacobian is the UR5e's closed form of the joint positions
+  (:func:`admitsim.robots.ur5e.tcp_kinematics`), equal to PyBullet's ``calculateJacobian``
+  to 1e-10 (``tests/test_kinematics.py``) at a point 65 mm short of the TCP along the tool z:
+  ``calculateJacobian`` reads its point in the link frame, not about the centre of mass as
+  the call this replaced assumed, and the point it was given (``tcp_z - c_z``) is kept so
+  that every result stays what it was (moving it to the TCP changes the angular part's
+  effect at the TCP by ``w x 0.065 m``; docs/engines.md). Tracking: the motors reach the
+  joint velocity within one physics step, so the TCP velocity follows the command one
+  control period late (a pure delay of 2 ms) plus the acceleration ramp: a 0.05 m/s step
+  settles in 12 ms at 5 m/s² (10 ms ramp + 2 ms delay; 63 % in 8 ms). Measured in ``tests/test_pybullet_backend.py``.
 
 The scene's boxes, the sensor model, the frames of the observation and speedL are those of
 :mod:`admitsim.backends.sim`, shared with the MuJoCo backend. PyBullet itself is imported when
@@ -63,7 +77,6 @@ Several backends can live in one process: each has its own physics client.
 
 from __future__ import annotations
 
-import itertools
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -111,6 +124,9 @@ _ARM = list(range(6))
 _FT = 6  # ft_sensor_joint: its child link is the gripper (flange frame)
 _FINGERS = [7, 8]
 _ALL_JOINTS = list(range(9))
+#: Control ticks between two contact queries while no grasp is being made (see
+#: :meth:`PyBulletBackend._update_state`): a collision is seen within 3 ticks (6 ms).
+CONTACT_PERIOD = 4
 
 
 def _engine():
@@ -121,13 +137,6 @@ def _engine():
 
         p = pybullet
     return p
-
-
-def _jacobian(rows) -> np.ndarray:
-    """PyBullet's Jacobian rows (linear, then angular: tuples over all of the robot's
-    joints) as one ``(6, n)`` array, in one NumPy call."""
-    n = len(rows[0])
-    return np.fromiter(itertools.chain.from_iterable(rows), float, 6 * n).reshape(6, n)
 
 
 def _rotate_t(m, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -173,7 +182,6 @@ class PyBulletBackend(Backend):
         self._speedl = SpeedL(conf.speed_cap, conf.acceleration, self.dt)
         self._sensed = SensedObservation(conf.sensor, self.dt, ur5e.GRIPPER.tcp_z)
         self._tcp_z = ur5e.GRIPPER.tcp_z
-        self._zeros8 = [0.0] * 8  # joint velocities and accelerations for calculateJacobian
         self._torque_limits = list(ur5e.TORQUE_LIMITS)
         self._obs: Observation | None = None
         self._physics_steps, self._physics_s = 0, 0.0
@@ -204,6 +212,7 @@ class PyBulletBackend(Backend):
         self._grip_cmd: GripperCommand = "open"
         self._grip_ticks = 0
         self._grasp: int | None = None
+        self._contacts: frozenset = frozenset()
         self._physics_steps, self._physics_s = 0, 0.0
         self._step(SETTLE_STEPS)
         self._v_flange_prev = None  # the accelerometer's first difference is over zero time
@@ -314,8 +323,11 @@ class PyBulletBackend(Backend):
         self._c_grip_t = tuple(dyn[3])  # gripper link's centre of mass, flange frame
         if np.abs(np.array(dyn[4]) - [0, 0, 0, 1]).max() > 1e-9:
             raise RuntimeError("gripper inertial frame is rotated; the FT conversion assumes not")
-        # calculateJacobian wants the point relative to the link's centre of mass.
-        self._jac_point = [0.0, 0.0, self._tcp_z - float(self._c_grip_t[2])]
+        # speedL's Jacobian is taken at the point this backend always asked PyBullet's
+        # calculateJacobian for: [0, 0, tcp_z - c_z], meant about the gripper's centre of
+        # mass but read by PyBullet in the link (flange) frame, i.e. 65 mm short of the TCP
+        # along the tool z. Kept so that every result stays what it was (docs/engines.md).
+        self._jac_z = self._tcp_z - float(self._c_grip_t[2])
 
     def _finger_target(self, each: float) -> None:
         for j in _FINGERS:
@@ -334,18 +346,15 @@ class PyBulletBackend(Backend):
     def command(self, tcp_velocity: np.ndarray, gripper: GripperCommand = None) -> None:
         if self._obs is None or self._closed_flag:
             raise RuntimeError("command() before reset() or after close()")
-        cid, rob = self._cid, self._rob
         if gripper is not None and gripper != self._grip_cmd:
             self._set_gripper(gripper)
 
         self._speedl.limit(tcp_velocity)
-        lin_j, ang_j = p.calculateJacobian(
-            rob, _FT, self._jac_point, self._q_all, self._zeros8, self._zeros8, physicsClientId=cid
-        )
-        qd = self._speedl.joint_velocities(_jacobian(lin_j + ang_j))
+        # The Jacobian (closed form, at _jac_z) of the state read last (_update_state).
+        qd = self._speedl.joint_velocities(self._jac)
         p.setJointMotorControlArray(
-            rob, _ARM, p.VELOCITY_CONTROL, targetVelocities=qd, forces=self._torque_limits,
-            physicsClientId=cid,
+            self._rob, _ARM, p.VELOCITY_CONTROL, targetVelocities=qd,
+            forces=self._torque_limits, physicsClientId=self._cid,
         )
         self._step(self._substeps)
         self._t_ticks += 1
@@ -432,40 +441,54 @@ class PyBulletBackend(Backend):
     def _update_state(self) -> None:
         """The observation of the state the last physics step left (after a reset or a
         command): joints, contacts (and the grasp they may make), the flange's motion, the
-        sensors."""
+        sensors; and the Jacobian for the next command.
+
+        Contacts serve the grasp (both pads on the payload while a close has not made one
+        yet: queried every tick then, so that the grasp is made at the step it always was),
+        the trial's collision check and the recorded contact columns: otherwise they are
+        queried every :data:`CONTACT_PERIOD` ticks, and the last answer stands in between.
+        """
         js = p.getJointStates(self._rob, _ALL_JOINTS, physicsClientId=self._cid)
-        q = [s[0] for s in js]
-        self._q_all = q[:6] + q[7:]
-        contacts, both_pads = self._read_contacts()
-        if self._grip_cmd == "close" and self._grasp is None and both_pads:
-            self._make_grasp()
+        if self._grip_cmd == "close" and self._grasp is None:
+            self._contacts, both_pads = self._read_contacts()
+            if both_pads:
+                self._make_grasp()
+        elif self._t_ticks % CONTACT_PERIOD == 0:
+            self._contacts = self._read_contacts()[0]
+        s0, s1, s2, s3, s4, s5 = js[:6]
+        q = [s0[0], s1[0], s2[0], s3[0], s4[0], s5[0]]
+        # speedL's Jacobian, closed form (PyBullet's calculateJacobian, to 1e-10, tested).
+        self._jac = ur5e.tcp_kinematics(q, self._jac_z)[3]
         rot, tcp, quat, twist, accel_tool = self._flange_motion()
+        left, right = js[_FINGERS[0]], js[_FINGERS[1]]
         grip = gripper_state(self._grip_cmd == "close", self._grasp is not None,
-                             js[_FINGERS[0]][0] + js[_FINGERS[1]][0],
-                             (js[_FINGERS[0]][1], js[_FINGERS[1]][1]), self._grip_ticks)
+                             left[0] + right[0], (left[1], right[1]), self._grip_ticks)
         self._obs = self._sensed.make(self._t_ticks * self.dt, rot, tcp, quat, twist,
-                                      self._flange_wrench(js[_FT][2]), accel_tool, q[:6], grip,
-                                      contacts)
+                                      self._flange_wrench(js[_FT][2]), accel_tool, q, grip,
+                                      self._contacts)
 
     def _read_contacts(self) -> tuple[frozenset, bool]:
-        """The scene objects the payload touches (one query), "crossbar" if the robot touches
-        it, and whether both finger pads touch the payload."""
-        cid, rob = self._cid, self._rob
+        """The scene objects the payload touches, "crossbar" if the robot touches it, and
+        whether both finger pads touch the payload: one query of every contact of the last
+        step (the two queries filtered by body that it replaces cost three times as much)."""
+        payload, rob, crossbar = self._payload, self._rob, self._crossbar
         touch_l = touch_r = False
         names = set()
-        for c in p.getContactPoints(bodyA=self._payload, physicsClientId=cid):
-            other = c[2]
-            if other == rob:
-                if c[4] == _FINGERS[0]:
-                    touch_l = True
-                elif c[4] == _FINGERS[1]:
-                    touch_r = True
-            else:
-                name = self._names.get(other)
-                if name is not None:
-                    names.add(name)
-        if p.getContactPoints(bodyA=self._crossbar, bodyB=rob, physicsClientId=cid):
-            names.add("crossbar")
+        for c in p.getContactPoints(physicsClientId=self._cid):
+            a, b = c[1], c[2]
+            if a == payload or b == payload:
+                other, link = (b, c[4]) if a == payload else (a, c[3])
+                if other == rob:
+                    if link == _FINGERS[0]:
+                        touch_l = True
+                    elif link == _FINGERS[1]:
+                        touch_r = True
+                else:
+                    name = self._names.get(other)
+                    if name is not None:
+                        names.add(name)
+            elif (a == rob and b == crossbar) or (a == crossbar and b == rob):
+                names.add("crossbar")
         return frozenset(names), touch_l and touch_r
 
     def _flange_motion(self):

@@ -107,7 +107,7 @@ class SimConf(BackendConf):
 SETTLE_STEPS = 100
 #: Damping of the damped least squares (rad/s per m/s): negligible away from singularities.
 DLS_DAMPING = 2e-3
-_DLS_EYE = DLS_DAMPING**2 * np.eye(6)
+_DLS_LAMBDA2 = DLS_DAMPING**2
 CROSSBAR_DEPTH = 0.03  # m along x, from the board's front edge inward
 WALL = 0.01  # m, bin wall thickness
 BOARD_THICKNESS = 0.02  # m
@@ -271,37 +271,106 @@ def _home_q(start: tuple) -> np.ndarray:
     return q
 
 
-@functools.cache
-def _dposv():
-    # SciPy's LAPACK is imported on the first solve, not when a config is validated.
-    from scipy.linalg import lapack
-
-    return lapack.dposv
-
-
-def dls(jacobian: np.ndarray, twist) -> np.ndarray:
-    """Joint velocities ``(6,)`` rad/s of the six arm joints for a TCP twist, by damped least
-    squares: ``qd = J^T (J J^T + lambda^2 I)^-1 v`` with ``lambda =`` :data:`DLS_DAMPING`.
+def dls(jac, twist) -> list[float]:
+    """Joint velocities (6 floats, rad/s) of the six arm joints for a TCP twist, by damped
+    least squares: ``qd = J^T (J J^T + lambda^2 I)^-1 v`` with ``lambda =`` :data:`DLS_DAMPING`.
 
     Parameters
     ----------
-    jacobian : (6, n) array
-        The engine's geometric Jacobian at the TCP (linear rows first, base frame); the arm's
-        joints are its first six columns (an engine may have more: fingers, free bodies).
-    twist : (6,) sequence
+    jac : 36 floats
+        The geometric Jacobian of the arm's six joints (base frame) at the point whose twist
+        is commanded, column by column: joint 1's linear x, y, z and angular x, y, z, then
+        joint 2's, ... (:func:`admitsim.robots.ur5e.tcp_kinematics` gives it in this order).
+    twist : 6 floats
         TCP linear (m/s) and angular (rad/s) velocity, base frame.
 
-    ``J J^T + lambda^2 I`` is symmetric positive definite, so one LAPACK Cholesky solve
-    (``dposv``) does it: ``np.linalg.solve`` costs four times as much per tick, in its checks
-    rather than its arithmetic.
+    ``J J^T + lambda^2 I`` is symmetric positive definite: its Cholesky factor ``L``, then
+    ``L z = v``, ``L^T y = z`` and ``qd = J^T y``, written out element by element in plain
+    floats (``jRC`` is row R, column C of J; ``aRC``, ``lRC`` the lower triangles of the
+    matrix and of its factor). Unrolled, the 6x6 solve costs less than the five NumPy and
+    LAPACK calls of the same arithmetic on arrays, each of which costs more in its checks
+    than in its flops (tested against ``np.linalg.solve`` of the same equations).
     """
-    jac = jacobian[:, :6]
-    a = jac @ jac.T
-    a += _DLS_EYE
-    _, y, info = _dposv()(a, twist)
-    if info != 0:  # not positive definite: only a non-finite Jacobian gets here
-        raise FloatingPointError(f"damped least squares failed (LAPACK dposv info={info})")
-    return jac.T @ y
+    lam2 = _DLS_LAMBDA2
+    (
+        j00, j10, j20, j30, j40, j50,
+        j01, j11, j21, j31, j41, j51,
+        j02, j12, j22, j32, j42, j52,
+        j03, j13, j23, j33, j43, j53,
+        j04, j14, j24, j34, j44, j54,
+        j05, j15, j25, j35, j45, j55,
+    ) = jac
+    v0, v1, v2, v3, v4, v5 = twist
+    a00 = j00 * j00 + j01 * j01 + j02 * j02 + j03 * j03 + j04 * j04 + j05 * j05 + lam2
+    a10 = j10 * j00 + j11 * j01 + j12 * j02 + j13 * j03 + j14 * j04 + j15 * j05
+    a11 = j10 * j10 + j11 * j11 + j12 * j12 + j13 * j13 + j14 * j14 + j15 * j15 + lam2
+    a20 = j20 * j00 + j21 * j01 + j22 * j02 + j23 * j03 + j24 * j04 + j25 * j05
+    a21 = j20 * j10 + j21 * j11 + j22 * j12 + j23 * j13 + j24 * j14 + j25 * j15
+    a22 = j20 * j20 + j21 * j21 + j22 * j22 + j23 * j23 + j24 * j24 + j25 * j25 + lam2
+    a30 = j30 * j00 + j31 * j01 + j32 * j02 + j33 * j03 + j34 * j04 + j35 * j05
+    a31 = j30 * j10 + j31 * j11 + j32 * j12 + j33 * j13 + j34 * j14 + j35 * j15
+    a32 = j30 * j20 + j31 * j21 + j32 * j22 + j33 * j23 + j34 * j24 + j35 * j25
+    a33 = j30 * j30 + j31 * j31 + j32 * j32 + j33 * j33 + j34 * j34 + j35 * j35 + lam2
+    a40 = j40 * j00 + j41 * j01 + j42 * j02 + j43 * j03 + j44 * j04 + j45 * j05
+    a41 = j40 * j10 + j41 * j11 + j42 * j12 + j43 * j13 + j44 * j14 + j45 * j15
+    a42 = j40 * j20 + j41 * j21 + j42 * j22 + j43 * j23 + j44 * j24 + j45 * j25
+    a43 = j40 * j30 + j41 * j31 + j42 * j32 + j43 * j33 + j44 * j34 + j45 * j35
+    a44 = j40 * j40 + j41 * j41 + j42 * j42 + j43 * j43 + j44 * j44 + j45 * j45 + lam2
+    a50 = j50 * j00 + j51 * j01 + j52 * j02 + j53 * j03 + j54 * j04 + j55 * j05
+    a51 = j50 * j10 + j51 * j11 + j52 * j12 + j53 * j13 + j54 * j14 + j55 * j15
+    a52 = j50 * j20 + j51 * j21 + j52 * j22 + j53 * j23 + j54 * j24 + j55 * j25
+    a53 = j50 * j30 + j51 * j31 + j52 * j32 + j53 * j33 + j54 * j34 + j55 * j35
+    a54 = j50 * j40 + j51 * j41 + j52 * j42 + j53 * j43 + j54 * j44 + j55 * j45
+    a55 = j50 * j50 + j51 * j51 + j52 * j52 + j53 * j53 + j54 * j54 + j55 * j55 + lam2
+    l00 = math.sqrt(a00)
+    r0 = 1.0 / l00
+    l10 = a10 * r0
+    l20 = a20 * r0
+    l30 = a30 * r0
+    l40 = a40 * r0
+    l50 = a50 * r0
+    l11 = math.sqrt(a11 - l10 * l10)
+    r1 = 1.0 / l11
+    l21 = (a21 - l20 * l10) * r1
+    l31 = (a31 - l30 * l10) * r1
+    l41 = (a41 - l40 * l10) * r1
+    l51 = (a51 - l50 * l10) * r1
+    l22 = math.sqrt(a22 - l20 * l20 - l21 * l21)
+    r2 = 1.0 / l22
+    l32 = (a32 - l30 * l20 - l31 * l21) * r2
+    l42 = (a42 - l40 * l20 - l41 * l21) * r2
+    l52 = (a52 - l50 * l20 - l51 * l21) * r2
+    l33 = math.sqrt(a33 - l30 * l30 - l31 * l31 - l32 * l32)
+    r3 = 1.0 / l33
+    l43 = (a43 - l40 * l30 - l41 * l31 - l42 * l32) * r3
+    l53 = (a53 - l50 * l30 - l51 * l31 - l52 * l32) * r3
+    l44 = math.sqrt(a44 - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43)
+    r4 = 1.0 / l44
+    l54 = (a54 - l50 * l40 - l51 * l41 - l52 * l42 - l53 * l43) * r4
+    l55 = math.sqrt(a55 - l50 * l50 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54)
+    r5 = 1.0 / l55
+    z0 = v0 * r0
+    z1 = (v1 - l10 * z0) * r1
+    z2 = (v2 - l20 * z0 - l21 * z1) * r2
+    z3 = (v3 - l30 * z0 - l31 * z1 - l32 * z2) * r3
+    z4 = (v4 - l40 * z0 - l41 * z1 - l42 * z2 - l43 * z3) * r4
+    z5 = (v5 - l50 * z0 - l51 * z1 - l52 * z2 - l53 * z3 - l54 * z4) * r5
+    y5 = z5 * r5
+    y4 = (z4 - l54 * y5) * r4
+    y3 = (z3 - l43 * y4 - l53 * y5) * r3
+    y2 = (z2 - l32 * y3 - l42 * y4 - l52 * y5) * r2
+    y1 = (z1 - l21 * y2 - l31 * y3 - l41 * y4 - l51 * y5) * r1
+    y0 = (z0 - l10 * y1 - l20 * y2 - l30 * y3 - l40 * y4 - l50 * y5) * r0
+    if not math.isfinite(y0 + y1 + y2 + y3 + y4 + y5):  # only a non-finite Jacobian or twist
+        raise FloatingPointError("damped least squares: non-finite Jacobian or twist")
+    return [
+        j00 * y0 + j10 * y1 + j20 * y2 + j30 * y3 + j40 * y4 + j50 * y5,
+        j01 * y0 + j11 * y1 + j21 * y2 + j31 * y3 + j41 * y4 + j51 * y5,
+        j02 * y0 + j12 * y1 + j22 * y2 + j32 * y3 + j42 * y4 + j52 * y5,
+        j03 * y0 + j13 * y1 + j23 * y2 + j33 * y3 + j43 * y4 + j53 * y5,
+        j04 * y0 + j14 * y1 + j24 * y2 + j34 * y3 + j44 * y4 + j54 * y5,
+        j05 * y0 + j15 * y1 + j25 * y2 + j35 * y3 + j45 * y4 + j55 * y5,
+    ]
 
 
 class SpeedL:
@@ -346,9 +415,10 @@ class SpeedL:
         self.twist = (cx + dx, cy + dy, cz + dz, cwx + ex, cwy + ey, cwz + ez)
         return self.twist
 
-    def joint_velocities(self, jacobian: np.ndarray) -> list[float]:
-        """Joint velocities (6 floats, rad/s) that execute :attr:`twist`, within pi rad/s."""
-        qd = dls(jacobian, self.twist).tolist()
+    def joint_velocities(self, jac) -> list[float]:
+        """Joint velocities (6 floats, rad/s) that execute :attr:`twist`, within pi rad/s,
+        from the arm's Jacobian (36 floats, column by column: :func:`dls`)."""
+        qd = dls(jac, self.twist)
         peak = max(map(abs, qd))
         if peak > ur5e.JOINT_SPEED_LIMIT:
             qd = [x * (ur5e.JOINT_SPEED_LIMIT / peak) for x in qd]
@@ -385,7 +455,7 @@ def gripper_state(closing: bool, held: bool, opening_m: float, finger_speeds, ti
         closed = held or (still and ticks > 10)
     else:
         closed = False
-    return GripperState(opening_m=float(opening_m), closed=closed, object_detected=held)
+    return GripperState(float(opening_m), closed, held)  # (opening_m, closed, object_detected)
 
 
 class SensedObservation:
@@ -464,6 +534,7 @@ class SensedObservation:
             bx, by, bz, tx, ty, tz, fx, fy, fz, mx, my, mz,
             r0 * ax + r1 * ay + r2 * az, r3 * ax + r4 * ay + r5 * az, r6 * ax + r7 * ay + r8 * az,
             ax, ay, az, *q))
-        return Observation(t=t, tcp_pose=buf[0:6], tcp_twist=buf[6:12], wrench_base=buf[12:18],
-                           wrench_tool=buf[18:24], accel_base=buf[24:27], accel_tool=buf[27:30],
-                           gripper=gripper, q=buf[30:36], contacts=contacts)
+        # Positional (t, tcp_pose, tcp_twist, wrench_base, wrench_tool, accel_base, accel_tool,
+        # gripper, q, contacts): a frozen dataclass's keywords cost a microsecond more.
+        return Observation(t, buf[0:6], buf[6:12], buf[12:18], buf[18:24], buf[24:27],
+                           buf[27:30], gripper, buf[30:36], contacts)

@@ -48,6 +48,7 @@ __all__ = [
     "inverse_kinematics",
     "jacobian",
     "link_frames",
+    "tcp_kinematics",
     "tcp_pose_matrix",
     "urdf",
     "urdf_path",
@@ -162,6 +163,83 @@ def jacobian(q: np.ndarray, tcp_z: float = 0.0) -> np.ndarray:
         jac[:3, i] = np.cross(z, p - o)
         jac[3:, i] = z
     return jac
+
+
+def tcp_kinematics(q, tcp_z: float) -> tuple[tuple, tuple, tuple, tuple]:
+    """The flange pose, the TCP and the geometric Jacobian at the TCP, in closed form from the
+    DH parameters, in plain floats: what a simulated backend needs of the arm's kinematics
+    every tick, without asking the engine (the PyBullet backend takes speedL's Jacobian from
+    it; PyBullet's ``calculateJacobian`` costs a tenth of a physics step, and a NumPy call on
+    a 3-vector costs about what the arithmetic of a whole 3x3 rotation does).
+
+    Joints 2, 3 and 4 are parallel (``alpha_2 = alpha_3 = 0``), so the chain reduces to the
+    angles ``q1``, ``q2``, ``q2 + q3``, ``q2 + q3 + q4``, ``q5`` and ``q6``; the frames are
+    those of :func:`link_frames` (equal to rounding, tested) and of the URDF's links, whose
+    ``gripper_link`` frame is the flange frame ``F_6``.
+
+    Parameters
+    ----------
+    q : 6 floats
+        Arm joint positions, rad.
+    tcp_z : float
+        TCP offset along the flange z axis, m.
+
+    Returns
+    -------
+    rot : 9 floats
+        Row-major rotation of the flange (tool) frame into the base frame.
+    origin : 3 floats
+        The flange origin, base frame, m.
+    tcp : 3 floats
+        The TCP (``origin + tcp_z z_6``), base frame, m.
+    jac : 36 floats
+        The Jacobian of :func:`jacobian` at ``tcp_z``, column by column (joint by joint:
+        linear x, y, z, then angular x, y, z), base frame.
+    """
+    q1, q2, q3, q4, q5, q6 = q
+    d1, d4, d5, d6 = _D1, _D4, _D5, _D6
+    a2, a3 = _A2, _A3
+    c1, s1 = math.cos(q1), math.sin(q1)
+    c2, s2 = math.cos(q2), math.sin(q2)
+    q23 = q2 + q3
+    c23, s23 = math.cos(q23), math.sin(q23)
+    q234 = q23 + q4
+    c234, s234 = math.cos(q234), math.sin(q234)
+    c5, s5 = math.cos(q5), math.sin(q5)
+    c6, s6 = math.cos(q6), math.sin(q6)
+    # Joint origins o_1 .. o_5 and axes z_1 .. z_5 (z_0 is the base z, o_0 the base origin).
+    # z_1 = z_2 = z_3 = (s1, -c1, 0); o_2, o_3 in the arm's vertical plane.
+    r2, r3 = a2 * c2, a2 * c2 + a3 * c23
+    h2, h3 = d1 + a2 * s2, d1 + a2 * s2 + a3 * s23
+    o2x, o2y = c1 * r2, s1 * r2
+    o3x, o3y = c1 * r3, s1 * r3
+    o4x, o4y, o4z = o3x + d4 * s1, o3y - d4 * c1, h3
+    x4x, x4y, x4z = c1 * c234, s1 * c234, s234  # y_4 = z_1
+    z4x, z4y, z4z = c1 * s234, s1 * s234, -c234
+    o5x, o5y, o5z = o4x + d5 * z4x, o4y + d5 * z4y, o4z + d5 * z4z
+    x5x, x5y, x5z = c5 * x4x + s5 * s1, c5 * x4y - s5 * c1, c5 * x4z  # y_5 = -z_4
+    z5x, z5y, z5z = c5 * s1 - s5 * x4x, -c5 * c1 - s5 * x4y, -s5 * x4z
+    ox, oy, oz = o5x + d6 * z5x, o5y + d6 * z5y, o5z + d6 * z5z  # o_6, the flange; z_6 = z_5
+    x6x, x6y, x6z = c6 * x5x - s6 * z4x, c6 * x5y - s6 * z4y, c6 * x5z - s6 * z4z
+    y6x, y6y, y6z = -s6 * x5x - c6 * z4x, -s6 * x5y - c6 * z4y, -s6 * x5z - c6 * z4z
+    px, py, pz = ox + tcp_z * z5x, oy + tcp_z * z5y, oz + tcp_z * z5z
+    # Column i: z_(i-1) x (p - o_(i-1)), z_(i-1).
+    ax, ay, az = px, py, pz - d1  # p - o_1
+    bx, by, bz = px - o2x, py - o2y, pz - h2
+    cx, cy, cz = px - o3x, py - o3y, pz - h3
+    dx, dy, dz = px - o4x, py - o4y, pz - o4z
+    ex, ey, ez = px - o5x, py - o5y, pz - o5z
+    mc1 = -c1
+    jac = (
+        -py, px, 0.0, 0.0, 0.0, 1.0,
+        mc1 * az, -s1 * az, s1 * ay - mc1 * ax, s1, mc1, 0.0,
+        mc1 * bz, -s1 * bz, s1 * by - mc1 * bx, s1, mc1, 0.0,
+        mc1 * cz, -s1 * cz, s1 * cy - mc1 * cx, s1, mc1, 0.0,
+        z4y * dz - z4z * dy, z4z * dx - z4x * dz, z4x * dy - z4y * dx, z4x, z4y, z4z,
+        z5y * ez - z5z * ey, z5z * ex - z5x * ez, z5x * ey - z5y * ex, z5x, z5y, z5z,
+    )
+    rot = (x6x, y6x, z5x, x6y, y6y, z5y, x6z, y6z, z5z)
+    return rot, (ox, oy, oz), (px, py, pz), jac
 
 
 def inverse_kinematics(
