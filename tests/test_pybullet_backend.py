@@ -9,7 +9,7 @@ import pytest
 from admitsim.backends.check import check_backend
 from admitsim.backends.pybullet_backend import PyBulletBackend, PyBulletConf
 from admitsim.config import PayloadConf, SensorConf, TaskConf
-from admitsim.frames import G, quat_to_matrix
+from admitsim.frames import G, quat_to_matrix, rotvec_to_matrix
 from admitsim.robots import ur5e
 
 pytestmark = pytest.mark.sim
@@ -148,6 +148,25 @@ def test_speedl_tracking_and_limits(capsys):
             assert np.abs(obs.q - q_prev).max() / b.dt <= ur5e.JOINT_SPEED_LIMIT + 1e-3
             q_prev = obs.q
         assert np.linalg.norm(obs.tcp_twist[:3]) <= b.conf.speed_cap + 1e-3
+
+
+def test_speedl_turns_about_the_tcp():
+    """speedL's twist is the TCP's: a pure turn of the wrist (0.3 rad/s about base x for
+    0.2 s, 0.06 rad) leaves the TCP where it was, within 0.3 mm. (Its Jacobian was once
+    taken 65 mm short of the TCP: the same turn then moved the TCP by 0.065 m x 0.06 rad =
+    3.9 mm.)"""
+    with make() as b:
+        b.reset(0)
+        p0 = b.read().tcp_pose[:3].copy()
+        turn = np.array([0, 0, 0, 0.3, 0, 0])
+        for _ in range(100):
+            b.command(turn)
+        for _ in range(20):
+            b.command(np.zeros(6))
+        obs = b.read()
+        turned = np.linalg.norm(rotvec_to_matrix(obs.tcp_pose[3:]) @ [0, 0, 1] - [0, 0, -1])
+        assert turned == pytest.approx(0.06, rel=0.1)
+        assert np.linalg.norm(obs.tcp_pose[:3] - p0) < 0.3e-3
 
 
 def test_grasp_lift_press_and_release():

@@ -59,11 +59,10 @@ Signals, and how they are made from the physics:
   limit, pi rad/s), executed by PyBullet's velocity motors with the UR5e's joint torque
   limits. The Jacobian is the UR5e's closed form of the joint positions
   (:func:`admitsim.robots.ur5e.tcp_kinematics`), equal to PyBullet's ``calculateJacobian``
-  to 1e-10 (``tests/test_kinematics.py``) at a point 65 mm short of the TCP along the tool z:
-  ``calculateJacobian`` reads its point in the link frame, not about the centre of mass as
-  the call this replaced assumed, and the point it was given (``tcp_z - c_z``) is kept so
-  that every result stays what it was (moving it to the TCP changes the angular part's
-  effect at the TCP by ``w x 0.065 m``; docs/engines.md). Tracking: the motors reach the
+  to 1e-10 (``tests/test_kinematics.py``), at the TCP. (``calculateJacobian`` reads its
+  point in the link frame, not about the centre of mass as the call this replaced assumed:
+  until 2026-12-16 the twist was executed about a point 65 mm short of the TCP, and a turn
+  of the wrist moved the TCP by ``w x 0.065 m``; docs/engines.md.) Tracking: the motors reach the
   joint velocity within one physics step, so the TCP velocity follows the command one
   control period late (a pure delay of 2 ms) plus the acceleration ramp: a 0.05 m/s step
   settles in 12 ms at 5 m/s² (10 ms ramp + 2 ms delay; 63 % in 8 ms). Measured in ``tests/test_pybullet_backend.py``.
@@ -323,11 +322,11 @@ class PyBulletBackend(Backend):
         self._c_grip_t = tuple(dyn[3])  # gripper link's centre of mass, flange frame
         if np.abs(np.array(dyn[4]) - [0, 0, 0, 1]).max() > 1e-9:
             raise RuntimeError("gripper inertial frame is rotated; the FT conversion assumes not")
-        # speedL's Jacobian is taken at the point this backend always asked PyBullet's
-        # calculateJacobian for: [0, 0, tcp_z - c_z], meant about the gripper's centre of
-        # mass but read by PyBullet in the link (flange) frame, i.e. 65 mm short of the TCP
-        # along the tool z. Kept so that every result stays what it was (docs/engines.md).
-        self._jac_z = self._tcp_z - float(self._c_grip_t[2])
+        # speedL's Jacobian is taken at the TCP, as speedL's twist is defined. (Until
+        # 2026-12-16 it was taken at [0, 0, tcp_z - c_z], meant about the gripper's centre of
+        # mass but read by PyBullet's calculateJacobian in the link (flange) frame: 65 mm
+        # short of the TCP along the tool z; docs/engines.md.)
+        self._jac_z = self._tcp_z
 
     def _finger_target(self, each: float) -> None:
         for j in _FINGERS:
