@@ -1,7 +1,8 @@
 """The real-robot path's faults (issue 13), played by the virtual UR against the real ur_rtde
 client and the RTDE backend: a call that never returns, a frozen FT sensor, a zeroing that
-does not zero, a stalled arm with a live RTDE stream, a closed socket, Ctrl-C and SIGTERM
-during set-up, and the read-only checks that must send nothing.
+does not zero, a stalled arm with a live RTDE stream, a closed socket (refused for a while, or
+accepted again at once: ur_rtde's reconnection storm), Ctrl-C and SIGTERM during set-up, and
+the read-only checks that must send nothing.
 
 Each trial test checks four things: the reason in ``metrics.json``; the time from the fault
 to the arm's stop (controller time, from the virtual UR's event log) and to the end of the
@@ -167,23 +168,30 @@ def test_a_fault_in_the_loop_stops_the_arm_in_time(vur_factory, tmp_path, fault,
 
 
 @pytest.mark.sim  # the whole command in a child process: a minute here
-def test_a_closed_socket_ends_the_trial_and_brings_no_program_back(vur_factory, tmp_path):
+@pytest.mark.parametrize("fault", [
+    pytest.param("close_socket@0.5", id="refused_for_2s"),
+    pytest.param("close_socket@0.5::0", id="accepted_at_once"),
+])
+def test_a_closed_socket_ends_the_trial_and_brings_no_program_back(vur_factory, tmp_path,
+                                                                   fault):
     """The controller ends every RTDE session half a second into the arm's first motion and
-    refuses new ones for 2 s (its RTDE server restarting). The trial ends as connection_lost
-    with the arm stopped (the dashboard's stop or the watchdog) within 0.2 s, its data kept,
-    and the command exits cleanly. ur_rtde's control interface tries to reconnect by itself
-    (1.6.5 has no setting against it): that never brings a program or a motion back (one
-    script in all, no speedL after the fault). Run as its own process, the way a user runs
-    it. (A controller that accepts the reconnection at once sets off ur_rtde 1.6.5's
-    reconnect storm, which crashes the client process: docs/rtde_faults.md.)"""
+    refuses new ones for 2 s (its RTDE server restarting), or accepts them at once. The trial
+    ends as connection_lost with the arm stopped (the dashboard's stop or the watchdog) within
+    0.2 s, its data kept, and the command exits cleanly, its control process gone with it.
+    ur_rtde's control interface would reconnect by itself (1.6.5 has no setting against it;
+    against a controller that accepts at once, a reconnection storm that crashed the whole
+    command, metrics.json unwritten, in 10 of 10 runs before its process of its own): its
+    process is killed at the loss, so no program and no motion come back (one script in all,
+    no speedL after the fault) and no RTDE session is accepted once the command has
+    ended."""
     v = vur_factory()
     sent: list[float] = []
-    threading.Thread(target=_fault_in_motion, args=(v, "close_socket@0.5", sent),
-                     daemon=True).start()
+    threading.Thread(target=_fault_in_motion, args=(v, fault, sent), daemon=True).start()
     ct0, w0 = v.status()["t"], time.monotonic()
     cmd = _Command(v.host, tmp_path, *TOLERANT)
     w1 = cmd.wait(timeout=120)
     assert cmd.proc.returncode == 0, cmd.stderr()
+    sessions = v.status()["rtde_connections"]
     events = v.events()
     t_fault = next(t for t, what, _ in events if what == "fault")
     o = Outcome(json.loads((tmp_path / "metrics.json").read_text()), events, v.status(),
@@ -201,6 +209,44 @@ def test_a_closed_socket_ends_the_trial_and_brings_no_program_back(vur_factory, 
     # exit adds the interpreter's.
     assert cmd.t_summary is not None and cmd.t_summary - sent[0] < 4.0, cmd.stdout[-3:]
     assert o.end_after_fault_s < 4.0 + INTERPRETER_EXIT_S, o.end_after_fault_s
+    time.sleep(1.0)  # a client still reconnecting would be accepted meanwhile (accepted_at_once)
+    assert v.status()["rtde_connections"] == sessions, "an RTDE session after the command ended"
+
+
+def test_a_controller_that_accepts_the_reconnection_at_once_ends_the_trial(vur_factory,
+                                                                           tmp_path,
+                                                                           monkeypatch):
+    """close_socket with no refusal (``close_socket@0.5::0``): the controller ends every RTDE
+    session and accepts new ones at once, which sets off ur_rtde 1.6.5's reconnection storm
+    in its control interface (its receive thread never clears its "reconnect" flag; in the
+    trial's process that crashed it, metrics.json unwritten). Its process is killed at the
+    loss: the trial ends as connection_lost, the arm stopped by the dashboard or the
+    watchdog within 0.2 s, metrics.json and the time series written, within 2.5 s; and no
+    RTDE session is accepted after the kill (the controller's count, read just after it,
+    does not change)."""
+    from admitsim.backends import rtde_control_process
+
+    v = vur_factory()
+    at_kill: list[int] = []
+    kill = rtde_control_process.ControlProcess.kill
+
+    def kill_and_count(self) -> None:
+        kill(self)
+        if not at_kill:
+            at_kill.append(v.status()["rtde_connections"])  # the child is dead and reaped
+
+    monkeypatch.setattr(rtde_control_process.ControlProcess, "kill", kill_and_count)
+    o = _trial(v, tmp_path, *TOLERANT, in_motion="close_socket@0.5::0")
+    assert o.metrics["failure_reason"] == "connection_lost", o.metrics
+    t_stop = o.first_stop([("halt", "dashboard stop"), ("halt", "RTDE watchdog")])
+    assert t_stop - o.t_fault <= 0.2, (t_stop - o.t_fault, o.after_fault())
+    _assert_arm_stopped(o, t_stop)
+    _assert_data_kept(tmp_path, o, "connection_lost", loop=True)
+    assert o.end_after_fault_s < 2.5, o.end_after_fault_s
+    assert len(o.status["scripts"]) == 1, "the control script was uploaded again"
+    assert at_kill, "the control process was never killed"
+    time.sleep(1.0)  # a reconnecting client would be accepted meanwhile
+    assert v.status()["rtde_connections"] == at_kill[0], "an RTDE session after the kill"
 
 
 # ---------------------------------------------------------------------------- in set-up

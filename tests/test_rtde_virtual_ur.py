@@ -9,6 +9,8 @@ virtual UR's arm; the trial and the conformance check use the PyBullet scene (``
 from __future__ import annotations
 
 import json
+import os
+import signal
 import time
 from pathlib import Path
 
@@ -43,8 +45,46 @@ class VirtualURProcess(_VirtualURProcess):
         super().__init__(*args, robot=robot, log_dir=log_dir)
 
 
+def control_processes(host: str) -> list[tuple[int, str, int]]:
+    """(pid, state, parent pid) of every ur_rtde control process
+    (admitsim.backends.rtde_control_process) for the robot at ``host`` still in the process
+    table, zombies included."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if any(a.endswith(b"rtde_control_process.py") for a in cmd) and host.encode() in cmd:
+            found.append((int(d.name), fields[0], int(fields[1])))
+    return found
+
+
+def assert_no_control_process(host: str, within_s: float = 5.0) -> None:
+    """No control process for ``host`` left ``within_s`` after the backend's end (a child
+    whose parent died sees its pipe close and exits): none running, and none of this
+    process's children unreaped (a zombie). (A zombie whose parent died is the init
+    process's to reap.)"""
+    def left():
+        return [(pid, st, ppid) for pid, st, ppid in control_processes(host)
+                if st != "Z" or ppid == os.getpid()]
+
+    deadline = time.monotonic() + within_s
+    while (found := left()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for pid, state, _ in found:
+        if state != "Z":
+            os.kill(pid, signal.SIGKILL)
+    assert not found, f"control processes left for {host}: {found} (pid, state, parent)"
+
+
 @pytest.fixture
 def vur_factory():
+    """Virtual URs, each stopped at the end of the test; and no control process of a backend
+    left behind, running or unreaped, after any test that used one."""
     started: list[VirtualURProcess] = []
 
     def make(*args: str, **kw) -> VirtualURProcess:
@@ -53,8 +93,12 @@ def vur_factory():
         return v
 
     yield make
-    for v in started:
-        v.stop()
+    try:
+        for v in started:
+            assert_no_control_process(v.host)
+    finally:
+        for v in started:
+            v.stop()
 
 
 def _conf(host: str, *overrides: str):
@@ -133,6 +177,35 @@ def test_the_controller_ends_with_the_process_that_started_it(tmp_path):
         time.sleep(0.1)
     os.kill(child, signal.SIGKILL)
     pytest.fail(f"the virtual UR (pid {child}) still ran 10 s after its parent was killed")
+
+
+def test_the_control_process_ends_with_the_process_that_started_it(vur_factory):
+    """ur_rtde's control interface runs in a child process of the backend's; a trial killed
+    outright (SIGKILL: no close, no finally) while that child is inside a call that never
+    returns (setPayload never acknowledged) leaves no such child behind: it sees its pipe from
+    the parent close and exits, whatever its interface is doing."""
+    import subprocess
+    import sys
+
+    v = vur_factory("--fault", "hang=setPayload")
+    code = ("from admitsim.cli import compose; from admitsim.config import validate; "
+            "from admitsim.backends.rtde_backend import from_trial_conf; "
+            f"b = from_trial_conf(validate(compose(['exp=3', 'backend=rtde', "
+            f"'backend.host={v.host}', 'backend.setup_call_timeout_s=30']))); "
+            "print(b._ctl.pid, flush=True); b.reset(0)")
+    parent = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stdout=subprocess.PIPE,
+                              text=True, env=dict(os.environ, PYTHONPATH=str(REPO)))
+    try:
+        child = int(parent.stdout.readline())
+        assert [pid for pid, st, _ in control_processes(v.host) if st != "Z"] == [child]
+        deadline = time.monotonic() + 60.0
+        while not any(what == "script_hung" for _, what, _ in v.events()):
+            assert parent.poll() is None and time.monotonic() < deadline, "setPayload never sent"
+            time.sleep(0.05)
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+    assert_no_control_process(v.host, within_s=10.0)
 
 
 def test_unreachable_robot_is_one_line_within_seconds():

@@ -44,7 +44,8 @@ the control script's upload, ``getTCPOffset`` (a query), ``setPayload``, ``zeroF
 Commands: ``speedL(twist, acceleration, dt)`` once per period, its linear part within
 ``backend.speed_cap`` and its angular part within ``backend.angular_speed_cap`` (each scaled
 down keeping its direction: :meth:`admitsim.safety.SafetyEnvelope.clamp_command`), timed by
-``initPeriod`` / ``waitPeriod`` inside :meth:`RtdeBackend.command`; the measured period and
+the backend's own clock inside :meth:`RtdeBackend.command` (what ur_rtde's ``initPeriod`` /
+``waitPeriod`` are: a local clock and a sleep, nothing sent); the measured period and
 the overruns are in :meth:`RtdeBackend.run_stats` (merged into ``metrics.json``). Every twist
 first passes the safety envelope (:mod:`admitsim.safety`); every sample is checked against it,
 against the robot's state, for a frozen FT reading (``ft_frozen``, bit-identical for longer
@@ -55,9 +56,14 @@ than ``backend.ft_stale_s``) and for an arm that does not follow its commands
 
 Every call to the robot has a deadline, a key per kind of call (``backend.*_timeout_s``: the
 interfaces' connection, the script's upload, the set-up calls, the loop's commands, the stop
-sequence, the gripper). ur_rtde cannot cancel a call, so a call past its deadline is left
-hanging in its thread (:class:`_Calls`) and the trial ends as ``robot_timeout:<call>``;
-Ctrl-C and SIGTERM reach a set-up call at once (the caller waits interruptibly). The stop
+sequence, the gripper), measured here, in the trial's process. ur_rtde cannot cancel a call,
+so a call past its deadline is left hanging (in the control process, or for the receive
+interface's connection in a thread, :class:`_Calls`) and the trial ends as
+``robot_timeout:<call>``; Ctrl-C and SIGTERM reach a set-up call at once (the caller waits
+interruptibly). ``speedL`` is sent without waiting for it, once per period; the control
+process acknowledges each one, and the oldest still unacknowledged after
+``backend.command_timeout_s`` ends the trial as ``robot_timeout:speedL`` (a ``speedL`` the
+robot refused, as before, ends it with the robot's reason). The stop
 sequence (:meth:`RtdeBackend.stop`, also in ``finally`` and in ``close()``) sends ``speedStop``
 where the control interface can take it and otherwise the dashboard's ``stop`` (its own
 socket: it ends the program, and with it any motion); where neither gets through, the
@@ -67,12 +73,16 @@ nothing was sent that moves.
 Reconnection: ur_rtde 1.6.5 has no setting that turns its automatic reconnection off. Its
 control interface reconnects from its receive thread after any socket error and from inside a
 command; having reconnected once, it goes on reconnecting (its receive thread never clears
-the flag), and its ``disconnect()`` may then deadlock or crash. So the control interface is
-built without ``FLAG_UPLOAD_SCRIPT`` (the script is uploaded here, once: a reconnect re-opens
-sockets but never starts a program again) and with ``FLAG_NO_WAIT``; a lost link (the receive
-interface, which does not reconnect, reports it, or the stream goes stale) ends the trial as
-``connection_lost``, after which nothing is called on the control interface, not even its
-``disconnect``.
+the flag), starting a receive thread more each time, until the process crashes; its
+``disconnect()`` may then deadlock or crash. So the control interface lives in a child
+process of its own (:mod:`admitsim.backends.rtde_control_process`; the receive interface,
+which never reconnects, stays here), built without ``FLAG_UPLOAD_SCRIPT`` (the script is
+uploaded here, once: a reconnect re-opens sockets but never starts a program again) and with
+``FLAG_NO_WAIT``. A lost link (the receive interface reports it, or its stream goes stale;
+the control process reports ur_rtde's first word of a socket error; the control process
+ends, a crash included) ends the trial as ``connection_lost``: the control process is killed
+(SIGKILL: any reconnection ends with it, nothing more reaches the control interface), the
+arm is stopped by the dashboard, and the trial's data is written as for any other stop.
 
 A dry run (``backend.dry_run``) connects only the receive interface (no control script is
 uploaded, so nothing can move), reads and checks every sample, and logs each command it would
@@ -102,6 +112,12 @@ from admitsim.backends.base import (
     GripperState,
     Observation,
     SafetyStop,
+)
+from admitsim.backends.rtde_control_process import (
+    ControlError,
+    ControlLost,
+    ControlProcess,
+    RobotTimeout,
 )
 from admitsim.backends.sim import check_reachable
 from admitsim.frames import G, rotvec_to_matrix
@@ -358,15 +374,6 @@ SETTLE_S = 0.15
 # ---------------------------------------------------------------------------- bounded calls
 
 
-class RobotTimeout(Exception):
-    """A call to the robot did not return within its deadline."""
-
-    def __init__(self, call: str, timeout_s: float | None) -> None:
-        super().__init__(f"{call} did not return within {timeout_s:g} s" if timeout_s is not None
-                         else f"an earlier {call} has still not returned")
-        self.call, self.timeout_s = call, timeout_s
-
-
 class _Job:
     __slots__ = ("name", "fn", "done", "result", "error")
 
@@ -377,18 +384,15 @@ class _Job:
 
 
 class _Calls:
-    """The calls into ur_rtde that may block, one at a time, each bounded by a deadline.
+    """The receive interface's connection, bounded by a deadline, in a worker thread.
 
-    ur_rtde blocks inside its calls (``setPayload`` waits up to 300 s for the script's "done",
-    ``speedL`` up to 3 s for its "ready", a constructor up to minutes for a socket) and gives
-    no way to cancel them; it releases the GIL while it waits. So each call runs in one worker
-    thread (the interfaces are not thread-safe: one call at a time) while the caller waits on
-    an event with the call's deadline. That wait is interruptible: Ctrl-C and SIGTERM reach
-    the caller at once. A call past its deadline keeps its worker; :attr:`busy` then names it
-    and no other call is started (the stop sequence goes by the dashboard instead).
-
-    ``speedL``, every 2 ms, does not come here: a hand-over to a thread costs 0.1-4 ms on a
-    loaded machine. :class:`_Watch` bounds it instead.
+    ur_rtde's constructors block up to minutes on a socket and give no way to cancel them;
+    they release the GIL while they wait. So the call runs in a worker thread while the
+    caller waits on an event with the call's deadline. That wait is interruptible: Ctrl-C and
+    SIGTERM reach the caller at once. A call past its deadline keeps its worker; :attr:`busy`
+    then names it and no other call is started. (The control interface's calls go to its
+    own process instead, :class:`~admitsim.backends.rtde_control_process.ControlProcess`,
+    with the same deadlines and the same interruptible wait.)
     """
 
     def __init__(self) -> None:
@@ -432,50 +436,6 @@ class _Calls:
     def close(self) -> None:
         """End the worker once it is free (a hung call keeps it; it dies with the process)."""
         self._jobs.put(None)
-
-
-#: s between two looks of :class:`_Watch` at the call it guards.
-_WATCH_POLL_S = 0.005
-
-
-class _Watch:
-    """A deadline on a call the control loop makes itself (``speedL``): past it, ``expired``
-    runs once, from this thread, while the call may still block (it stops the arm by the
-    dashboard; ur_rtde's ``speedL`` returns by itself within 3 s). Arming and disarming cost
-    two attribute writes; the thread looks every 5 ms."""
-
-    def __init__(self, expired) -> None:
-        self._expired_fn = expired
-        self._name: str | None = None
-        self._until = 0.0
-        self._timeout = 0.0
-        self.expired: str | None = None
-        self._stop = threading.Event()
-        threading.Thread(target=self._run, daemon=True, name="rtde-watch").start()
-
-    def arm(self, name: str, timeout_s: float) -> None:
-        self._until, self._timeout = time.monotonic() + timeout_s, timeout_s
-        self._name = name
-
-    def disarm(self) -> str | None:
-        """End of the call: the name of the call if it overran its deadline, else None."""
-        self._name = None
-        return self.expired
-
-    def _run(self) -> None:
-        while not self._stop.wait(_WATCH_POLL_S):
-            name = self._name
-            if name is not None and self.expired is None and time.monotonic() > self._until:
-                self.expired = name
-                log.error("%s did not return within %g s: stopping the arm by the dashboard",
-                          name, self._timeout)
-                try:
-                    self._expired_fn()
-                except Exception:  # noqa: BLE001 - the watchdog is the stop of last resort
-                    log.exception("stop after %s's timeout failed", name)
-
-    def close(self) -> None:
-        self._stop.set()
 
 
 def _bounded(fn, timeout_s: float):
@@ -579,7 +539,6 @@ class RtdeBackend(Backend):
         self._following = FollowingMonitor(conf.acceleration, conf.following_error_mps,
                                            conf.following_grace_s)
         self._calls = _Calls()
-        self._watch = _Watch(self._dashboard_stop)
         self._closed = False
         self._taken_over = False  # the control script was sent: from now on stops are due
         self._link_lost = False  # no call into the control interface any more
@@ -598,7 +557,10 @@ class RtdeBackend(Backend):
         self._dry_log = None
         self.dry_run_log_path = None
         self._gripper: _GripperPoller | None = None
-        self.rtde_c = None
+        #: The control interface's process (started with the read-only checks: it only imports
+        #: ur_rtde; the interface itself is built at the take-over). None in a dry run.
+        self._ctl: ControlProcess | None = None
+        self._ctl_connected = False  # its RTDEControlInterface was built
         self.rtde_r = None
         try:
             self._read_only_checks(run_dir)
@@ -609,8 +571,9 @@ class RtdeBackend(Backend):
     # ------------------------------------------------------------------ set-up
 
     def _call(self, name: str, fn, timeout_s: float):
-        """A bounded call (:class:`_Calls`); past its deadline the stop sequence runs and
-        SafetyStop ``robot_timeout:<name>``; ur_rtde's own exceptions become one line."""
+        """A bounded call in this process (:class:`_Calls`: the receive interface's
+        connection); past its deadline the stop sequence runs and SafetyStop
+        ``robot_timeout:<name>``; ur_rtde's own exceptions become one line."""
         try:
             return self._calls.run(name, fn, timeout_s)
         except RobotTimeout as err:
@@ -620,6 +583,20 @@ class RtdeBackend(Backend):
         except (RuntimeError, ValueError, OSError) as err:  # ur_rtde's (std::logic_error...)
             raise BackendError(f"ur_rtde: {name}: {_first_line(err)}") from None
 
+    def _control(self, name: str, *args, timeout_s: float):
+        """``name(*args)`` on the control interface, in its process, bounded by
+        ``timeout_s``: past it the stop sequence runs and SafetyStop
+        ``robot_timeout:<name>``; a lost link SafetyStop ``connection_lost``; ur_rtde's own
+        exceptions become one line."""
+        try:
+            return self._ctl.call(name, *args, timeout_s=timeout_s)
+        except RobotTimeout as err:
+            self._safety_stop(Violation(f"robot_timeout:{err.call}", str(err)))
+        except ControlLost as err:
+            self._safety_stop(Violation("connection_lost", f"{name}: {err}"))
+        except ControlError as err:
+            raise BackendError(f"ur_rtde: {name}: {err}") from None
+
     def _read_only_checks(self, run_dir) -> None:
         import rtde_receive  # imported here: the rest of admitsim must not need ur_rtde
 
@@ -627,6 +604,10 @@ class RtdeBackend(Backend):
         ports = [PORT_DASHBOARD, PORT_RTDE] + ([] if self._dry else [PORT_SCRIPT])
         preflight(c.host, c.connect_timeout_s, tuple(ports + ([c.gripper_port] if c.gripper
                                                                 else [])))
+        if not self._dry:
+            # Its start (an interpreter and ur_rtde's import) overlaps the checks below; it
+            # sends nothing to the robot until the take-over.
+            self._ctl = ControlProcess(c.host, c.command_timeout_s)
         self.rtde_r = self._call(
             "RTDEReceiveInterface",
             lambda: rtde_receive.RTDEReceiveInterface(c.host, 1.0 / self.dt, RECEIVE_VARIABLES),
@@ -660,11 +641,11 @@ class RtdeBackend(Backend):
     def _keep_alive(self) -> None:
         """Kick the watchdog if it is armed and the last input is 10 ms old: set-up steps
         between commands (a second reset) must not be taken for a frozen client."""
-        if not self._watchdog_armed or self.rtde_c is None:
+        if not self._watchdog_armed or not self._ctl_connected:
             return
         now = time.monotonic()
         if now - self._last_kick >= 0.01:
-            self._call("kickWatchdog", self.rtde_c.kickWatchdog, self.conf.command_timeout_s)
+            self._control("kickWatchdog", timeout_s=self.conf.command_timeout_s)
             self._last_kick = now
 
     def _check_at_rest(self) -> None:
@@ -691,24 +672,31 @@ class RtdeBackend(Backend):
                     "jog the arm there first")
 
     def _take_over(self) -> None:
-        """Upload the control script and set the payload (after every read-only check)."""
-        import rtde_control
-
+        """Build the control interface (in its process), upload the control script and set
+        the payload (after every read-only check)."""
         c = self.conf
-        RTDEControl = rtde_control.RTDEControlInterface
+        try:
+            # Not a call to the robot: the child's interpreter and ur_rtde's import.
+            self._ctl.wait_ready(c.interface_timeout_s)
+        except ControlError as err:
+            raise BackendError(f"ur_rtde: {err}") from None
         # No FLAG_UPLOAD_SCRIPT: ur_rtde reconnects by itself after a socket error (in its
         # receive thread and inside any command; 1.6.5 has no setting against it), and with
         # the flag it would then upload and start its script again. Without it a reconnect
         # re-opens sockets and never restarts a program; the script is uploaded here, once.
         # FLAG_NO_WAIT: do not wait for a program to be started from the pendant.
-        self.rtde_c = self._call("RTDEControlInterface",
-                                 lambda: RTDEControl(c.host, 1.0 / self.dt, RTDEControl.FLAG_NO_WAIT),
-                                 c.interface_timeout_s)
+        self._control("RTDEControlInterface", c.host, 1.0 / self.dt, ["FLAG_NO_WAIT"],
+                      timeout_s=c.interface_timeout_s)
+        self._ctl_connected = True
         self._taken_over = True
         t0 = time.monotonic()
-        if not self._call("reuploadScript", self.rtde_c.reuploadScript, c.upload_timeout_s):
+        if not self._control("reuploadScript", timeout_s=c.upload_timeout_s):
             raise BackendError("the control script could not be sent to the robot (port 30003)")
-        while not self.rtde_c.isProgramRunning():  # read from the RTDE stream: returns at once
+        while True:
+            # Read from the RTDE stream in the child: answers at once, bounded all the same.
+            left = c.upload_timeout_s - (time.monotonic() - t0)
+            if left > 0 and self._control("isProgramRunning", timeout_s=max(left, 0.01)):
+                break
             if time.monotonic() - t0 > c.upload_timeout_s:
                 self._safety_stop(Violation(
                     "robot_timeout:isProgramRunning", f"the control script was not running "
@@ -716,8 +704,8 @@ class RtdeBackend(Backend):
             time.sleep(0.005)
         self._read_tcp_offset()
         payload = c.gripper_mass if c.gripper_is_payload else 0.0
-        if not self._call("setPayload", lambda: self.rtde_c.setPayload(payload, list(c.gripper_cog)),
-                          c.setup_call_timeout_s):
+        if not self._control("setPayload", payload, list(c.gripper_cog),
+                             timeout_s=c.setup_call_timeout_s):
             raise BackendError(f"setPayload({payload} kg) was refused by the robot")
 
     def _read_tcp_offset(self) -> None:
@@ -726,7 +714,7 @@ class RtdeBackend(Backend):
         (the read-only checks at rest) the offset is taken as zero: with the tool vertical the
         gripper's weight is along it and both torques agree; tilted, they differ by d x f
         (0.2 m x 10 N = 2 N·m at the most, a fifth of the torque cap)."""
-        off = self._call("getTCPOffset", self.rtde_c.getTCPOffset, self.conf.setup_call_timeout_s)
+        off = self._control("getTCPOffset", timeout_s=self.conf.setup_call_timeout_s)
         off = np.asarray(off, dtype=float).reshape(6)
         turn = float(np.linalg.norm(off[3:]))
         if not np.all(np.isfinite(off)) or turn > TCP_OFFSET_ROTATION_TOL:
@@ -739,7 +727,7 @@ class RtdeBackend(Backend):
     def _zero(self) -> None:
         """zeroFtSensor, then the zeroed reading at rest must be within the sensor's accuracy."""
         self._pause(SETTLE_S)  # let the new payload setting and the arm settle first
-        if not self._call("zeroFtSensor", self.rtde_c.zeroFtSensor, self.conf.setup_call_timeout_s):
+        if not self._control("zeroFtSensor", timeout_s=self.conf.setup_call_timeout_s):
             raise BackendError("zeroFtSensor was refused by the robot")
         if self.conf.use_raw_wrench:
             return  # ft_raw_wrench is never zeroed
@@ -787,7 +775,7 @@ class RtdeBackend(Backend):
         self._t_period_start = None
         self._following = FollowingMonitor(self.conf.acceleration, self.conf.following_error_mps,
                                            self.conf.following_grace_s)
-        self._watchdog_pending = self.rtde_c is not None and self.conf.watchdog_hz > 0 \
+        self._watchdog_pending = self._ctl_connected and self.conf.watchdog_hz > 0 \
             and not self._watchdog_armed
         return self._sample(wait_new=True)
 
@@ -806,7 +794,8 @@ class RtdeBackend(Backend):
 
     def close(self) -> None:
         """The stop sequence, then every connection closed; each step bounded in time, and
-        no call into the control interface while an earlier one hangs or the link is lost."""
+        no call into the control interface while an earlier one hangs or the link is lost:
+        its process is killed instead."""
         if self._closed:
             return
         self._closed = True
@@ -817,50 +806,55 @@ class RtdeBackend(Backend):
         if self._gripper is not None:
             self._gripper.close()
         t = self.conf.stop_timeout_s
-        if self.rtde_c is not None:
-            if self._link_lost:
-                # ur_rtde 1.6.5's control interface reconnects by itself after a socket
-                # error, again and again (its receive thread never clears its "reconnect"
-                # flag), and its disconnect() then deadlocks or crashes now and then: it is
-                # left alone, and kept from its destructor (which calls disconnect()).
-                _abandon(self.rtde_c)
-            elif self._calls.busy is None:
-                if self._taken_over:
-                    self._quiet_call("stopScript", self.rtde_c.stopScript, t)
-                self._quiet_call("disconnect", self.rtde_c.disconnect, t)
+        ctl = self._ctl
+        if ctl is not None:
+            healthy = self._ctl_connected and not self._link_lost
+            if healthy and self._taken_over and ctl.healthy():
+                self._quiet_control("stopScript", timeout_s=t)
+            if healthy and ctl.healthy():
+                self._quiet_control("disconnect", timeout_s=t)
+            if healthy and ctl.healthy():
+                ctl.close(t)  # it exits when asked; killed if it has not within t
+            else:
+                # Never connected (nothing to close), a hung call, a lost link: ur_rtde's
+                # disconnect() may deadlock or crash then, and nothing more is asked of it.
+                ctl.kill()
         if self.rtde_r is not None:
             _bounded(self.rtde_r.disconnect, t)
-        self._watch.close()
         self._calls.close()
         if self._dry_log is not None:
             self._dry_log.close()
 
-    def _quiet_call(self, name: str, fn, timeout_s: float):
-        """A bounded call whose failure is only logged (the stop sequence goes on)."""
+    def _quiet_control(self, name: str, *args, timeout_s: float):
+        """A bounded call on the control interface whose failure is only logged (the stop
+        sequence goes on); None then."""
         try:
-            return self._calls.run(name, fn, timeout_s)
+            return self._ctl.call(name, *args, timeout_s=timeout_s)
         except RobotTimeout as err:
             log.warning("%s; the controller's watchdog stops the arm", err)
-        except Exception as err:  # noqa: BLE001
-            log.warning("%s failed: %s", name, _first_line(err))
+        except ControlLost as err:
+            log.warning("%s: %s", name, err)
+        except ControlError as err:
+            log.warning("%s failed: %s", name, err)
         return None
 
     def stop(self) -> None:
         """Bring the arm to rest now, bounded in time: ``speedStop`` where the control
-        interface can take it, else (or if it is refused) the dashboard's ``stop``, which
+        interface can take it (its process healthy: no call hung, no ``speedL`` overdue, the
+        link not lost), else (or if it is refused or late) the dashboard's ``stop``, which
         ends the program; where neither gets through, the controller's watchdog stops the
         arm. Before the take-over nothing was sent, and nothing is."""
         if self._dry:
             if self._dry_log is not None and not self._dry_log.closed:
                 self._dry_log.write(json.dumps({"cmd": "speedStop"}) + "\n")
             return
-        if not self._taken_over or self.rtde_c is None or self._program_stopped:
+        if not self._taken_over or self._program_stopped:
             return  # nothing sent yet, or the program already ended by the dashboard
         sent = False
-        if not self._link_lost and self._calls.busy is None:
-            sent = bool(self._quiet_call(
-                "speedStop", lambda: self.rtde_c.speedStop(self.conf.stop_deceleration),
-                self.conf.stop_timeout_s))
+        if not self._link_lost and self._ctl.healthy():
+            # Sent after the speedL commands still in flight: the child takes them in order.
+            sent = bool(self._quiet_control("speedStop", self.conf.stop_deceleration,
+                                            timeout_s=self.conf.stop_timeout_s))
         if not sent:
             self._dashboard_stop()
 
@@ -899,6 +893,7 @@ class RtdeBackend(Backend):
         newer than the last one, so that the controller does not run twice on one sample.
         """
         r = self.rtde_r
+        ctl = self._ctl if self._ctl_connected and not self._link_lost else None
         deadline = time.monotonic() + (self.conf.connection_timeout_s if wait_s is None else wait_s)
         while True:
             ts = float(r.getTimestamp())
@@ -909,7 +904,20 @@ class RtdeBackend(Backend):
                 break
             if not wait_new or now > deadline:
                 break
+            # While no sample comes, a lost link is reported at once, not at the deadline.
+            if not r.isConnected():
+                break
+            if ctl is not None:
+                ctl.poll()
+                if ctl.lost is not None:
+                    break
             time.sleep(0.0002)
+        if ctl is not None:
+            # The control process's view: ur_rtde's first word of a socket error, or its
+            # end (a crash). Its acknowledgements are read on the way.
+            ctl.poll()
+            if ctl.lost is not None:
+                self._safety_stop(Violation("connection_lost", ctl.lost))
         # The receive interface's view of the link: it never reconnects by itself, so a
         # closed socket stays visible here. (The control interface's isConnected is not
         # asked: it reconnects in its own thread, and a call into it meanwhile crashed the
@@ -966,8 +974,8 @@ class RtdeBackend(Backend):
             # Armed with the first command, not before: the controller stops the program as
             # soon as the inputs come slower than watchdog_hz, setup pauses included.
             self._watchdog_pending = False
-            if not self._call("setWatchdog", lambda: self.rtde_c.setWatchdog(self.conf.watchdog_hz),
-                              self.conf.setup_call_timeout_s):
+            if not self._control("setWatchdog", self.conf.watchdog_hz,
+                                 timeout_s=self.conf.setup_call_timeout_s):
                 self._refused("setWatchdog")
             self._watchdog_armed = True
         if self._dry:
@@ -979,45 +987,45 @@ class RtdeBackend(Backend):
         self._n_commands += 1
         # The period runs from one command to the next, the controller's own computation
         # included: wait for the end of the period begun by the previous command, then begin
-        # the next one (initPeriod) and take its sample. initPeriod and waitPeriod are ur_rtde's
-        # local clock (a steady_clock read, a sleep of at most one period): no socket, no
-        # robot, nothing that can hang, so they are called directly.
-        if self._dry:
-            if self._t_period_start is not None:
-                time.sleep(max(0.0, self._t_period_start + self.dt - time.perf_counter()))
-            self._t_period_start = time.perf_counter()
-        else:
-            if self._t_period_start is not None:
-                self.rtde_c.waitPeriod(self._t_period_start)
-            self._t_period_start = self.rtde_c.initPeriod()
+        # the next one and take its sample. (ur_rtde's initPeriod and waitPeriod are the same:
+        # a steady-clock read and a sleep, in its own process; this process keeps its own.)
+        if self._t_period_start is not None:
+            left = self._t_period_start + self.dt - time.perf_counter()
+            if left > 0:
+                time.sleep(left)
+        self._t_period_start = time.perf_counter()
         self._sample(wait_new=True)  # never run the controller twice on one sample
 
     def _speedl(self, twist: np.ndarray) -> None:
-        """speedL, watched by :class:`_Watch`: past ``backend.command_timeout_s`` the arm is
-        stopped by the dashboard at once; the call itself returns within ur_rtde's own 3 s
-        (its wait for the script's "ready"), and the trial then ends as
-        ``robot_timeout:speedL``. (ur_rtde reads that answer, output_int_register_0, from its
-        own stream; its receive interface refuses to, so no check can come first.)"""
+        """speedL, sent to the control process without waiting (a round trip through a
+        process every 2 ms costs 0.1-4 ms on a loaded machine). What the earlier ones did is
+        read first: the oldest still unacknowledged after ``backend.command_timeout_s``
+        stops the arm by the dashboard and ends the trial as ``robot_timeout:speedL`` (ur_rtde
+        waits up to 3 s for the script's "ready" inside it); one the robot refused takes the
+        refused path (its state says why); a lost link, ``connection_lost``."""
         c = self.conf
+        ctl = self._ctl
         if not self.rtde_r.isConnected():
             # A socket closed since the last sample: a speedL now would have ur_rtde
             # reconnect from inside the call. No call; the link is lost.
             self._safety_stop(Violation("connection_lost", "an RTDE interface lost its "
                                                            "connection"))
-        self._watch.arm("speedL", c.command_timeout_s)
-        try:
-            ok = self.rtde_c.speedL(twist.tolist(), c.acceleration, self.dt)
-        except RuntimeError as err:  # a socket error (ur_rtde's reconnect inside the call failed)
-            self._watch.disarm()
-            self._safety_stop(Violation("connection_lost", f"speedL: {_first_line(err)}"))
-        finally:
-            expired = self._watch.disarm()
-        if expired:
-            self._safety_stop(Violation(f"robot_timeout:{expired}", (
-                f"{expired} did not return within backend.command_timeout_s = "
+        ctl.poll()
+        if ctl.lost is not None:
+            self._safety_stop(Violation("connection_lost", ctl.lost))
+        late = ctl.overdue()
+        if late is not None:
+            log.error("%s not acknowledged within %g s: stopping the arm by the dashboard",
+                      late, c.command_timeout_s)
+            self._safety_stop(Violation(f"robot_timeout:{late}", (
+                f"{late} did not return within backend.command_timeout_s = "
                 f"{c.command_timeout_s:g} s")))
-        if not ok:
-            self._refused("speedL")
+        if ctl.refused is not None:
+            self._refused(ctl.refused)
+        try:
+            ctl.send("speedL", twist.tolist(), c.acceleration, self.dt)
+        except ControlLost as err:
+            self._safety_stop(Violation("connection_lost", f"speedL: {err}"))
         self._following.commanded(twist)
 
     def _log_dry(self, twist: np.ndarray, gripper: GripperCommand) -> None:
@@ -1038,8 +1046,24 @@ class RtdeBackend(Backend):
         self._safety_stop(Violation("program_stopped", f"{what} refused by the robot"))
 
     def _safety_stop(self, v: Violation) -> None:
+        """Stop the arm and raise SafetyStop with the reason. A lost link kills the control
+        process first. Any other reason, found while a speedL is still unacknowledged, waits
+        for that speedL's fate first (at most until its deadline): a speedL past its
+        deadline is the cause (its hung script let the controller's watchdog stop the
+        program, say), as when the loop, which waited for each speedL, found it itself."""
+        ctl = self._ctl
         if v.reason == "connection_lost":
             self._link_lost = True
+            if ctl is not None:
+                # First, before the stop: ends ur_rtde's reconnection with its process.
+                ctl.kill()
+        elif ctl is not None and self._ctl_connected and not self._link_lost \
+                and not v.reason.startswith("robot_timeout:"):
+            late = ctl.settle()
+            if late is not None:
+                v = Violation(f"robot_timeout:{late}", (
+                    f"{late} did not return within backend.command_timeout_s = "
+                    f"{self.conf.command_timeout_s:g} s (then: {v.reason}, {v.detail})"))
         log.error("safety stop: %s (%s)", v.reason, v.detail)
         try:
             self.stop()
@@ -1057,14 +1081,6 @@ class RtdeBackend(Backend):
                           "tick_period_p99_ms": float(np.percentile(p, 99)),
                           "tick_period_max_ms": float(p.max())})
         return stats
-
-
-def _abandon(obj) -> None:
-    """Keep ``obj`` alive until the process ends: its destructor must never run (a reference
-    that nothing releases; the operating system reclaims everything at exit)."""
-    import ctypes
-
-    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
 
 def _first_line(err: BaseException) -> str:
