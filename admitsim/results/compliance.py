@@ -25,7 +25,7 @@ import pandas as pd
 
 from admitsim.core.estimator import MODES
 from admitsim.results.runs import Run
-from admitsim.results.tables import Table, _completion, _fmt, _stats
+from admitsim.results.tables import Table, _completion, _fmt, _group_by, _mass_error_pct, _stats
 
 __all__ = ["compliance_runs", "fig_push_displacement", "push_table", "setting_of", "table4"]
 
@@ -73,14 +73,10 @@ def _setting_text(key: tuple) -> str:
 
 
 def _groups(runs: Sequence[Run]) -> dict[tuple, list[Run]]:
-    groups: dict[tuple, list[Run]] = {}
-    for r in runs:
-        groups.setdefault(setting_of(r), []).append(r)
     # Stiff settings first, then by compensation and mode: the order of the presets.
     order = {m: i for i, m in enumerate(MODES)}
-    return dict(sorted(groups.items(),
-                       key=lambda kv: (-kv[0][2], kv[0][3], order.get(kv[0][4], -1), kv[0][4],
-                                       kv[0][5])))
+    return _group_by(runs, setting_of,
+                     lambda key: (-key[2], key[3], order.get(key[4], -1), key[4], key[5]))
 
 
 def _axis_push(run: Run, axis: int) -> dict | None:
@@ -130,9 +126,7 @@ def table4(runs: Sequence[Run]) -> Table:
         sag = _stats(r.metrics.get("sag_mm") for r in group)
         rm = _stats(r.metrics.get("rmse_z_mm") for r in group)
         clean = [r for r in group if not _has_pushes(r)]
-        err = _stats(100.0 * abs(r.metrics["mass_estimate_kg"] - r.metrics["payload_mass_kg"])
-                     / r.metrics["payload_mass_kg"] for r in clean
-                     if r.metrics.get("mass_estimate_kg") is not None)
+        err = _stats(_mass_error_pct(r) for r in clean)
         pushed = [r for r in group if _has_pushes(r)]
         k_z_seen = [(_axis_push(r, 2) or {}).get("stiffness_N_per_m") for r in pushed]
         k_x_seen = [(_axis_push(r, 0) or {}).get("stiffness_N_per_m") for r in pushed]

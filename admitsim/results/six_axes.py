@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from admitsim.results.runs import Run
-from admitsim.results.tables import Table, _completion, _fmt, _stats
+from admitsim.results.tables import Table, _completion, _fmt, _group_by, _mass_error_pct, _stats
 
 __all__ = ["fig_orientation_sag", "setting_of", "six_axes_runs", "table5"]
 
@@ -78,11 +78,8 @@ def _setting_text(key: tuple) -> str:
 
 
 def _groups(runs: Sequence[Run]) -> dict[tuple, list[Run]]:
-    groups: dict[tuple, list[Run]] = {}
-    for r in runs:
-        groups.setdefault(setting_of(r), []).append(r)
-    return dict(sorted(groups.items(), key=lambda kv: (kv[0][0] != "hold", kv[0][2], kv[0][3],
-                                                       kv[0][4], kv[0][5])))
+    return _group_by(runs, setting_of,
+                     lambda key: (key[0] != "hold", key[2], key[3], key[4], key[5]))
 
 
 def _com_error_mm(run: Run) -> float | None:
@@ -120,8 +117,7 @@ def table5(runs: Sequence[Run]) -> Table:
         pred = _stats(r.metrics.get("orientation_sag_expected_deg") for r in group)
         cerr = _stats(_com_error_mm(r) for r in group)
         cstd = _stats(_com_std_mm(r) for r in group)
-        merr = _stats(100.0 * abs(r.metrics["mass_estimate_kg"] - mass) / mass for r in group
-                      if r.metrics.get("mass_estimate_kg") is not None and mass)
+        merr = _stats(_mass_error_pct(r) for r in group)
         rows.append({
             "rot_mode": mode, "k_rot_nm_per_rad": k if not isinstance(k, tuple) else list(k),
             "torque_compensation": comp, "reorients": reorients, "payload_mass_kg": mass,

@@ -80,6 +80,20 @@ def _stats(values: Iterable[Any]) -> tuple[float, float, int]:
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else math.nan, int(v.size)
 
 
+def _mass_error_pct(run) -> float | None:
+    """``|m̂ - m| / m`` of a run's mass estimate against its payload, %; None without one."""
+    m_hat, m = run.metrics.get("mass_estimate_kg"), run.metrics.get("payload_mass_kg")
+    return None if m_hat is None or not m else 100.0 * abs(m_hat - m) / m
+
+
+def _group_by(runs: Iterable[Any], setting_of, order) -> dict[tuple, list]:
+    """The runs grouped by ``setting_of(run)``, the groups sorted by ``order(setting)``."""
+    groups: dict[tuple, list] = {}
+    for r in runs:
+        groups.setdefault(setting_of(r), []).append(r)
+    return dict(sorted(groups.items(), key=lambda kv: order(kv[0])))
+
+
 def _fmt(mean: float, std: float, n_valid: int, n: int, digits: int) -> str:
     if n_valid == 0:
         return "n/a" if n else "—"
