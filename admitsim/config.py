@@ -26,6 +26,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from admitsim.backends.base import BackendConf
 from admitsim.backends.faults import FaultsConf
+from admitsim.core.contact import ContactConf
 from admitsim.core.estimator import EstimatorConf
 from admitsim.core.rotation import RotConf
 from admitsim.core.sequencer import TaskConf
@@ -168,6 +169,7 @@ class TrialConf:
     push: PushConf = param(PushConf())
     disturbance: DisturbanceConf = param(DisturbanceConf())
     rot: RotConf = param(RotConf())
+    contact: ContactConf = param(ContactConf())
 
     @property
     def k_xyz(self) -> list[float]:

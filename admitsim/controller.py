@@ -68,6 +68,7 @@ from admitsim.core.admittance import (
     MotionLimits,
     critical_damping,
 )
+from admitsim.core.contact import ContactConf, ContactDetector
 from admitsim.core.estimator import (
     EstimatorConf,
     EstimatorOutput,
@@ -132,6 +133,7 @@ class ControllerParams:
     estimator: EstimatorConf = field(default_factory=EstimatorConf)  # and its filter's keys
     task: TaskConf = field(default_factory=TaskConf)
     rot: RotConf = field(default_factory=RotConf)  # the orientation's mode and its keys
+    contact: ContactConf = field(default_factory=ContactConf)  # the contact admittance
     # The gripper's centre of mass from the TCP, tool frame, m (its static torque).
     gripper_com_tool_m: tuple = (0.0, 0.0, -0.1328)
 
@@ -187,6 +189,7 @@ class TickOutput:
     tau_exc: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
     com: list = field(default_factory=lambda: [_NAN, _NAN, _NAN])
     com_std: list = field(default_factory=lambda: [_NAN, _NAN, _NAN])
+    in_contact: bool = False  # the contact admittance's damping acts (contact.enabled)
 
 
 class MassAdaptiveController:
@@ -209,6 +212,17 @@ class MassAdaptiveController:
         # by the metrics to separate payload sag from the spring's step response.
         self.ideal = AdmittanceRule(params.admittance, limits)
         self.conditioner = ForceConditioner.from_conf(params.estimator)
+        # The contact admittance (admitsim.core.contact): the same M and K, the damping B_c
+        # (never below B), while the empty gripper touches something.
+        self.contact_detector: ContactDetector | None = None
+        cc = params.contact
+        if cc.enabled:
+            a = params.admittance
+            b_c = np.maximum(a.b, [critical_damping(a.m[i], a.k[i], cc.damping_ratio)
+                                   for i in range(3)])
+            self._adm_contact = AdmittanceParams(m=a.m, b=b_c, k=a.k)
+            self.contact_detector = ContactDetector(
+                cc.residual_N, round(cc.release_s / self.dt), params.gripper_mass_kg)
         self.estimator = make_estimator(params.estimator, params.gripper_mass_kg, self.dt)
         self._sample = EstimatorSample()
         self.sequencer = WaypointSequencer.from_conf(
@@ -265,6 +279,7 @@ class MassAdaptiveController:
             estimator=conf.estimator,
             task=conf.task,
             rot=(dataclasses.replace(conf.rot, tracking_gain=0.0) if dry else conf.rot),
+            contact=conf.contact,
             gripper_com_tool_m=_gripper_com_tcp(b),
         )
         ctrl = cls(params, dt)
@@ -278,6 +293,10 @@ class MassAdaptiveController:
         self.ideal.reset(p)
         self.conditioner.reset()
         self.estimator.reset()
+        if self.contact_detector is not None:
+            self.contact_detector.reset()
+            self.rule.set_params(self.params.admittance)
+        self.out.in_contact = False
         rot = obs.tcp_pose[3:].tolist()
         # A generated reference starts at the TCP; task.orientations are relative to its start
         # orientation.
@@ -350,6 +369,12 @@ class MassAdaptiveController:
         ff = sample.force = out.force_total = cond.force
         sf = sample.specific_force = out.specific_force = cond.specific_force
         est = out.estimate = self.estimator.update(sample)
+        det = self.contact_detector
+        if det is not None:
+            on = det.update(ff, sf, sample.fresh and sample.settled, not ref.carrying)
+            if on is not out.in_contact:
+                self.rule.set_params(self._adm_contact if on else prm.admittance)
+                out.in_contact = on
         f_ext = out.f_ext
         f_ext[0], f_ext[1], f_ext[2] = ff[0] - gw[0], ff[1] - gw[1], ff[2] - gw[2]
         f_exc = out.f_exc

@@ -356,14 +356,19 @@ def write_figures(coll: Collection, out_dir: Path | str, each: bool = False,
         written += save(fig_sweep(frame), out, "sweep_sag_rmse", formats, dpi)
     if not frame.empty and (frame["k"].nunique() > 1 or frame["payload_mass_kg"].nunique() > 1):
         written += save(fig_completion_map(frame), out, "sweep_completion", formats, dpi)
-    from admitsim.results.compliance import compliance_runs, fig_push_displacement
+    from admitsim.results.compliance import (
+        compliance_runs,
+        fig_contact_force,
+        fig_push_displacement,
+    )
 
     if compliance_runs(coll.runs):
-        try:
-            written += save(fig_push_displacement(coll.runs), out, "push_displacement", formats,
-                            dpi)
-        except ValueError as err:
-            messages.append(f"no push figure ({err})")
+        for name, make in (("push_displacement", fig_push_displacement),
+                           ("contact_force", fig_contact_force)):
+            try:
+                written += save(make(coll.runs), out, name, formats, dpi)
+            except ValueError as err:
+                messages.append(f"no {name} figure ({err})")
     from admitsim.results.six_axes import fig_orientation_sag, six_axes_runs
 
     if six_axes_runs(coll.runs):

@@ -59,7 +59,8 @@ def describe_run(conf: TrialConf) -> str:
     ``own-task`` for waypoints or thresholds other than the default task's, ``ruckig`` for a
     generated reference, ``anti-windup`` and ``inertia`` for those options, ``rotk20`` (and
     ``-tcomp``) for a rotational admittance (and its torque compensation), ``est-gated`` for an
-    estimator mode other than the paper's, ``pushed`` for configured pushes, ``bar-com100_0_0mm``
+    estimator mode other than the paper's, ``contact-damped`` for the contact admittance
+    (``contact.enabled``), ``pushed`` for configured pushes, ``bar-com100_0_0mm``
     for an off-centre payload (its shape and centre of mass, mm). Contains no
     ``/`` and no ``=``, so it can name a folder and pass through Hydra's override parser.
     """
@@ -86,6 +87,8 @@ def describe_run(conf: TrialConf) -> str:
                      + ("-tcomp" if conf.rot.torque_compensation else ""))
     if conf.estimator.mode != "continuous":
         parts.append(f"est-{conf.estimator.mode}")
+    if conf.contact.enabled:
+        parts.append("contact-damped")
     if configured_pushes(conf):
         parts.append("pushed")
     com = conf.payload.com_offset_m
@@ -115,7 +118,8 @@ def run_label(conf: TrialConf) -> str:
                            payload_shape=conf.payload.shape,
                            com_offset_m=conf.payload.com_offset_m, rot_mode=conf.rot.mode,
                            estimator_mode=conf.estimator.mode,
-                           pushed=bool(configured_pushes(conf)))
+                           pushed=bool(configured_pushes(conf)),
+                           contact_admittance=bool(conf.contact.enabled))
     return f"exp{exp}" if exp is not None else describe_run(conf)
 
 

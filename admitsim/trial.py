@@ -55,6 +55,7 @@ _LAYOUT: list[tuple[str, list[str]]] = [
     ("afilt", ["acc_filt_z_mps2"]),  # estimator's filtered specific force
     ("mass", ["mass_est_kg", "mass_raw_kg", "mass_std_kg", "mass_valid", "mass_latched"]),
     ("fexc", ["f_exc_z_N"]),
+    ("cadm", ["contact_admittance"]),  # the contact admittance's damping acts (contact.*)
     # Orientation (admitsim.core.rotation): the TCP's from the reference, log(R_tcp R_ref^T),
     # base frame; the conditioned torque (gripper removed) and tau_exc, base frame, about the
     # TCP; the payload's estimated centre of mass and its standard error, tool frame (NaN:
@@ -69,7 +70,7 @@ _LAYOUT: list[tuple[str, list[str]]] = [
 ]
 COLUMNS: list[str] = [c for _, cols in _LAYOUT for c in cols]
 INT_COLUMNS = ["waypoint", "phase"]
-BOOL_COLUMNS = ["mass_valid", "mass_latched", "gripper_closed", "object_detected", "carrying",
+BOOL_COLUMNS = ["mass_valid", "mass_latched", "contact_admittance", "gripper_closed", "object_detected", "carrying",
                 "contact_table", "contact_bin", "contact_shelf", "contact_crossbar"]
 CONTACT_NAMES = ("table", "bin", "shelf", "crossbar")
 
@@ -90,7 +91,7 @@ def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
         *obs.accel_base.tolist(), *tick.f_ext,
         tick.force_total[2], tick.specific_force[2],  # ffilt, afilt
         est.mass_kg, est.raw_kg, est.std_kg, est.valid, est.latched,
-        tick.f_exc[2],
+        tick.f_exc[2], tick.in_contact,
         *tick.orient_err, *tick.tau_ext, *tick.tau_exc, *tick.com, *tick.com_std,
         grip.opening_m, grip.closed, grip.object_detected, ref.carrying,
         *[name in c for name in CONTACT_NAMES],

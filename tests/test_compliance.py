@@ -87,6 +87,25 @@ def test_contact_scenario_gated_leaves_the_empty_gripper_uncompensated(tmp_path)
     assert m["contact_force_peak_N"] >= K * 0.02
 
 
+@pytest.mark.parametrize("engine, rel", [("pybullet", 0.2), ("mujoco", 0.1)])
+def test_contact_damping_presses_the_table_with_k_d(tmp_path, engine, rel):
+    """With the contact admittance (the damping raised while the empty gripper touches) the
+    gated arm sent 20 mm below the table top settles on a press of K x 0.02 m = 6 N: within
+    10 % on MuJoCo's soft contact (5.94 N measured), within the issue's 20 % on PyBullet's
+    rigid table, where the velocity motors' full-torque pushes keep a small ripple
+    (5.24-5.88 N over five seeds). Without it the same press bounces (28.5 and 9.9 N)."""
+    if engine == "mujoco":
+        pytest.importorskip("mujoco")
+    conf = validate(compose(["+compliance=contact_k300_gated_damped", f"backend={engine}",
+                             "max_duration_s=7"]))
+    m = run_trial(conf, tmp_path, quiet=True)
+    assert m["contact_force_steady_N"] == pytest.approx(K * 0.02, rel=rel)
+    df = pd.read_parquet(tmp_path / "timeseries.parquet",
+                         columns=["waypoint", "contact_admittance"])
+    assert df["contact_admittance"][df["waypoint"] == 4].mean() > 0.9  # damped while pressing
+    assert not df["contact_admittance"][df["waypoint"] <= 2].any()  # not in free space
+
+
 @pytest.mark.parametrize("mass, k", [(0.3, 300.0), (4.0, 2500.0)])
 def test_gated_mass_error_within_two_percent(tmp_path, mass, k):
     """Over the paper's task the gated estimate recovers 0.3 kg at K = 300 N/m and 4 kg at

@@ -269,6 +269,26 @@ def test_empty_gripper_presses_a_compliant_surface_with_the_spring(tmp_path, k, 
     assert m["contact_force_steady_N"] == pytest.approx(expected, rel=0.1)
 
 
+@pytest.mark.parametrize("k_env", [2e4, 1e5])
+def test_contact_damping_presses_a_stiff_surface_with_the_spring(tmp_path, k_env):
+    """Against a stiff surface (20 and 100 kN/m) the gated arm behind the paper's 100-sample
+    filter bounces: its steady force is more than twice the spring's press (measured 13.7 N
+    and 27.6 N against 5.9 and 6.0 N). With the contact admittance (contact.enabled: the
+    damping raised to zeta 20 while the empty gripper touches) it presses with the spring in
+    series with the surface, K k_env / (K + k_env) x 0.02 m, within 10 % (measured 5.90 and
+    6.14 N)."""
+    expected = 300.0 * k_env / (300.0 + k_env) * 0.02
+
+    def backend(c):
+        return SurfaceBackend(c, k_env)
+
+    m = run_trial(contact_conf(), tmp_path / "plain", quiet=True, backend_factory=backend)
+    assert m["contact_force_steady_N"] > 2 * expected
+    m = run_trial(contact_conf("contact.enabled=true"), tmp_path / "damped", quiet=True,
+                  backend_factory=backend)
+    assert m["contact_force_steady_N"] == pytest.approx(expected, rel=0.1)
+
+
 def test_continuous_mode_cancels_the_contact_and_presses_harder(tmp_path):
     """The paper's continuous estimate takes the surface's reaction for a negative mass and
     F_exc cancels it, so the spring never yields: on the same surface the empty gripper

@@ -123,7 +123,7 @@ def test_every_column_of_a_row_gets_its_own_value():
     tick = NS(ref=ref, twist=arr(51, 52, 53, 54, 55, 56), f_ext=[61, 62, 63], f_exc=[0, 0, 64],
               force_total=[0, 0, -14.7], specific_force=[0, 0, 9.9], estimate=est,
               orient_err=[101, 102, 103], tau_ext=[111, 112, 113], tau_exc=[121, 122, 123],
-              com=[131, 132, 133], com_std=[141, 142, 143])
+              com=[131, 132, 133], com_std=[141, 142, 143], in_contact=151)
     ctrl = NS(rule=NS(state=NS(p_a=[71, 72, 73], v_a=[81, 82, 83])),
               ideal=NS(state=NS(p_a=[0, 0, 91])))
     row = dict(zip(COLUMNS, _row(obs, tick, ctrl, 0.002), strict=True))
@@ -133,6 +133,7 @@ def test_every_column_of_a_row_gets_its_own_value():
               "acc_z_mps2": 33, "fext_x_N": 61, "fext_z_N": 63, "ftotal_filt_z_N": -14.7,
               "acc_filt_z_mps2": 9.9, "mass_est_kg": 1.5, "mass_raw_kg": 1.6,
               "mass_std_kg": 0.01, "mass_valid": True, "mass_latched": False, "f_exc_z_N": 64,
+              "contact_admittance": 151,
               "gripper_opening_m": 0.07, "gripper_closed": True, "object_detected": False,
               "carrying": True, "contact_table": False, "contact_bin": True,
               "contact_shelf": False, "contact_crossbar": True, "tick_wall_s": 0.002,

@@ -169,6 +169,22 @@ class AdmittanceRule:
         self.state = AdmittanceState()
         self._dt = -1.0
         self._coef: tuple = ()
+        self._cache: dict = {}  # (id of params, dt) -> coefficients, for set_params
+
+    def set_params(self, params: AdmittanceParams) -> None:
+        """Run the next steps with ``params`` (the state carries over: ``p_a``, ``p_a'`` are
+        continuous). The discretisation of each set is kept, so switching back and forth
+        (:mod:`admitsim.core.contact`) costs nothing after the first time."""
+        if params is self.params:
+            return
+        if self._dt > 0:
+            self._cache[(id(self.params), self._dt)] = (self.params, self._coef)
+        self.params = params
+        hit = self._cache.get((id(params), self._dt))
+        if hit is not None and hit[0] is params:
+            self._coef = hit[1]
+        else:
+            self._dt = -1.0
 
     def reset(self, p_a, v_a=None, p0=None) -> None:
         """Start the ideal system at ``p_a`` (usually the measured TCP position, m), with

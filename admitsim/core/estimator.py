@@ -340,7 +340,8 @@ class GatedEstimator(_Eq12):
     ``latch_delay_s`` after the lift, as before. Limit: an arm held at a grasp for long while
     its reference lies below the supported height still hops against the support (0.4 mm at
     2.5 Hz, 40-47 N peaks, with the 2 s dwell at K = 2500): the delayed force loop against a
-    rigid contact, which only a shorter force filter or a compliant tool removes.
+    rigid contact, which the contact admittance (:mod:`admitsim.core.contact`,
+    ``contact.enabled``) damps.
 
     A person or a shelf taking the payload's weight. From the wrench alone the two look the
     same: an upward force on the payload that the fit does not explain. This mode does not

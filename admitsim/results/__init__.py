@@ -36,7 +36,12 @@ from admitsim.results.runs import (
     read_run,
     runs_frame,
 )
-from admitsim.results.compliance import fig_push_displacement, push_table, table4
+from admitsim.results.compliance import (
+    fig_contact_force,
+    fig_push_displacement,
+    push_table,
+    table4,
+)
 from admitsim.results.six_axes import fig_orientation_sag, table5
 from admitsim.results.tables import (
     Table,
@@ -60,6 +65,7 @@ __all__ = [
     "collect",
     "find_run_dirs",
     "fig_orientation_sag",
+    "fig_contact_force",
     "fig_push_displacement",
     "general_table",
     "match_paper",

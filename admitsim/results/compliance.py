@@ -4,7 +4,7 @@ The runs are those of the compliance presets (``conf/compliance/``: the push and
 scenarios) or any run with pushes or a contact waypoint; their metrics are defined in
 :mod:`admitsim.core.metrics`. A *setting* is the stiffness, the compensation and, with
 compensation on, the estimator mode (``estimator.mode`` from the run's ``.hydra/config.yaml``),
-and the payload mass; seeds and scenarios of one setting share a row of Table 4.
+whether the contact admittance was on (``contact.enabled``), and the payload mass; seeds and scenarios of one setting share a row of Table 4.
 
 * :func:`table4`: per setting, completion, sag, RMSE and the mass error (the accuracy the
   paper claims) beside the stiffness measured along z and x under the pushes and the contact
@@ -13,6 +13,8 @@ and the payload mass; seeds and scenarios of one setting share a row of Table 4.
   the stiffness, the return error and the estimate during the push (the table of issue 14).
 * :func:`fig_push_displacement`: the displacement along the first vertical push against time,
   one line per setting.
+* :func:`fig_contact_force`: the conditioned contact force and the TCP's height while the
+  empty gripper is pressed into the table, one line per setting.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from admitsim.core.estimator import MODES
 from admitsim.results.runs import Run
 from admitsim.results.tables import Table, _completion, _fmt, _group_by, _mass_error_pct, _stats
 
-__all__ = ["compliance_runs", "fig_push_displacement", "push_table", "setting_of", "table4"]
+__all__ = ["compliance_runs", "fig_contact_force", "fig_push_displacement", "push_table",
+           "setting_of", "table4"]
 
 #: The contact scenario's depth below the surface, m (conf/scenario/contact.yaml).
 CONTACT_DEPTH_M = 0.02
@@ -58,25 +61,31 @@ def _mode(run: Run) -> str:
     return str(est.get("mode", "continuous"))
 
 
+def _contact_damped(run: Run) -> bool:
+    return bool(((run.config or {}).get("contact") or {}).get("enabled", False))
+
+
 def setting_of(run: Run) -> tuple:
-    """``(kx, ky, kz, compensation, mode, payload_kg)``; the mode is ``"-"`` without
-    compensation (the estimate then drives nothing)."""
+    """``(kx, ky, kz, compensation, mode, payload_kg, contact_damped)``; the mode is ``"-"``
+    without compensation (the estimate then drives nothing)."""
     comp = bool(run.metrics.get("compensation"))
     return (*_k_xyz(run), comp, _mode(run) if comp else "-",
-            float(run.metrics.get("payload_mass_kg") or 0.0))
+            float(run.metrics.get("payload_mass_kg") or 0.0), _contact_damped(run))
 
 
 def _setting_text(key: tuple) -> str:
-    kx, ky, kz, comp, mode, mass = key
+    kx, ky, kz, comp, mode, mass, damped = key
     k = f"{kz:g}" if kx == ky == kz else f"[{kx:g}, {ky:g}, {kz:g}]"
-    return f"K = {k}, " + (f"comp. ({mode})" if comp else "no comp.") + f", {mass:g} kg"
+    return (f"K = {k}, " + (f"comp. ({mode})" if comp else "no comp.")
+            + (" + contact damping" if damped else "") + f", {mass:g} kg")
 
 
 def _groups(runs: Sequence[Run]) -> dict[tuple, list[Run]]:
     # Stiff settings first, then by compensation and mode: the order of the presets.
     order = {m: i for i, m in enumerate(MODES)}
     return _group_by(runs, setting_of,
-                     lambda key: (-key[2], key[3], order.get(key[4], -1), key[4], key[5]))
+                     lambda key: (-key[2], key[3], order.get(key[4], -1), key[4], key[6],
+                                  key[5]))
 
 
 def _axis_push(run: Run, axis: int) -> dict | None:
@@ -120,7 +129,7 @@ def table4(runs: Sequence[Run]) -> Table:
     runs = compliance_runs(runs)
     rows, shown = [], []
     for key, group in _groups(runs).items():
-        kx, ky, kz, comp, mode, mass = key
+        kx, ky, kz, comp, mode, mass, damped = key
         _, completion = _completion(group)
         n = len(group)
         sag = _stats(r.metrics.get("sag_mm") for r in group)
@@ -137,7 +146,7 @@ def table4(runs: Sequence[Run]) -> Table:
         f_expected = kz * CONTACT_DEPTH_M
         rows.append({
             "kx_n_per_m": kx, "ky_n_per_m": ky, "kz_n_per_m": kz, "compensation": comp,
-            "estimator_mode": mode, "payload_mass_kg": mass, "n": n, "n_push": len(pushed), "n_contact": len(contact),
+            "estimator_mode": mode, "contact_damping": damped, "payload_mass_kg": mass, "n": n, "n_push": len(pushed), "n_contact": len(contact),
             "sag_mm_mean": sag[0], "sag_mm_std": sag[1], "rmse_z_mm_mean": rm[0],
             "rmse_z_mm_std": rm[1], "mass_error_pct_mean": err[0], "mass_error_pct_std": err[1],
             "stiffness_z_n_per_m_mean": k_z[0], "stiffness_z_n_per_m_std": k_z[1],
@@ -155,8 +164,9 @@ def table4(runs: Sequence[Run]) -> Table:
             "K·0.02 m (N)": f"{f_expected:.1f}",
         })
     notes = [
-        ("Setting: stiffness K (N/m), the estimator mode when mass compensation is on, the "
-         "payload. "
+        ("Setting: stiffness K (N/m), the estimator mode when mass compensation is on, "
+         "+ contact damping with the contact admittance (contact.enabled: the damping raised "
+         "while the empty gripper touches something, admitsim/core/contact.py), the payload. "
          "Runs of the compliance presets (conf/compliance/), seeds and scenarios pooled; "
          "mean ± sample std."),
         ("Sag, RMSE z: as Tables 2 and 3 (their windows end before the first push). Mass "
@@ -167,7 +177,8 @@ def table4(runs: Sequence[Run]) -> Table:
          "configured stiffness. A spring shows 1.00; rigid: every seed showed more than "
          f"{RIGID_FACTOR:g} K (the push was absorbed)."),
         ("Contact force: the steady F_ext,z while the empty gripper is pressed 20 mm below "
-         "the table top; an admittance spring presses with K × 0.02 m."),
+         "the table top (the mean over its last 30 %); an admittance spring presses with "
+         "K × 0.02 m."),
     ]
     return Table("table4", "Table 4: Accuracy against compliance (simulation)",
                  pd.DataFrame(rows), pd.DataFrame(shown), len(runs), notes)
@@ -277,4 +288,52 @@ def fig_push_displacement(runs: Sequence[Run], pad_s: float = 0.5, after_s: floa
     ax.legend(fontsize=7.5, loc="center left", bbox_to_anchor=(1.01, 0.5))
     ax.set_title("Displacement under a push, held at the lift waypoint (first seed of each "
                  "setting)", fontsize=9)
+    return fig
+
+
+def fig_contact_force(runs: Sequence[Run]):
+    """The contact scenario, one line per setting (its first seed): the conditioned
+    ``F_ext,z`` (top) and the TCP's height above its contact waypoint (bottom) while the first
+    contact waypoint is the reference, with ``K × 0.02 m`` dotted grey for each K run.
+
+    Raises
+    ------
+    ValueError
+        No run has a contact waypoint.
+    """
+    from admitsim.plots import _figure  # matplotlib loads only for figures
+
+    fig = _figure(7.5, 5.2)
+    ax_f, ax_z = fig.subplots(2, 1, sharex=True)
+    drawn, levels = 0, {}
+    for i, (key, group) in enumerate(_groups([r for r in runs if _has_contact(r)]).items()):
+        run = min(group, key=lambda r: (r.metrics.get("seed") or 0))
+        df = run.timeseries()
+        waypoints = (run.config or {}).get("task", {}).get("contact_waypoints") or []
+        if df is None or not waypoints:
+            continue
+        sel = (df["waypoint"] == int(waypoints[0])).to_numpy()
+        if not sel.any():
+            continue
+        t = df["t_s"].to_numpy()[sel]
+        style = {"color": f"C{i}", "ls": _STYLES.get(key[4], "-"), "lw": 1.4}
+        ax_f.plot(t - t[0], df["fext_z_N"].to_numpy()[sel], label=_setting_text(key), **style)
+        z = 1000.0 * (df["tcp_z_m"].to_numpy()[sel] - df["p0_z_m"].to_numpy()[sel])
+        ax_z.plot(t - t[0], z, **style)
+        levels[key[2]] = key[2] * CONTACT_DEPTH_M
+        drawn += 1
+    if not drawn:
+        raise ValueError("no run with a contact waypoint")
+    for k, level in levels.items():
+        ax_f.axhline(level, color="0.5", lw=0.8, ls=(0, (1, 2)), zorder=1)
+        ax_f.annotate(f"K × 0.02 m = {level:.1f} N (K = {k:g})", (0.0, level), xytext=(2, 2),
+                      textcoords="offset points", fontsize=7, color="0.35")
+    ax_f.set_ylabel("contact force F_ext,z (N)")
+    ax_f.set_yscale("symlog", linthresh=10.0)  # linear to 10 N (the K = 300 press), then log
+    ax_z.axhline(1000.0 * CONTACT_DEPTH_M, color="0.5", lw=0.8, ls=(0, (1, 2)), zorder=1)
+    ax_z.set_ylabel("TCP above its waypoint (mm)\n(the table top: 20 mm)")
+    ax_z.set_xlabel("time from the contact waypoint's start (s)")
+    ax_f.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.0))
+    ax_f.set_title("The empty gripper sent 20 mm below the table top (first seed of each "
+                   "setting)", fontsize=9)
     return fig

@@ -112,7 +112,7 @@ def paper_experiment(k: float | Sequence[float], compensation: bool, payload_mas
                      inertia_compensation: bool = False, payload_shape: str = "cube",
                      com_offset_m: Sequence[float] = (0.0, 0.0, 0.0),
                      rot_mode: str = "hold", estimator_mode: str = "continuous",
-                     pushed: bool = False) -> int | None:
+                     pushed: bool = False, contact_admittance: bool = False) -> int | None:
     """The paper experiment (1-4) with this setting, else None.
 
     Parameters
@@ -139,8 +139,11 @@ def paper_experiment(k: float | Sequence[float], compensation: bool, payload_mas
     estimator_mode, pushed : str, bool
         The mass estimator (the paper's: ``continuous``, Eq. 12) and whether configured pushes
         acted on the arm: another estimator or a push is past the paper.
+    contact_admittance : bool
+        The contact admittance (``contact.enabled``, :mod:`admitsim.core.contact`): past the
+        paper.
     """
-    if anti_windup or inertia_compensation:
+    if anti_windup or inertia_compensation or contact_admittance:
         return None
     if payload_shape != "cube" or any(float(v) != 0.0 for v in com_offset_m) \
             or rot_mode != "hold" or estimator_mode != "continuous" or pushed:
@@ -187,4 +190,6 @@ def match_paper(run: Run) -> int | None:
                             estimator_mode=str((cfg.get("estimator") or {})
                                                .get("mode", "continuous")),
                             pushed=any(p.get("t_start_s") is not None
-                                       for p in mt.get("pushes") or []))
+                                       for p in mt.get("pushes") or []),
+                            contact_admittance=bool((cfg.get("contact") or {})
+                                                    .get("enabled", False)))
