@@ -206,7 +206,29 @@ def _describe(conf, arm, all_poles: bool) -> str:
                f"same blocks as the discrete model, no sampling): "
                f"{'stable' if cont_stable else 'UNSTABLE'}")
     out.extend(_agreement(pred.stable, r1.holds, cont_stable))
+    out.extend(_contact_lines(conf, s))
     return "\n".join(out)
+
+
+def _contact_lines(conf, s) -> list[str]:
+    """The empty gripper pressed against a surface (admitsim.stability.contact): the stiffest
+    surface the press settles on, with the rule's damping and with the contact admittance's."""
+    from admitsim.stability.contact import contact_setting, contact_stiffness_limit
+
+    if conf.compensation and conf.estimator.mode == "continuous":
+        line = ("contact (the empty gripper pressed on a surface): not modelled for the "
+                "continuous mode, whose F_exc cancels the surface's push as a negative mass "
+                "(docs/compliance.md)")
+        return [line]
+    zeta_c = float(conf.contact.damping_ratio)
+    plain = contact_stiffness_limit(s)
+    damped = contact_stiffness_limit(contact_setting(s, zeta_c))
+    on = "on" if conf.contact.enabled else "off"
+    line = (f"contact (the empty gripper pressed on a surface, z; admitsim.stability.contact): "
+            f"the press settles on surfaces up to {plain:.3g} N/m with B = "
+            f"{s.damping(2):.1f} N·s/m, up to {damped:.3g} N/m with the contact admittance "
+            f"(zeta_c = {zeta_c:g}; contact.enabled is {on})")
+    return [line]
 
 
 def _agreement(discrete: bool, paper: bool, continuous: bool) -> list[str]:

@@ -6,10 +6,11 @@ the force the arm reads reaches the rule through the force filter's delay ``tau`
 paper's 100-sample moving average: 0.1 s at 500 Hz) and the speedL execution, while the
 surface's stiffness ``k_e`` turns micrometres of the arm's motion into newtons. With the
 arm held on ``p_a`` by its velocity loop, the contact closes a loop of gain ``k_e`` through
-the rule; a delay ``tau`` in it acts like a negative damping of about ``k_e tau``, so the
-rule's own damping ``B`` must exceed that for the press to settle. At the paper's
-``B = 2 sqrt(M K)`` (69 N·s/m at M = 4 kg, K = 300 N/m) that holds for surfaces up to a few
-hundred N/m: a table, a person's hand or a fixture are far stiffer. Measured in the contact
+the rule; a delay in it acts like a negative damping that grows with ``k_e``, so the rule's
+own damping ``B`` sets the stiffest surface on which the press settles. The contact loop's
+poles (:mod:`admitsim.stability.contact`) put it at about 1.35 kN/m for the paper's
+``B = 2 sqrt(M K)`` (69 N·s/m at M = 4 kg, K = 300 N/m): a table, a fixture or a person's
+hand are stiffer. Measured in the contact
 scenario (docs/compliance.md): PyBullet's rigid table, whose velocity motors push with their
 full torque whenever the command points into it, and MuJoCo's soft contact both throw the
 gripper off the table (by up to 127 and 30 mm, at about 1.3 Hz) and press 28.5 and 9.7 N on
@@ -20,7 +21,8 @@ What. While the empty gripper touches something, the rule runs with the *contact
 ``B_c = 2 zeta_c sqrt(M K)`` (``contact.damping_ratio``, on every axis) instead of ``B``; its
 ``M`` and ``K`` stay, so the static press is still ``K d`` and the arm still yields to a
 steady force by ``F / K``, only more slowly (the slow pole moves from ``sqrt(K / M)`` to about
-``K / B_c``). This is variable admittance as it is used for physical human-robot interaction
+``K / B_c``), and the stiffest surface it settles on moves with ``B``: 34 kN/m at zeta_c
+= 20. This is variable admittance as it is used for physical human-robot interaction
 (raise the damping where the interaction is stiff); here the switch is a contact detector,
 not a model of the surface.
 
