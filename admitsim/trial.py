@@ -70,8 +70,9 @@ _LAYOUT: list[tuple[str, list[str]]] = [
 ]
 COLUMNS: list[str] = [c for _, cols in _LAYOUT for c in cols]
 INT_COLUMNS = ["waypoint", "phase"]
-BOOL_COLUMNS = ["mass_valid", "mass_latched", "contact_admittance", "gripper_closed", "object_detected", "carrying",
-                "contact_table", "contact_bin", "contact_shelf", "contact_crossbar"]
+BOOL_COLUMNS = ["mass_valid", "mass_latched", "contact_admittance", "gripper_closed",
+                "object_detected", "carrying", "contact_table", "contact_bin", "contact_shelf",
+                "contact_crossbar"]
 CONTACT_NAMES = ("table", "bin", "shelf", "crossbar")
 
 

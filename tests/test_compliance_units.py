@@ -276,7 +276,8 @@ def test_contact_damping_presses_a_stiff_surface_with_the_spring(tmp_path, k_env
     and 27.6 N against 5.9 and 6.0 N). With the contact admittance (contact.enabled: the
     damping raised to zeta 20 while the empty gripper touches) it presses with the spring in
     series with the surface, K k_env / (K + k_env) x 0.02 m, within 10 % (measured 5.90 and
-    6.14 N)."""
+    6.14 N; at 100 kN/m, past the contact loop's limit of about 30 kN/m, as the mean of a
+    0.8 mm oscillation: tests/test_stability_contact.py)."""
     expected = 300.0 * k_env / (300.0 + k_env) * 0.02
 
     def backend(c):

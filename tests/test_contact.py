@@ -1,5 +1,5 @@
 """The contact admittance's pure parts (admitsim/core/contact.py): the empty gripper's contact
-test and the rule's switch of damping. Milliseconds."""
+test, the rule's switch of damping and the run's label. Milliseconds, but for one composition."""
 
 from __future__ import annotations
 
@@ -89,3 +89,15 @@ def test_damping_leaves_the_static_press_k_d():
         rule.reset(np.zeros(3))
         simulate(rule, [0.0, 0.0, 6.0], 100_000)
         assert rule.state.p_a[2] == pytest.approx(0.02, rel=1e-6)
+
+
+def test_contact_admittance_is_past_the_paper():
+    """A paper experiment with the contact admittance on is not that experiment any more: its
+    label says so, and the paper's tables do not count it."""
+    from admitsim.cli import compose
+    from admitsim.config import validate
+    from admitsim.summary import run_label
+
+    assert run_label(validate(compose(["exp=3"]))) == "exp3"
+    label = run_label(validate(compose(["exp=3", "contact.enabled=true"])))
+    assert label != "exp3" and "contact-damped" in label

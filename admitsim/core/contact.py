@@ -45,7 +45,9 @@ torque), 5.90-5.92 N on MuJoCo, 49.0-49.1 N at K = 2500 (50 N); on a test double
 Limits. A contact whose force stays inside the band is not seen (2 N by default: 20 times the
 conditioned force's noise at 1 N per sample); a person pushing the empty gripper meets the
 damped rule (the same static stiffness, a slower yield); a carried payload set down on a
-surface is not covered (the ``gated`` mode's gripper events carry its load instead).
+surface is not covered (the ``gated`` mode's gripper events carry its load instead); the
+damping is the translational rule's only (``rot.mode=admittance`` keeps its own); the first
+impact is not damped (the contact is detected by it).
 
 Off by default (``contact.enabled``): the paper's experiments run the rule they describe.
 """
