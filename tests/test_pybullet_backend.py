@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pybullet as pb
 import pytest
@@ -300,3 +302,27 @@ def test_quat_to_rotvec_is_the_quaternions_rotation():
         assert np.abs(rotvec_to_matrix(rv) - r).max() < 1e-12
         if np.linalg.norm(rv) < np.pi - 1e-3:
             assert np.allclose(rv, matrix_to_rotvec(r), atol=1e-12)
+
+
+def test_a_reused_physics_client_runs_the_same_trial(tmp_path):
+    """A closed backend leaves its DIRECT client to the process's idle pool and the next
+    backend takes it instead of connecting (17-23 ms a trial). Experiment 3 on a client that
+    has just run experiment 4 is the same, bit for bit, as on a new client."""
+    import pandas as pd
+
+    from admitsim.backends import pybullet_backend as pbb
+    from admitsim.cli import compose
+    from admitsim.config import validate
+    from admitsim.trial import run_trial
+
+    for cid in pbb._IDLE.pop(os.getpid(), []):
+        pb.disconnect(physicsClientId=cid)
+    exp3 = validate(compose(["exp=3"]))
+    run_trial(exp3, tmp_path / "new", quiet=True)
+    (first,) = pbb._IDLE[os.getpid()]
+    run_trial(validate(compose(["exp=4"])), tmp_path / "exp4", quiet=True)
+    run_trial(exp3, tmp_path / "reused", quiet=True)
+    assert pbb._IDLE[os.getpid()] == [first]  # one client served all three
+    a = pd.read_parquet(tmp_path / "new" / "timeseries.parquet").drop(columns="tick_wall_s")
+    b = pd.read_parquet(tmp_path / "reused" / "timeseries.parquet").drop(columns="tick_wall_s")
+    pd.testing.assert_frame_equal(a, b, check_exact=True)

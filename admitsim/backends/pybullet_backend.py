@@ -76,6 +76,7 @@ Several backends can live in one process: each has its own physics client.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -138,6 +139,44 @@ def _engine():
     return p
 
 
+#: Idle DIRECT physics clients of this process, for the next backend to take instead of
+#: connecting a new one (a warm trial's connect costs 17-23 ms, 4-5 % of a paper trial). A
+#: client goes back here when its backend closes, emptied by ``resetSimulation``; every
+#: ``reset`` empties it again and sets the engine's parameters and gravity before building the
+#: scene, as on a new client, so a trial's physics does not depend on what ran before it (a
+#: test runs the paper's experiments one after another on one client, bit for bit against new
+#: ones). Keyed by the process id: a forked child starts with none.
+_IDLE: dict[int, list[int]] = {}
+#: At most this many idle clients are kept.
+IDLE_MAX = 2
+
+
+def _take_client() -> int:
+    """An idle DIRECT client of this process, or a new one."""
+    idle = _IDLE.setdefault(os.getpid(), [])
+    while idle:
+        cid = idle.pop()
+        try:
+            if p.isConnected(physicsClientId=cid):
+                return cid
+        except p.error:
+            pass
+    return p.connect(p.DIRECT)
+
+
+def _give_back(cid: int) -> bool:
+    """Return a DIRECT client to the idle pool (True), or say it should be disconnected."""
+    idle = _IDLE.setdefault(os.getpid(), [])
+    if len(idle) >= IDLE_MAX:
+        return False
+    try:
+        p.resetSimulation(physicsClientId=cid)
+    except p.error:
+        return False
+    idle.append(cid)
+    return True
+
+
 def _rotate_t(m, x: float, y: float, z: float) -> tuple[float, float, float]:
     """``M^T v`` for a row-major 3x3 ``m``: base frame -> tool frame for a rotation."""
     return (m[0] * x + m[3] * y + m[6] * z, m[1] * x + m[4] * y + m[7] * z,
@@ -170,7 +209,7 @@ class PyBulletBackend(Backend):
         self.gripper_mass_kg = float(conf.gripper_mass)
         self._substeps = int(conf.physics_substeps)
         _engine()
-        self._cid = p.connect(p.GUI if conf.gui else p.DIRECT)
+        self._cid = p.connect(p.GUI) if conf.gui else _take_client()
         if self._cid < 0:
             raise RuntimeError("pybullet: cannot connect (is another GUI open?)")
         self._closed_flag = False
@@ -224,7 +263,8 @@ class PyBulletBackend(Backend):
         self._closed_flag = True
         try:
             if p.isConnected(physicsClientId=self._cid):
-                p.disconnect(physicsClientId=self._cid)
+                if self.conf.gui or not _give_back(self._cid):
+                    p.disconnect(physicsClientId=self._cid)
         except p.error:
             pass
 
