@@ -221,6 +221,7 @@ class MassAdaptiveController:
             b_c = np.maximum(a.b, [critical_damping(a.m[i], a.k[i], cc.damping_ratio)
                                    for i in range(3)])
             self._adm_contact = AdmittanceParams(m=a.m, b=b_c, k=a.k)
+            self.rule.prepare(self._adm_contact, self.dt)  # no discretisation inside a tick
             self.contact_detector = ContactDetector(
                 cc.residual_N, round(cc.release_s / self.dt), params.gripper_mass_kg)
         self.estimator = make_estimator(params.estimator, params.gripper_mass_kg, self.dt)

@@ -65,6 +65,7 @@ def test_switching_damping_keeps_the_state_and_the_exact_step():
     damped = AdmittanceParams.uniform(m=4.0, k=300.0, damping_ratio=20.0)
     f = [0.0, 0.0, 6.0]
     rule = AdmittanceRule(nominal)
+    rule.prepare(damped, DT)  # discretised ahead, as the controller does
     rule.reset(np.zeros(3))
     simulate(rule, f, 100)
     state = (list(rule.state.p_a), list(rule.state.v_a))

@@ -169,22 +169,34 @@ class AdmittanceRule:
         self.state = AdmittanceState()
         self._dt = -1.0
         self._coef: tuple = ()
-        self._cache: dict = {}  # (id of params, dt) -> coefficients, for set_params
+        self._cache: dict = {}  # (id of params, dt) -> (params, coefficients)
+
+    def prepare(self, params: AdmittanceParams, dt: float) -> None:
+        """Discretise ``params`` at ``dt`` now, so that a later :meth:`set_params` to them costs
+        nothing inside a control tick (:mod:`admitsim.core.contact`)."""
+        self._coefficients(params, dt)
 
     def set_params(self, params: AdmittanceParams) -> None:
         """Run the next steps with ``params`` (the state carries over: ``p_a``, ``p_a'`` are
-        continuous). The discretisation of each set is kept, so switching back and forth
-        (:mod:`admitsim.core.contact`) costs nothing after the first time."""
+        continuous). Each set's discretisation is kept (:meth:`prepare` makes it ahead)."""
         if params is self.params:
             return
-        if self._dt > 0:
-            self._cache[(id(self.params), self._dt)] = (self.params, self._coef)
         self.params = params
-        hit = self._cache.get((id(params), self._dt))
-        if hit is not None and hit[0] is params:
-            self._coef = hit[1]
-        else:
-            self._dt = -1.0
+        if self._dt > 0:
+            self._coef = self._coefficients(params, self._dt)
+
+    def _coefficients(self, params: AdmittanceParams, dt: float) -> tuple:
+        key = (id(params), dt)
+        hit = self._cache.get(key)
+        if hit is None or hit[0] is not params:
+            coef = []
+            for i in range(3):
+                phi, gamma = _zoh(params.m[i], params.b[i], params.k[i], dt)
+                coef.append(tuple(float(c) for c in (
+                    phi[0, 0], phi[0, 1], gamma[0], phi[1, 0], phi[1, 1], gamma[1],
+                    params.m[i], params.b[i], params.k[i])))
+            hit = self._cache[key] = (params, tuple(coef))
+        return hit[1]
 
     def reset(self, p_a, v_a=None, p0=None) -> None:
         """Start the ideal system at ``p_a`` (usually the measured TCP position, m), with
@@ -198,13 +210,7 @@ class AdmittanceRule:
         )
 
     def _discretise(self, dt: float) -> None:
-        p = self.params
-        coef = []
-        for i in range(3):
-            phi, gamma = _zoh(p.m[i], p.b[i], p.k[i], dt)
-            coef.append(tuple(float(c) for c in (phi[0, 0], phi[0, 1], gamma[0], phi[1, 0],
-                                                 phi[1, 1], gamma[1], p.m[i], p.b[i], p.k[i])))
-        self._coef = tuple(coef)
+        self._coef = self._coefficients(self.params, dt)
         self._dt = dt
 
     def step(self, dt: float, wrench_base, p0, f_exc=None, v0=None, a0=None) -> list:

@@ -4,7 +4,8 @@ The runs are those of the compliance presets (``conf/compliance/``: the push and
 scenarios) or any run with pushes or a contact waypoint; their metrics are defined in
 :mod:`admitsim.core.metrics`. A *setting* is the stiffness, the compensation and, with
 compensation on, the estimator mode (``estimator.mode`` from the run's ``.hydra/config.yaml``),
-whether the contact admittance was on (``contact.enabled``), and the payload mass; seeds and scenarios of one setting share a row of Table 4.
+whether the contact admittance was on (``contact.enabled``), and the payload mass; seeds and
+scenarios of one setting share a row of Table 4.
 
 * :func:`table4`: per setting, completion, sag, RMSE and the mass error (the accuracy the
   paper claims) beside the stiffness measured along z and x under the pushes and the contact
@@ -146,7 +147,8 @@ def table4(runs: Sequence[Run]) -> Table:
         f_expected = kz * CONTACT_DEPTH_M
         rows.append({
             "kx_n_per_m": kx, "ky_n_per_m": ky, "kz_n_per_m": kz, "compensation": comp,
-            "estimator_mode": mode, "contact_damping": damped, "payload_mass_kg": mass, "n": n, "n_push": len(pushed), "n_contact": len(contact),
+            "estimator_mode": mode, "contact_damping": damped, "payload_mass_kg": mass, "n": n,
+            "n_push": len(pushed), "n_contact": len(contact),
             "sag_mm_mean": sag[0], "sag_mm_std": sag[1], "rmse_z_mm_mean": rm[0],
             "rmse_z_mm_std": rm[1], "mass_error_pct_mean": err[0], "mass_error_pct_std": err[1],
             "stiffness_z_n_per_m_mean": k_z[0], "stiffness_z_n_per_m_std": k_z[1],

@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from admitsim.core.admittance import critical_damping
 from admitsim.stability.model import LoopSetting, forward_path, outermost_root
 
 __all__ = ["contact_characteristic", "contact_margin", "contact_setting",
@@ -47,7 +48,7 @@ def contact_setting(setting: LoopSetting, damping_ratio: float, axis: int = 2) -
     """The setting with the contact admittance's damping: ``B_c = 2 zeta_c sqrt(M K)``, never
     below the rule's own ``B`` (as :class:`admitsim.controller.MassAdaptiveController` builds
     it)."""
-    b_c = 2.0 * damping_ratio * math.sqrt(setting.m * setting.k[axis])
+    b_c = critical_damping(setting.m, setting.k[axis], damping_ratio)
     return setting.replace(b=max(setting.damping(axis), b_c))
 
 
