@@ -23,7 +23,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["CHUNKS_DIR", "TIMESERIES", "Recorder", "read_timeseries", "write_json_atomic"]
+__all__ = ["CHUNKS_DIR", "TIMESERIES", "Recorder", "read_columns", "read_timeseries",
+           "write_json_atomic"]
 
 TIMESERIES = "timeseries.parquet"
 CHUNKS_DIR = "timeseries.chunks"
@@ -237,6 +238,36 @@ def read_timeseries(run_dir: Path | str, columns: Sequence[str] | None = None):
     if not parts:
         return None, True
     return pd.concat([_read(pq.ParquetFile(p), columns) for p in parts], ignore_index=True), True
+
+
+def read_columns(run_dir: Path | str, columns: Sequence[str]):
+    """The named columns of a run's time series as NumPy arrays, without a DataFrame (the
+    metrics of every trial read theirs: half the time of :func:`read_timeseries` and a
+    column lookup each, the same values and dtypes). Columns the run lacks are left out.
+
+    Returns
+    -------
+    (dict or None, int, bool)
+        ``{name: array}`` (None if there is no data), the number of rows, and whether the data
+        is partial (read from chunks).
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    run_dir = Path(run_dir)
+    final = run_dir / TIMESERIES
+    partial = not final.exists()
+    parts = [final] if not partial else sorted((run_dir / CHUNKS_DIR).glob("part-*.parquet"))
+    if not parts:
+        return None, 0, True
+    tables = []
+    for path in parts:
+        pf = pq.ParquetFile(path)
+        have = set(pf.schema_arrow.names)
+        tables.append(pf.read(columns=[c for c in columns if c in have]))
+    table = tables[0] if len(tables) == 1 else pa.concat_tables(tables)
+    return {name: table.column(name).to_numpy() for name in table.column_names}, \
+        table.num_rows, partial
 
 
 def _read(pf, columns: Sequence[str] | None):

@@ -26,7 +26,7 @@ from admitsim.core.metrics import (
     trial_metrics,
 )
 from admitsim.disturbances import compliance_metrics, configured_pushes
-from admitsim.recorder import read_timeseries
+from admitsim.recorder import read_columns
 from admitsim.results.paper import (
     PAPER_M_KG,
     is_default_task,
@@ -154,8 +154,8 @@ def run_metrics(conf: TrialConf, out_dir: Path | str, *, failure: str | None,
         Every key of :data:`METRICS` and those of ``extra``; a non-finite number is None
         (JSON has no NaN).
     """
-    df, partial = read_timeseries(out_dir, columns=METRIC_COLUMNS)
-    data = {c: df[c].to_numpy() for c in df.columns} if df is not None else {}
+    data, rows, partial = read_columns(out_dir, METRIC_COLUMNS)
+    data = data or {}
     wall = math.nan if wall_time_s is None else float(wall_time_s)
     m = {
         "exp": conf.exp,
@@ -183,7 +183,7 @@ def run_metrics(conf: TrialConf, out_dir: Path | str, *, failure: str | None,
         "wall_time_s": wall,
         "real_time_factor": float(sim_time_s) / wall if wall > 0 else math.nan,
         "seed": conf.seed,
-        "ticks": len(df) if df is not None else 0,
+        "ticks": rows,
         "partial": bool(partial),
     })
     m.update(extra or {})

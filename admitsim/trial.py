@@ -239,39 +239,42 @@ def _loop(conf: TrialConf, backend: Backend, obs, recorder: Recorder, interrupt:
     # so the cyclic collector only adds pauses of up to milliseconds at random ticks: a real
     # 2 ms loop cannot afford them. Off during the loop (the caller turns it back on).
     gc.disable()
-    tick_prev = time.perf_counter()
-    n = 0
-    interrupt.setup = False  # from here the loop reads the flag at every tick
-    while True:
-        failure = monitor.check_inputs(obs)
-        if failure is not None:
-            seq.fail(failure)
-            break
-        tick = ctrl.step(obs)
-        now = time.perf_counter()
-        recorder.append(_row(obs, tick, ctrl, now - tick_prev))
-        tick_prev = now
-        n += 1
-        run.sim_t = obs.t
-        run.waypoints_reached = seq.reached
+    tick_prev = loop0 = time.perf_counter()
+    try:
+        n = 0
+        interrupt.setup = False  # from here the loop reads the flag at every tick
+        while True:
+            failure = monitor.check_inputs(obs)
+            if failure is not None:
+                seq.fail(failure)
+                break
+            tick = ctrl.step(obs)
+            now = time.perf_counter()
+            recorder.append(_row(obs, tick, ctrl, now - tick_prev))
+            tick_prev = now
+            n += 1
+            run.sim_t = obs.t
+            run.waypoints_reached = seq.reached
 
-        failure = monitor.check(tick, obs)
-        if failure is not None:
-            seq.fail(failure)
-            break
-        if seq.finished:
-            failure = seq.failure
-            break
-        if interrupt.signal is not None:
-            failure = "interrupted"
-            break
-        if obs.t >= t_end:
-            failure = "max_duration"
-            break
-        backend.command(tick.twist, tick.gripper)
-        obs = backend.read()
-        if bar is not None and n % 250 == 0:
-            bar.update(round(obs.t - run.sim_t0, 1) - bar.n)
+            failure = monitor.check(tick, obs)
+            if failure is not None:
+                seq.fail(failure)
+                break
+            if seq.finished:
+                failure = seq.failure
+                break
+            if interrupt.signal is not None:
+                failure = "interrupted"
+                break
+            if obs.t >= t_end:
+                failure = "max_duration"
+                break
+            backend.command(tick.twist, tick.gripper)
+            obs = backend.read()
+            if bar is not None and n % 250 == 0:
+                bar.update(round(obs.t - run.sim_t0, 1) - bar.n)
+    finally:  # the loop's own wall time: the rest of the trial's is its set-up and end
+        run.extra["loop_wall_s"] = time.perf_counter() - loop0
     run.failure = failure
 
 

@@ -9,7 +9,11 @@ are taken within one run (the machines are shared and noisy), and no test assert
    where its extra is installed, MuJoCo): the real-time factor, the framework's µs per tick
    (the trial's wall time less the time inside the engine's own stepping, per control tick)
    and the ratio of the trial's wall time to that stepping. Targets: PyBullet <= 1.5x its own
-   physics; MuJoCo >= 40x real time.
+   physics; MuJoCo >= 40x real time. The framework's part is split three ways: the engine's
+   other calls in a tick (its reads and the motor command, timed apart), the rest of the loop
+   (the framework's Python: observation, controller, speedL, recording, checks) and the
+   trial's set-up and end; with the floor (the ratio with no Python in the loop) and what
+   the target leaves the Python per tick.
 3. ``tables``: ``python run.py -m exp=1,2,3,4`` plus the tables command, wall time.
    Target <= 20 s.
 4. ``scaling``: 16 trials with the joblib launcher on 1 worker against 2, and what the
@@ -169,16 +173,74 @@ def bench_trial(smoke: bool) -> dict:
                 runs.append((time.perf_counter() - t0, m))
         trial, m = min(runs, key=lambda r: r[0])
         steps, physics, ticks = m["physics_steps"], m["physics_wall_s"], m["ticks"]
+        settle, io_us = _engine_io(conf, engine, 200 if smoke else 5000)
+        # The trial's wall time in four parts: the engine's stepping, its other calls in the
+        # loop (io), the rest of the loop (the framework's Python), and everything outside
+        # the loop but the settling steps (set-up and end).
+        python_us = 1e6 * (m["loop_wall_s"] - (physics - settle)) / ticks - io_us
+        floor = trial - 1e-6 * python_us * ticks  # the trial if the Python cost nothing
         out[engine] = {
             "real_time_factor": m["sim_time_s"] / trial,
             "framework_us_per_tick": 1e6 * (trial - physics) / ticks,
             "ratio": trial / physics,
             "engine_us_per_step": 1e6 * physics / steps,
             "us_per_tick": 1e6 * trial / ticks,
+            "engine_io_us_per_tick": io_us,
+            "python_us_per_tick": python_us,
+            "outside_loop_us_per_tick": 1e6 * (trial - m["loop_wall_s"] - settle) / ticks,
+            "floor_ratio": floor / physics,
+            # What the engine's target leaves the Python per tick (negative: missed even
+            # with none): PyBullet's trial within 1.5x its physics, MuJoCo's 40x real time.
+            "python_budget_us_per_tick": 1e6 * (
+                (1.5 * physics if engine == "pybullet" else m["sim_time_s"] / 40.0) - floor
+            ) / ticks,
             "trial_wall_s": trial, "physics_wall_s": physics, "physics_steps": steps,
             "ticks": ticks,
         }
     return out
+
+
+def _engine_io(conf, engine: str, n: int) -> tuple[float, float]:
+    """The wall time of the settling steps of a reset (s: in ``physics_wall_s``, though not in
+    the loop), and the µs per tick of the engine calls a tick makes besides stepping: the
+    reads and the motor command, as the backend's ``command`` and ``_update_state`` make them
+    (for PyBullet its contact query every ``CONTACT_PERIOD`` ticks), timed in a tight loop at
+    the state after the reset, so with warm caches: a lower bound of what they cost in the
+    trial, where each follows a physics step."""
+    from admitsim.backends import make_backend
+
+    clock = time.perf_counter
+    with make_backend(conf) as b:
+        b.reset(conf.seed)
+        settle = b.run_stats()["physics_wall_s"]
+        if engine == "pybullet":
+            import pybullet as p
+
+            from admitsim.backends import pybullet_backend as pbb
+
+            cid, rob, qd = b.client_id, b.body_ids["robot"], [0.0] * 6
+            t0 = clock()
+            for i in range(n):
+                p.getJointStates(rob, pbb._ALL_JOINTS, physicsClientId=cid)
+                p.getMatrixFromQuaternion(p.getLinkState(
+                    rob, pbb._FT, computeLinkVelocity=1, computeForwardKinematics=1,
+                    physicsClientId=cid)[5])
+                p.setJointMotorControlArray(rob, pbb._ARM, p.VELOCITY_CONTROL,
+                                            targetVelocities=qd, forces=b._torque_limits,
+                                            physicsClientId=cid)
+                if i % pbb.CONTACT_PERIOD == 0:
+                    p.getContactPoints(physicsClientId=cid)
+        else:
+            import mujoco
+
+            m, d, qd = b.model, b.data, [0.0] * 6
+            t0 = clock()
+            for _ in range(n):
+                mujoco.mj_jacSite(m, d, b._jacp, b._jacr, b._tcp_site)
+                b._jac_arm_t.ravel().tolist()
+                d.ctrl[:6] = qd
+                d.sensordata.tolist()
+        return settle, 1e6 * (clock() - t0) / n
 
 
 # --------------------------------------------------------------------------- 3, 4 and 6 sweeps
@@ -412,7 +474,12 @@ def _side_by_side(res: dict) -> str:
     rows = [("real-time factor", "real_time_factor", "{:.1f}x"),
             ("framework, µs per tick", "framework_us_per_tick", "{:.0f}"),
             ("trial / own physics", "ratio", "{:.2f}x"),
-            ("engine, µs per step", "engine_us_per_step", "{:.0f}")]
+            ("engine, µs per step", "engine_us_per_step", "{:.0f}"),
+            ("  engine's other calls", "engine_io_us_per_tick", "{:.1f}"),
+            ("  Python in the loop", "python_us_per_tick", "{:.1f}"),
+            ("  set-up and end", "outside_loop_us_per_tick", "{:.1f}"),
+            ("floor: no Python", "floor_ratio", "{:.2f}x"),
+            ("Python's budget, µs/tick", "python_budget_us_per_tick", "{:.1f}")]
     engines = [e for e in ENGINES if "skipped" not in res.get(e, {"skipped": 1})]
     lines = ["         " + f"{'':24s}" + "".join(f"{e:>12s}" for e in engines)]
     for label, key, fmt in rows:

@@ -85,7 +85,7 @@ def test_same_seed_same_metrics(tmp_path_factory, tmp_path):
     overrides = ["exp=3", "max_duration_s=2.5"]
     a = run_trial(validate(compose(overrides)), tmp_path / "a", quiet=True)
     b = run_trial(validate(compose(overrides)), tmp_path / "b", quiet=True)
-    clock = {"wall_time_s", "real_time_factor", "physics_wall_s"}
+    clock = {"wall_time_s", "real_time_factor", "physics_wall_s", "loop_wall_s"}
     assert {k: v for k, v in a.items() if k not in clock} == \
            {k: v for k, v in b.items() if k not in clock}
     da = pd.read_parquet(tmp_path / "a" / "timeseries.parquet").drop(columns="tick_wall_s")

@@ -243,3 +243,35 @@ def test_same_scene_as_pybullet():
         assert np.abs(a.tcp_pose[:3] - c.tcp_pose[:3]).max() < 2e-4
         assert np.abs(a.tcp_pose[:3] - TaskConf().waypoints[0]).max() < 2e-4
         assert a.wrench_base[2] == pytest.approx(c.wrench_base[2], rel=1e-3)
+
+
+def test_a_cached_model_runs_the_same_trial(tmp_path):
+    """A trial's compiled model is kept per process (``cached_model``) and the next backend
+    of the same configs gets a copy of it instead of compiling: a backend writes into its
+    model (the grasp weld's pose, the payload's contact bits), so the copy must be its own.
+    Experiment 3 on a cached model, after a trial that grasped on the same model, is the same
+    bit for bit as on a newly compiled one."""
+    import pandas as pd
+
+    from admitsim.backends import mujoco_backend as mjb
+    from admitsim.cli import compose
+    from admitsim.config import validate
+    from admitsim.trial import run_trial
+
+    mjb._MODELS.clear()
+    exp3 = validate(compose(["exp=3", "backend=mujoco"]))
+    run_trial(exp3, tmp_path / "new", quiet=True)
+    (master,) = mjb._MODELS.values()
+    fresh = mjb.build_model(exp3.backend, exp3.payload, exp3.task)
+    # The grasp was made in a copy only: the kept model is the compiled one.
+    assert np.array_equal(master.eq_data, fresh.eq_data)
+    assert np.array_equal(master.geom_contype, fresh.geom_contype)
+    run_trial(exp3, tmp_path / "cached", quiet=True)
+    assert list(mjb._MODELS.values()) == [master]  # no second compile
+    a = pd.read_parquet(tmp_path / "new" / "timeseries.parquet").drop(columns="tick_wall_s")
+    b = pd.read_parquet(tmp_path / "cached" / "timeseries.parquet").drop(columns="tick_wall_s")
+    assert a["object_detected"].any()  # the trial grasped: its model's weld was written
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    other = validate(compose(["exp=3", "backend=mujoco", "payload.mass=4.0"]))
+    mjb.MujocoBackend(other.backend, other.payload, other.task).close()
+    assert len(mjb._MODELS) == 2  # another payload: its own model

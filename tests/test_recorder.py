@@ -81,3 +81,27 @@ def test_a_chunk_whose_write_failed_once_is_written_again(tmp_path, monkeypatch)
     df, partial = read_timeseries(tmp_path)
     assert not partial and np.array_equal(df["t_s"].to_numpy(), np.arange(25) * 0.002)
     assert calls[:2] == ["part-00000.parquet", "part-00000.parquet"]
+
+
+@pytest.mark.parametrize("joined", [True, False])
+def test_read_columns_gives_the_dataframes_values_and_dtypes(tmp_path, joined):
+    """The metrics' reader (``read_columns``, no DataFrame) returns what
+    ``read_timeseries`` does, column by column with the same dtypes, from the joined file
+    and from a killed run's chunks (partial); a column the run lacks is left out."""
+    from admitsim.recorder import read_columns
+
+    rec = Recorder(tmp_path, COLUMNS, int_columns=["waypoint"], bool_columns=["held"],
+                   chunk_rows=500)
+    _record(rec, range(1300))
+    if joined:
+        rec.close()
+    else:
+        rec.flush()  # three chunks on disk, as a SIGKILL would leave them
+    df, partial = read_timeseries(tmp_path, columns=["held", "x_m", "t_s", "waypoint"])
+    data, rows, partial_c = read_columns(tmp_path, ["held", "x_m", "t_s", "waypoint", "new_m"])
+    assert partial_c == partial == (not joined) and rows == len(df) == 1300
+    assert list(data) == ["held", "x_m", "t_s", "waypoint"]
+    for name, col in data.items():
+        assert col.dtype == df[name].to_numpy().dtype
+        assert np.array_equal(col, df[name].to_numpy())
+    assert read_columns(tmp_path / "none", ["t_s"]) == (None, 0, True)

@@ -97,7 +97,7 @@ def test_same_seed_same_metrics(tmp_path):
     """Determinism: the same seed gives identical metrics (wall-clock figures aside)."""
     runs = [run_trial(conf("exp=4", "max_duration_s=3"), tmp_path / str(i),
                       backend_factory=FakeBackend, quiet=True) for i in range(2)]
-    clock = {"wall_time_s", "real_time_factor", "physics_wall_s"}
+    clock = {"wall_time_s", "real_time_factor", "physics_wall_s", "loop_wall_s"}
     assert {k: v for k, v in runs[0].items() if k not in clock} == \
            {k: v for k, v in runs[1].items() if k not in clock}
 

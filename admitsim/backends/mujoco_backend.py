@@ -59,9 +59,11 @@ The engine is imported when a backend is made, never when a config is validated.
 
 from __future__ import annotations
 
+import collections
+import copy
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -82,7 +84,8 @@ from admitsim.robots import ur5e
 if TYPE_CHECKING:
     from admitsim.config import PayloadConf, TaskConf
 
-__all__ = ["ARM_KV", "SCHEMA", "MujocoBackend", "MujocoConf", "build_model", "from_trial_conf"]
+__all__ = ["ARM_KV", "SCHEMA", "MujocoBackend", "MujocoConf", "build_model", "cached_model",
+           "from_trial_conf"]
 
 
 @dataclass
@@ -134,6 +137,28 @@ def _sensor_list():
         ("angvel", S.mjSENS_FRAMEANGVEL, "ft"),
     ) + tuple((f"q_{j}", S.mjSENS_JOINTPOS, j) for j in _JOINTS) \
         + tuple((f"qd_{j}", S.mjSENS_JOINTVEL, j) for j in _JOINTS[6:])
+
+
+#: Compiled models kept per process (:func:`cached_model`), the most recently used last.
+_MODELS: "collections.OrderedDict[str, Any]" = collections.OrderedDict()
+MODEL_CACHE_MAX = 4
+
+
+def cached_model(conf: MujocoConf, payload: PayloadConf, task: TaskConf):
+    """A copy of the compiled model of :func:`build_model`, compiled once per process for the
+    same ``(conf, payload, task)``: every trial of a sweep's worker but the first copies it
+    (``mj_copyModel``, 0.15 ms) instead of compiling it again (0.8-1.0 ms warm, 1 % of a paper
+    trial). The key is the three configs' reprs, every field of them, so two configs that
+    differ in anything the model could depend on never share one. Each backend gets its own
+    copy: it writes into its model (the grasp weld's pose, the payload's contact bits)."""
+    key = repr((conf, payload, task))
+    model = _MODELS.pop(key, None)
+    if model is None:
+        model = build_model(conf, payload, task)
+    _MODELS[key] = model
+    while len(_MODELS) > MODEL_CACHE_MAX:
+        _MODELS.popitem(last=False)
+    return copy.copy(model)  # a deep copy (mj_copyModel)
 
 
 def build_model(conf: MujocoConf, payload: PayloadConf, task: TaskConf):
@@ -243,7 +268,7 @@ class MujocoBackend(Backend):
         self.dt = float(conf.control_period_s)
         self.gripper_mass_kg = float(conf.gripper_mass)
         self._substeps = int(conf.physics_substeps)
-        self.model = m = build_model(conf, payload, task)
+        self.model = m = cached_model(conf, payload, task)
         self.data = mujoco.MjData(m)
         self._q_home = home_q(task)
         self._crossbar_z = scene_layout(conf, payload, task).crossbar_z
