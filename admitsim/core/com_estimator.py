@@ -28,10 +28,13 @@ with isotropic independent residuals (``Σ_e = σ² I``, ``σ² = RSS / (3 n - r
 the textbook ``σ² (AᵀA)⁻¹``. The full ``Σ_e`` matters because the force's noise enters the
 residual as ``r × δf``, larger across ``r`` than along it: with the plain formula the error
 of one component was 1.2 times its ``r_std``, of another 0.7 times. ``r_std`` is the square
-root of the diagonal. The force's noise also shrinks ``r`` by ``2 σ_f² / (λ / n)``
-(errors in variables): 6.5e-4 of ``r_z`` for 0.1 N of noise on 15 N at ±25° (26 µm at
-0.04 m: a third of ``r_std`` after 500 independent samples, equal to it after ~5000), and
-immaterial beside the 5 mm asked of the fit.
+root of the diagonal. The force's noise also biases ``r`` (errors in variables). Independent
+noise shrinks it by ``2 σ_f² / (λ / n)``, 6.5e-4 of ``r_z`` for 0.1 N of noise on 15 N at ±25°
+(26 µm at 0.04 m). A wrist sensor's force noise arises at the flange, though, and reaches the
+torque about the TCP as ``-h ẑ × δf``. The correlation that makes is larger: −0.17 mm of
+``r_z`` in the ±25° reorientation of ``docs/six_axes.md`` (a Monte Carlo of a trial's own
+samples; 5 µm without it), a quarter of ``r_std`` there, and immaterial beside the 5 mm
+asked of the fit.
 
 Frames. ``r`` is constant only in the tool frame (in the base frame it turns with the wrist),
 so every vector goes in in the tool frame: with ``R = rotvec_to_matrix(tcp_pose[3:])`` (tool
