@@ -4,9 +4,11 @@ assertions in tests)."""
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
+from admitsim.backends.sim import SETTLE_STEPS
 from runners.bench import BENCHES, main
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
@@ -30,7 +32,9 @@ def test_bench_smoke_runs_every_benchmark(tmp_path, capsys):
         trial = data["trial"][engine]
         if "skipped" in trial:
             continue
-        assert trial["physics_steps"] > 0 and trial["ratio"] > 1.0
-        assert trial["framework_us_per_tick"] > 0 and trial["real_time_factor"] > 0
+        # The floor under the figures: one physics step a tick (physics_substeps = 1) and the
+        # reset's settling steps, so the ratio is to the trial's own stepping.
+        assert trial["physics_steps"] == trial["ticks"] + SETTLE_STEPS, trial
+        assert all(math.isfinite(v) for v in trial.values()), trial
     assert "skipped" not in data["trial"]["pybullet"]
     assert data["memory"]["one_trial_peak_mb"] > 0

@@ -188,6 +188,25 @@ def test_help_lists_every_key_with_unit_default_and_bounds():
     line = next(ln for ln in out.splitlines() if ln.strip().startswith("payload.mass "))
     assert "default 1.5" in line and "unit kg" in line and ">= 0.01, <= 5" in line
     assert "backend.force_cap (rtde)" in out
+    # Every key: the trial's and each backend's own (labelled with its backend), each on a
+    # line of its own with its unit where it has one.
+    from admitsim.backends import backend_schemas
+    from admitsim.config import TrialConf
+    from admitsim.params import describe_params
+
+    lines = [ln.split(maxsplit=2) for ln in out.splitlines() if ln.startswith("  ")]
+    listed: dict[tuple[str, str], str] = {}  # (key, its backend's label or ""): the line
+    for words in lines:
+        label = words[1] if len(words) > 1 and words[1].startswith("(") else ""
+        listed[(words[0], label)] = " ".join(words)
+    docs = [(d, "") for d in describe_params(TrialConf) if not d.key.startswith("backend.")]
+    for name, schema in backend_schemas().items():
+        docs += [(d, f"({name})") for d in describe_params(schema, "backend.")]
+    for d, label in docs:
+        # A key every backend shares is listed once, unlabelled.
+        line = listed.get((d.key, label)) or listed.get((d.key, ""))
+        assert line is not None, (d.key, label)
+        assert not d.unit or f"unit {d.unit}" in line, (d.key, line)
     code, out, _ = run_entry(["--version"])
     assert code == 0 and out.startswith("admitsim ")
 

@@ -87,14 +87,40 @@ def run(est: MassEstimator, n: int, rng, m_u: float, accel_z=0.0, contact_up=0.0
 @pytest.mark.parametrize("m_u", [0.5, 1.5, 3.0])
 def test_recovers_known_mass_within_one_percent(rng, m_u):
     """A still payload under the UR5e's force noise is recovered within 1 %: the mean of the
-    estimate over 2 s (what metrics.json reports) and, within 2 %, each single estimate."""
+    estimate over 2 s (what metrics.json reports); the last single estimate within 30 g."""
     est = MassEstimator(M_G, DT)
     hist: list[float] = []
     out = run(est, 1500, rng, m_u, history=hist)
     assert np.mean(hist[-1000:]) == pytest.approx(m_u, rel=0.01)
     assert out.mass_kg == pytest.approx(m_u, abs=0.03)
-    # The reported spread is what the noise predicts: sigma_F / (g sqrt(window)).
-    assert out.std_kg == pytest.approx(F_NOISE / G / np.sqrt(100), rel=0.5)
+
+
+@pytest.mark.parametrize("m_u", [0.5, 3.0])
+def test_reported_spread_is_what_the_filtered_noise_predicts(m_u):
+    """``std_kg`` is the spread of Eq. (12) over the last ``spread_window`` (W = 100) ticks, of
+    signals through a 25-sample moving average. Linearised, Eq. (12)'s noise is
+    ``-(δf_z + m δa_z) / g`` (``m`` the held mass with the gripper), of variance
+    ``(σ_f² + m² σ_a²) / (N g²)`` after the N-sample average, whose autocorrelation is
+    ``1 - k/N``; a window's spread then has the mean square
+    ``σ² (1 - (1 + 2 Σ_k (1 - k/W) ρ_k) / W)``. Over 20,000 ticks (200 windows) the mean
+    square of the reported spread is that within 15 % (measured 0.97-1.06 of it over seeds;
+    a spread scaled by 1.3 or 0.7 fails)."""
+    rng = np.random.default_rng(7)
+    est = MassEstimator(M_G, DT)
+    a_noise = 0.05
+    sq = []
+    for i in range(20000):
+        f = tool_force(M_G + m_u, 0.0) + rng.normal(0.0, F_NOISE, 3)
+        a = specific_force(0.0) + rng.normal(0.0, a_noise, 3)
+        out = est.update(f, a, True)
+        if i >= 500:  # the windows full
+            sq.append(out.std_kg ** 2)
+    n, w = WINDOWS["force_window"], 100
+    assert EstimatorConf().spread_window == w
+    rho = [1.0 - k / n if k < n else 0.0 for k in range(w)]
+    var = (F_NOISE ** 2 + (M_G + m_u) ** 2 * a_noise ** 2) / (n * G ** 2)
+    expected = var * (1.0 - (1.0 + 2.0 * sum((1.0 - k / w) * rho[k] for k in range(1, w))) / w)
+    assert np.mean(sq) == pytest.approx(expected, rel=0.15)
 
 
 def test_recovers_mass_while_accelerating(rng):

@@ -62,7 +62,8 @@ def test_a_step_push_is_found_with_its_rows_and_force(rng, force):
     t = data["t_s"]
     assert t[rows.start] == pytest.approx(4.0, abs=0.01)
     assert t[rows.stop - 1] == pytest.approx(6.5, abs=0.01)
-    np.testing.assert_allclose(f, force, atol=0.05 * np.linalg.norm(force))
+    size = float(np.linalg.norm(force))
+    np.testing.assert_allclose(f, force, atol=(0.05 if size < 6.0 else 0.03) * size)
     m = push_metrics(data, f, rows)
     assert m["stiffness_N_per_m"] == pytest.approx(K, rel=0.03)
 

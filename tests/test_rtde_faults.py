@@ -122,9 +122,11 @@ def _assert_data_kept(out: Path, o: Outcome, reason: str, loop: bool) -> None:
     assert "\n" not in (on_disk.get("error") or "")
     if loop:
         df = pd.read_parquet(out / "timeseries.parquet")
-        # Half a second of motion before the fault: 250 ticks at 2 ms, fewer when the
-        # machine is loaded (a sample the loop missed is no row).
-        assert len(df) == on_disk["ticks"] > 50, "the data up to the fault is kept"
+        # Every row the loop made is on disk, from before the fault: the faults come 0.1 s
+        # or more into the first motion. (How many rows that is depends on the machine's
+        # load: a sample the loop missed is no row.)
+        assert len(df) == on_disk["ticks"] > 0, "the data up to the fault is kept"
+        assert df["t_s"].iloc[0] < o.t_fault - 0.05, (df["t_s"].iloc[0], o.t_fault)
         assert df["t_s"].is_monotonic_increasing
         # The rows run up to the fault (the stop comes within its bound after it).
         assert o.t_fault - 0.01 <= df["t_s"].iloc[-1] <= o.t_fault + 0.5

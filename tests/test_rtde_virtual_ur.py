@@ -282,8 +282,8 @@ def test_check_backend_passes_against_the_virtual_ur(vur_factory):
 @pytest.mark.sim
 def test_experiment_3_over_rtde_completes(vur_factory, tmp_path):
     """Experiment 3 over ur_rtde against the PyBullet arm: all six waypoints, the mass estimate
-    within 5 % of the 1.5 kg payload, the tick period near 2 ms and recorded, and the arm told
-    to stop at the end."""
+    within 5 % of the 1.5 kg payload, the tick period recorded and never below the 2 ms that
+    paces it, and the arm told to stop at the end."""
     v = vur_factory(robot="pybullet")
     m = _trial(v.host, tmp_path)
     assert m["completed"], m.get("failure_reason")
@@ -378,10 +378,12 @@ def test_dry_run_sends_no_motion_command(vur_factory, tmp_path):
     assert st["scripts"] == [] and st["motion_commands_received"] == 0
     assert np.allclose(st["tcp_pose"], pose0)
     lines = log.read_text().splitlines()
-    # Most of the 500 ticks of that second: on a loaded machine the loop skips some samples
-    # (203 of 500 logged at a load of 6 on this 2-core machine).
-    assert len(lines) > 150 and json.loads(lines[0])["cmd"] == "speedL"
+    assert json.loads(lines[0])["cmd"] == "speedL"
     speedl = [ln for ln in lines if json.loads(ln)["cmd"] == "speedL"]
+    # One logged speedL a tick that commanded (all but the last, which stopped on the
+    # duration): how many ticks that second holds is the machine's load (203 of 500 at a
+    # load of 6 on this 2-core machine), not the dry run's.
+    assert len(speedl) == m["ticks"] - 1 > 0, (len(speedl), m["ticks"])
     assert m["commands_sent"] == 0 and m["commands_logged_dry"] == len(speedl)
     assert json.loads(lines[-1])["cmd"] == "speedStop"  # the stop it would have sent last
 

@@ -45,7 +45,8 @@ def test_polynomial_is_the_feedback_of_the_blocks():
 
 def test_stiffest_surface_grows_with_the_damping():
     """The paper's damping settles on a surface of about 1.35 kN/m at K = 300 N/m (PyBullet's
-    arm: no lag); zeta 20 on 34 kN/m, about 20-25 times more (the limit grows about as B);
+    arm: no lag); zeta 20 on 34 kN/m, 25 times more (the limit grows a little faster than
+    B, 20 times more: checked within 20-30);
     a 5-sample filter with zeta 20 on more than ten times that."""
     s = LoopSetting(k=300.0, mode="gated", arm=ArmModel(gain=0.9998))
     paper = contact_stiffness_limit(s)
@@ -53,7 +54,7 @@ def test_stiffest_surface_grows_with_the_damping():
     short = contact_stiffness_limit(contact_setting(s.replace(force_window=5, accel_window=5),
                                                     20.0))
     assert 1.0e3 < paper < 2.0e3
-    assert 15 < damped / paper < 30
+    assert 20 < damped / paper < 30
     assert short > 10 * damped
 
 

@@ -94,18 +94,42 @@ def test_inertia_option_removes_the_overshoot(tmp_path_factory, mass, k):
 
 
 @pytest.mark.sim
+def _capped_step(step_m: float, m: float, b: float, k: float, cap: float, accel: float):
+    """The rule's step response ``m x'' + b x' + k x = k step`` (underdamped), and a TCP that
+    follows its velocity within speedL's cap and acceleration limit: the peak of the rule's
+    velocity (m/s) and the largest lag of the TCP behind it (m), integrated at 0.1 ms."""
+    wn, zeta = math.sqrt(k / m), b / (2.0 * math.sqrt(k * m))
+    wd, h = wn * math.sqrt(1.0 - zeta * zeta), 1e-4
+    t = np.arange(0.0, 2.0, h)
+    v = step_m * wn / math.sqrt(1.0 - zeta * zeta) * np.exp(-zeta * wn * t) * np.sin(wd * t)
+    v_tcp, lag, worst = 0.0, 0.0, 0.0
+    for vi in v:
+        v_tcp += min(max(min(vi, cap) - v_tcp, -accel * h), accel * h)
+        lag += (vi - v_tcp) * h
+        worst = max(worst, lag)
+    return float(v.max()), worst
+
+
 def test_paper_step_reference_overshoots_as_its_damping_ratio_says(tmp_path_factory):
     """The paper's setting is kept as it was: experiment 3 with the step reference runs into
-    the 0.5 m/s cap (p_a' peaks at 0.60 m/s, the TCP lags p_a by 23 mm) and p_a overshoots
-    the 0.14 m move to the shelf by about what damping ratio 0.78 gives for a step,
-    0.14 m exp(-pi zeta / sqrt(1 - zeta^2)) = 2.6 mm (within 20 %: the move starts while the
-    arm still moves)."""
+    the 0.5 m/s cap, and p_a overshoots the 0.14 m move to the shelf by about what damping
+    ratio 0.78 gives for a step, 0.14 m exp(-pi zeta / sqrt(1 - zeta^2)) = 2.6 mm (within
+    20 %: the move starts while the arm still moves).
+
+    The cap is met on the lift, the longest move (0.195 m). Along z the compensation leaves
+    the rule the gripper's inertia alone (F_ext,z + F_exc,z = -m_g p''_z: see the
+    controller's docstring), so the lift is the step response of M + m_g = 5 kg on K = 300
+    with B = 2 sqrt(M K): its velocity peaks at 0.598 m/s (p_a' within 0.02 m/s of it), and a
+    TCP held to speedL's 0.5 m/s and 5 m/s² falls 20.7 mm behind it (the lag within 15 %:
+    measured 23 mm, the tracking term and the forces of the lag aside)."""
     m, df = trial(tmp_path_factory, "exp=3")
     assert m["label"] == "exp3" and m["completed"]
     zeta = math.sqrt(4.0 / (4.0 + 1.0 + 1.5))
     assert m["overshoot_mm"] == pytest.approx(
         140.0 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta**2)), rel=0.2)
+    v_peak, lag = _capped_step(0.22 - 0.025, 4.0 + 1.0, 2.0 * math.sqrt(4.0 * 300.0), 300.0,
+                               0.5, 5.0)
     va = np.linalg.norm(df[["va_x_mps", "va_y_mps", "va_z_mps"]].to_numpy(), axis=1)
-    assert va.max() == pytest.approx(0.60, abs=0.02)
-    assert m["max_tracking_lag_mm"] == pytest.approx(23.0, rel=0.1)
+    assert va.max() == pytest.approx(v_peak, abs=0.02)
+    assert m["max_tracking_lag_mm"] == pytest.approx(1e3 * lag, rel=0.15)
     assert m["time_at_speed_cap_s"] > 0.1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import ur_analytic_ik as ur_ik  # the test extra: pip install -e ".[test]"
@@ -61,15 +63,29 @@ def test_inverse_kinematics_start_pose_is_elbow_up_and_tool_down():
 
 
 def test_urdf_masses_and_limits():
-    """The URDF carries the published link masses, a 1 kg gripper, the torque limits and the
-    joint speed limit."""
-    text = ur5e.urdf()
-    for m in ur5e.LINK_MASSES:
-        assert f'<mass value="{m:.10g}"/>' in text
-    assert ur5e.GRIPPER.mass == pytest.approx(1.0)
-    for tau in ur5e.TORQUE_LIMITS:
-        assert f'effort="{tau:g}"' in text
-    assert text.count('velocity="3.141592654"') == 6
+    """The generated URDF, parsed, carries Universal Robots' published UR5e data (written here
+    from UR's DH-parameter page and the UR5e's technical specification, not read from the
+    module that writes the URDF): the six moving links' masses, the joints' torque limits
+    (150 N·m for the base, shoulder and elbow, 28 N·m for the wrists) and speed limit
+    (180 °/s), and a gripper of 1 kg in all (housing and two fingers)."""
+    import xml.etree.ElementTree as ET
+
+    published_kg = {"shoulder_link": 3.761, "upper_arm_link": 8.058, "forearm_link": 2.846,
+                    "wrist_1_link": 1.37, "wrist_2_link": 1.3, "wrist_3_link": 0.365}
+    published_nm = {"shoulder_pan_joint": 150.0, "shoulder_lift_joint": 150.0,
+                    "elbow_joint": 150.0, "wrist_1_joint": 28.0, "wrist_2_joint": 28.0,
+                    "wrist_3_joint": 28.0}
+    root = ET.fromstring(ur5e.urdf())
+    mass = {link.get("name"): float(link.find("inertial/mass").get("value"))
+            for link in root.findall("link") if link.find("inertial/mass") is not None}
+    for link, m in published_kg.items():
+        assert mass[link] == pytest.approx(m, abs=1e-9), link
+    gripper = mass["gripper_link"] + mass["finger_left_link"] + mass["finger_right_link"]
+    assert gripper == pytest.approx(1.0, abs=1e-9)
+    limits = {j.get("name"): j.find("limit") for j in root.findall("joint")}
+    for joint, tau in published_nm.items():
+        assert float(limits[joint].get("effort")) == tau, joint
+        assert float(limits[joint].get("velocity")) == pytest.approx(math.pi, abs=1e-8), joint
 
 
 @pytest.mark.sim
