@@ -59,8 +59,9 @@ def held_still(payload: PayloadConf, scene: SceneConf, turn: np.ndarray | None =
     """Grasp ``payload`` at the grasp waypoint, lift it 0.1 m, turn the tool to
     ``turn @ R_DOWN`` (base frame), hold. Returns the mean still ``wrench_base`` (6,),
     ``R_tcp`` (3, 3: tool -> base), the gripper's own torque about the TCP from its model
-    (3,) and the payload's centre of mass relative to the TCP in the tool frame (3,), from
-    PyBullet's body."""
+    (3,), the payload's centre of mass relative to the TCP in the tool frame (3,), from
+    PyBullet's body, and the same as the backend reports it (``payload_com_grasp_m``: its
+    mean while held away from every surface)."""
     task = TaskConf(waypoints=[GRASP, [GRASP[0], GRASP[1], GRASP[2] + 0.1]],
                     grasp_waypoint=1, release_waypoint=2)
     conf = PyBulletConf(sensor=NO_NOISE, scene=scene)
@@ -105,7 +106,8 @@ def held_still(payload: PayloadConf, scene: SceneConf, turn: np.ndarray | None =
         com = np.array(pb.getBasePositionAndOrientation(b.body_ids["payload"],
                                                         physicsClientId=cid)[0])
         assert np.abs(r_tcp - target_r).max() < 0.01  # the turn was made
-        return w, r_tcp, tau_grip, r_tcp.T @ (com - tcp)
+        truth = np.asarray(b.run_stats()["payload_com_grasp_m"])
+        return w, r_tcp, tau_grip, r_tcp.T @ (com - tcp), truth
 
 
 CASES = {
@@ -125,7 +127,7 @@ def test_torque_is_the_moment_of_the_weight_at_the_centre_of_mass(name, capsys):
     the force is the payload's weight, ``-m g`` along z within 1 % (beyond the gripper's);
     and the scene put the centre of mass where the config says, within 1 mm."""
     payload, scene, turn = CASES[name]
-    w, r_tcp, tau_grip, com_tool = held_still(payload, scene, turn)
+    w, r_tcp, tau_grip, com_tool, truth = held_still(payload, scene, turn)
     m = payload.mass
     f = np.array([0.0, 0.0, -m * G])
     expect = np.cross(r_tcp @ np.asarray(payload.com_offset_m), f)
@@ -138,6 +140,9 @@ def test_torque_is_the_moment_of_the_weight_at_the_centre_of_mass(name, capsys):
               f"at the body's centre of mass {np.round(1000 * com_tool, 2)} mm) "
               f"(gripper's own {np.round(tau_grip, 4)} N·m); f_z {w[2]:.3f} N")
     assert np.abs(com_tool - payload.com_offset_m).max() < 1e-3
+    # What the run's metrics give as the truth for the centre-of-mass estimate: the held
+    # payload's, which the grasp keeps within 0.02 mm through the lift and the turn.
+    assert np.abs(truth - com_tool).max() < 2e-5, 1000 * (truth - com_tool)
     assert err < 0.01
     f_payload = w[:3] + np.array([0.0, 0.0, ur5e.GRIPPER.mass * G])
     assert f_payload[2] == pytest.approx(-m * G, rel=0.01)
@@ -151,7 +156,7 @@ def test_centred_cube_reads_no_payload_torque(turn, floor, capsys):
     floor of its own of 8 mN·m (PyBullet mis-reports the prismatic fingers' load held
     sideways, see admitsim/robots/ur5e.py; the same 8 mN·m is in every turned case above,
     under their 1 %)."""
-    w, _, tau_grip, com_tool = held_still(PayloadConf(), BIN, turn)
+    w, _, tau_grip, com_tool, _ = held_still(PayloadConf(), BIN, turn)
     with capsys.disabled():
         print(f"\ncentred cube: tau - tau_gripper = {np.round(w[3:] - tau_grip, 4)} N·m")
     assert np.abs(w[3:] - tau_grip).max() < floor
@@ -225,7 +230,8 @@ def test_offcentre_preset_trial_completes(tmp_path, capsys):
 def test_mujoco_reads_the_same_moment(payload, scene, capsys):
     """The MuJoCo scene builds the same payloads: held still tool down, its torque about the
     TCP is ``r_base x (0, 0, -m g)`` within 1 % (the gripper's own is nil there: its centre
-    of mass is on the tool axis, the fingers symmetric) and the force the payload's weight."""
+    of mass is on the tool axis, the fingers symmetric) and the force the payload's weight;
+    the backend's truth for the centre-of-mass estimate is where the weld holds it."""
     pytest.importorskip("mujoco")
     from admitsim.backends.mujoco_backend import MujocoBackend, MujocoConf
 
@@ -245,6 +251,14 @@ def test_mujoco_reads_the_same_moment(payload, scene, capsys):
             samples.append(b.read().wrench_base)
         w = np.mean(samples, axis=0)
         r_tcp = rotvec_to_matrix(b.read().tcp_pose[3:])
+        # The truth the run's metrics give the estimate (payload_com_grasp_m), against the
+        # payload body's centre of mass in the gripper body's frame, less the TCP's offset.
+        d, g = b.data, b._grip_body
+        own = (d.xmat[g].reshape(3, 3).T @ (d.xipos[b._payload_body] - d.xpos[g])
+               - [0.0, 0.0, ur5e.GRIPPER.tcp_z])
+        truth = np.asarray(b.run_stats()["payload_com_grasp_m"])
+    assert np.abs(truth - own).max() < 2e-5, 1000 * (truth - own)
+    assert np.abs(truth - payload.com_offset_m).max() < 1e-3
     f = np.array([0.0, 0.0, -payload.mass * G])
     expect = np.cross(r_tcp @ np.asarray(payload.com_offset_m), f)
     err = np.linalg.norm(w[3:] - expect) / np.linalg.norm(expect)

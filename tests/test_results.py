@@ -484,3 +484,37 @@ def test_runners_shims_still_run_the_commands(sweep_dir, tmp_path):
                          cwd=root, capture_output=True, text=True, check=False)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
     assert bad.stderr.startswith("python -m runners.figures: no such folder")
+
+
+def _six_axes_run(seed: int, est_mm, grasp_mm=None) -> "Run":
+    """A run of the off-centre bar preset as Table 5 reads it: its config (the payload, the
+    rotational admittance) and the metrics it uses."""
+    from admitsim.results.runs import Run
+
+    metrics = {"completed": True, "failure_reason": None, "sag_mm": 0.1,
+               "orientation_sag_deg": 0.05, "orientation_sag_expected_deg": 4.15,
+               "com_estimate_m": [v / 1000.0 for v in est_mm],
+               "com_estimate_std_m": [0.0005, 0.0005, 0.0008], "mass_estimate_kg": 1.5,
+               "payload_mass_kg": 1.5, "seed": seed}
+    if grasp_mm is not None:
+        metrics["payload_com_grasp_m"] = [v / 1000.0 for v in grasp_mm]
+    config = {"payload": {"mass": 1.5, "shape": "bar", "com_offset_m": [0.1, 0.0, 0.0]},
+              "rot": {"mode": "admittance", "k": 20.0, "torque_compensation": True},
+              "task": {"orientations": None}}
+    return Run(path=Path(f"/runs/{seed}"), metrics=metrics, config=config)
+
+
+def test_table5_measures_the_estimate_against_the_grasp_it_was_made_in():
+    """Table 5's COM error is the estimate's distance from where the simulated grasp held the
+    payload's centre of mass (``payload_com_grasp_m``), the configured offset only for a run
+    without it; seeds whose grasps seated the payload differently still share one row (the
+    setting is the configured offset)."""
+    from admitsim.results.six_axes import table5
+
+    runs = [_six_axes_run(0, [100.0, 0.0, -1.5], grasp_mm=[100.0, 0.0, -0.5]),  # 1.0 mm
+            _six_axes_run(1, [100.0, 0.0, -2.4], grasp_mm=[100.0, 0.0, -0.4]),  # 2.0 mm
+            _six_axes_run(2, [103.0, 0.0, 0.0])]  # no grasp truth: against the offset, 3.0
+    t = table5(runs)
+    assert len(t.data) == 1 and int(t.data["n"].iloc[0]) == 3
+    assert t.data["com_error_mm_mean"].iloc[0] == pytest.approx(2.0, abs=1e-9)
+    assert t.data["com_error_mm_std"].iloc[0] == pytest.approx(1.0, abs=1e-9)

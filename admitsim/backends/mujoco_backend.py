@@ -70,6 +70,7 @@ import numpy as np
 from admitsim.backends.base import Backend, GripperCommand, Observation
 from admitsim.backends.sim import (
     SETTLE_STEPS,
+    HeldComTruth,
     SensedObservation,
     SimConf,
     SpeedL,
@@ -323,6 +324,7 @@ class MujocoBackend(Backend):
         self._grip_cmd: GripperCommand = "open"
         self._grip_ticks = 0
         self._physics_steps, self._physics_s = 0, 0.0
+        self._held_com = HeldComTruth()
         self._pushed = False
         mj.mj_forward(m, d)
         self._step(SETTLE_STEPS)
@@ -354,8 +356,18 @@ class MujocoBackend(Backend):
     def run_stats(self) -> dict:
         """Physics steps of this run and the wall time spent inside ``mj_step2``/``mj_step1``
         (the floor under a simulated tick: the rest of a trial's wall time is the
-        framework's)."""
-        return {"physics_steps": self._physics_steps, "physics_wall_s": self._physics_s}
+        framework's); the payload's true centre of mass in the grasp
+        (``payload_com_grasp_m``, tool frame, from the TCP, m, while held and touching nothing
+        else: :class:`~admitsim.backends.sim.HeldComTruth`)."""
+        return {"physics_steps": self._physics_steps, "physics_wall_s": self._physics_s,
+                "payload_com_grasp_m": self._held_com.mean()}
+
+    def _payload_com_tool(self) -> list[float]:
+        """The payload's true centre of mass from the TCP, tool frame, m (the tcp site has the
+        flange's orientation)."""
+        d, t = self.data, self._tcp_site
+        return (d.site_xmat[t].reshape(3, 3).T
+                @ (d.xipos[self._payload_body] - d.site_xpos[t])).tolist()
 
     # ------------------------------------------------------------------ control
 
@@ -472,6 +484,8 @@ class MujocoBackend(Backend):
                 and s[self._pads[1]] > 0:
             self._set_held(True)
         contacts = frozenset(label for i, label in self._touch if s[i] > 0)
+        if self._held and not contacts and self._t_ticks % HeldComTruth.PERIOD == 0:
+            self._held_com.add(self._payload_com_tool())
         # sensordata: force 0:3, torque 3:6, accel 6:9, tcp_pos 9:12, quat (w, x, y, z) 12:16,
         # x/y/z axes 16:25 (the columns of the flange's rotation), tcp_linvel 25:28,
         # angvel 28:31, joint positions 31:39 (arm, fingers), finger velocities 39:41.

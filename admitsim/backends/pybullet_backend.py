@@ -86,6 +86,7 @@ import numpy as np
 from admitsim.backends.base import Backend, GripperCommand, Observation
 from admitsim.backends.sim import (
     SETTLE_STEPS,
+    HeldComTruth,
     SensedObservation,
     SimConf,
     SpeedL,
@@ -250,6 +251,7 @@ class PyBulletBackend(Backend):
         self._grip_cmd: GripperCommand = "open"
         self._grip_ticks = 0
         self._grasp: int | None = None
+        self._held_com = HeldComTruth()
         self._contacts: frozenset = frozenset()
         self._physics_steps, self._physics_s = 0, 0.0
         self._step(SETTLE_STEPS)
@@ -414,8 +416,21 @@ class PyBulletBackend(Backend):
 
     def run_stats(self) -> dict:
         """Physics steps of this run and the wall time spent inside ``stepSimulation`` (the
-        floor under a simulated tick: the rest of a trial's wall time is the framework's)."""
-        return {"physics_steps": self._physics_steps, "physics_wall_s": self._physics_s}
+        floor under a simulated tick: the rest of a trial's wall time is the framework's);
+        the payload's true centre of mass in the grasp (``payload_com_grasp_m``, tool frame,
+        from the TCP, m, while held and touching nothing else: :class:`HeldComTruth`)."""
+        return {"physics_steps": self._physics_steps, "physics_wall_s": self._physics_s,
+                "payload_com_grasp_m": self._held_com.mean()}
+
+    def _payload_com_tool(self) -> list[float]:
+        """The payload's true centre of mass from the TCP, tool frame, m (PyBullet's base
+        position is its inertial frame's)."""
+        cid = self._cid
+        pos = p.getBasePositionAndOrientation(self._payload, physicsClientId=cid)[0]
+        ls = p.getLinkState(self._rob, _FT, computeForwardKinematics=1, physicsClientId=cid)
+        rot = p.getMatrixFromQuaternion(ls[5])  # the flange's frame, row-major
+        tcp = [o + self._tcp_z * z for o, z in zip(ls[4], rot[2::3])]  # along the tool z
+        return list(_rotate_t(rot, *(c - t for c, t in zip(pos, tcp))))
 
     def apply_external_force(self, body: str, force_base: np.ndarray) -> None:
         """Apply ``force_base`` (3,) N, base (= world) frame, at the centre of mass of
@@ -494,6 +509,9 @@ class PyBulletBackend(Backend):
                 self._make_grasp()
         elif self._t_ticks % CONTACT_PERIOD == 0:
             self._contacts = self._read_contacts()[0]
+            if self._grasp is not None and not self._contacts \
+                    and self._t_ticks % HeldComTruth.PERIOD == 0:
+                self._held_com.add(self._payload_com_tool())
         s0, s1, s2, s3, s4, s5 = js[:6]
         q = [s0[0], s1[0], s2[0], s3[0], s4[0], s5[0]]
         # speedL's Jacobian, closed form (PyBullet's calculateJacobian, to 1e-10, tested).

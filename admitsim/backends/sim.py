@@ -33,7 +33,8 @@ from admitsim.sensors import SensorConf, SensorModel
 if TYPE_CHECKING:
     from admitsim.config import TrialConf
 
-__all__ = ["DLS_DAMPING", "SETTLE_STEPS", "Box", "SceneConf", "SceneLayout", "SensedObservation",
+__all__ = ["DLS_DAMPING", "SETTLE_STEPS", "Box", "HeldComTruth", "SceneConf", "SceneLayout",
+           "SensedObservation",
            "SimConf", "SpeedL", "check_payload_in_bin", "check_reachable", "crossbar_underside_z",
            "dls", "gripper_state", "home_q", "quat_to_rotvec", "scene_layout"]
 
@@ -423,6 +424,34 @@ class SpeedL:
         if peak > ur5e.JOINT_SPEED_LIMIT:
             qd = [x * (ur5e.JOINT_SPEED_LIMIT / peak) for x in qd]
         return qd
+
+
+class HeldComTruth:
+    """The payload's true centre of mass in the grasp, for the estimate to be measured against
+    (``payload_com_grasp_m`` in a simulated run's metrics): the mean, tool frame, from the
+    TCP, of samples taken every :attr:`PERIOD` ticks while the grasp holds the payload and it
+    touches nothing else (a carry, not a grasp or a release against a surface).
+
+    Not the configured ``payload.com_offset_m``: a simulated grasp seats the payload a fraction
+    of a millimetre off its configured place (0.49 mm below it in PyBullet, 0.33 in MuJoCo, for
+    the 0.1 m bar), and it holds it there within 0.01 mm over a carry. A backend queries its
+    engine for each sample; one every :attr:`PERIOD` ticks costs a tenth of a microsecond a
+    tick.
+    """
+
+    PERIOD = 20
+
+    def __init__(self) -> None:
+        self._sum = [0.0, 0.0, 0.0]
+        self._n = 0
+
+    def add(self, r) -> None:
+        self._sum = [s + float(x) for s, x in zip(self._sum, r)]
+        self._n += 1
+
+    def mean(self) -> list[float] | None:
+        """The mean (m), or None if nothing was held away from every surface."""
+        return [s / self._n for s in self._sum] if self._n else None
 
 
 def quat_to_rotvec(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:

@@ -37,13 +37,24 @@ def _cfg(run: Run, *path: str, default=None):
 
 
 def _com_true(run: Run) -> np.ndarray:
+    """The payload's true centre of mass (tool frame, from the TCP): where the simulated
+    grasp holds it (``payload_com_grasp_m``: a simulated grasp seats the payload a fraction
+    of a millimetre off its configured place), else the configured ``payload.com_offset_m``
+    (a real robot's run, or one from before the key)."""
+    grasp = run.metrics.get("payload_com_grasp_m")
+    if grasp and all(v is not None for v in grasp):
+        return np.asarray(grasp, dtype=float)
+    return _com_offset(run)
+
+
+def _com_offset(run: Run) -> np.ndarray:
     return np.asarray(_cfg(run, "payload", "com_offset_m", default=[0.0, 0.0, 0.0]),
                       dtype=float)
 
 
 def six_axes_runs(runs: Sequence[Run]) -> list[Run]:
     """The runs whose payload's centre of mass is off the grasp centre."""
-    return [r for r in runs if np.linalg.norm(_com_true(r)) > 0]
+    return [r for r in runs if np.linalg.norm(_com_offset(r)) > 0]
 
 
 def _k_rot(run: Run):
@@ -61,7 +72,7 @@ def setting_of(run: Run) -> tuple:
     orients = _cfg(run, "task", "orientations")
     reorients = bool(orients) and any(o is not None and np.linalg.norm(o) > 0 for o in orients)
     return (mode, _k_rot(run) if mode != "hold" else None, comp, reorients,
-            float(run.metrics.get("payload_mass_kg") or 0.0), tuple(_com_true(run).tolist()))
+            float(run.metrics.get("payload_mass_kg") or 0.0), tuple(_com_offset(run).tolist()))
 
 
 def _setting_text(key: tuple) -> str:
@@ -103,7 +114,8 @@ def table5(runs: Sequence[Run]) -> Table:
     and the reference while carrying at rest, over the window of ``sag_mm``). Predicted:
     ``orientation_sag_expected_deg``, the same window's mean torque at the TCP (gripper
     removed) over ``K_rot``, the spring's answer. Centre of mass: ``|r̂ - r|`` of
-    ``com_estimate_m`` against ``payload.com_offset_m`` (gripper frame), and the norm of its
+    ``com_estimate_m`` against where the simulated grasp holds the payload's centre of mass
+    (``payload_com_grasp_m``; else ``payload.com_offset_m``), tool frame, and the norm of its
     standard error ``com_estimate_std_m``.
     """
     runs = six_axes_runs(runs)
@@ -149,8 +161,9 @@ def table5(runs: Sequence[Run]) -> Table:
          "steps by 25° there and the column is the wrist's lag behind it, not a sag; the rows "
          "without it hold still at the lift (the presets' 3 s dwell)."),
         ("COM error: |r̂ − r| of the centre-of-mass estimate (least squares of τ = r × f over "
-         "the carried stretch) against the configured offset; std. error: the norm of its "
-         "standard error. Without a reorientation r's component along the weight is not "
+         "the carried stretch) against where the simulated grasp holds the payload's centre "
+         "of mass (payload_com_grasp_m, 0.3-0.5 mm below the configured offset; the offset "
+         "for a run without it); std. error: the norm of its standard error. Without a reorientation r's component along the weight is not "
          "observable (n/a when the estimate never became observable)."),
     ]
     return Table("table5", "Table 5: Off-centre payload, six axes (simulation)",
