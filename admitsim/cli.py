@@ -644,6 +644,28 @@ def _check_cfg_command(argv: Sequence[str]) -> None:
         validate(cfg)
 
 
+def _register_sweeper() -> None:
+    """Hydra instantiates only the plugins it found by listing the ``hydra_plugins`` folders
+    on ``sys.path``. An editable install's sweeper (``pip install -e .``) is no folder there:
+    setuptools' finder maps the module, which an import reaches and the listing does not. So
+    it is registered by hand, with Hydra's ``Plugins.register`` (a second time is a no-op).
+
+    Hydra's scan executes every plugin module it finds anew, its own ``BasicSweeper`` among
+    them: a sweeper imported before the scan extends the class the scan replaced, and
+    Hydra's ``__init__`` then refuses it. Such a module is imported again after the scan."""
+    import importlib
+
+    from hydra._internal.core_plugins import basic_sweeper
+    from hydra.core.plugins import Plugins
+
+    plugins = Plugins.instance()  # the scan, once per process
+    import hydra_plugins.admitsim_sweeper.sweeper as module
+
+    if not issubclass(module.AdmitsimSweeper, basic_sweeper.BasicSweeper):
+        module = importlib.reload(module)
+    plugins.register(module.AdmitsimSweeper)
+
+
 def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
     """Run a ``@hydra.main`` app on ``argv``; a user's mistake exits 2 with one line."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -654,6 +676,7 @@ def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
         raise SystemExit(0)
     _register_resolvers()
     register_configs()
+    _register_sweeper()
     user_wants_traceback = bool(os.environ.get("HYDRA_FULL_ERROR"))
     # Hydra prints its errors itself unless this is set; then it raises them to us, and the
     # user's mistakes among them are shown in one line.

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import shutil
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -45,3 +51,36 @@ def test_console_scripts_name_real_functions():
     for target in scripts.values():
         module, func = target.split(":")
         assert callable(getattr(importlib.import_module(module), func)), target
+
+
+
+def _script(name: str) -> str:
+    found = shutil.which(name, path=str(Path(sys.executable).parent)) or shutil.which(name)
+    if found is None:
+        pytest.skip(f"{name} is not installed (pip install -e .)")
+    return found
+
+
+@pytest.mark.sim  # two short trials in a child process, a few seconds
+def test_console_scripts_sweep_from_another_folder(tmp_path):
+    """The installed commands work away from a checkout, as the README's install gives them
+    (CI's is editable: ``pip install -e``, whose sweeper plugin Hydra's scan does not find, so
+    admitsim registers it): a two-job sweep runs both jobs, a bad sweep is refused with exit
+    code 2 before anything runs, and the Python API composes and validates a trial."""
+    run = _script("admitsim-run")
+    sweep = tmp_path / "sweep"
+    done = subprocess.run([run, "-m", "exp=3,4", "max_duration_s=0.2",
+                           f"hydra.sweep.dir={sweep}"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for job in ("0", "1"):
+        m = json.loads((sweep / job / "metrics.json").read_text())
+        assert m["failure_reason"] == "max_duration" and m["ticks"] > 0
+    bad = subprocess.run([run, "-m", "exp=3", "k=-1,300", f"hydra.sweep.dir={tmp_path / 'bad'}"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "k=-1" in bad.stderr and not (tmp_path / "bad").exists()
+    code = ("from admitsim.cli import compose; from admitsim.config import validate; "
+            "print(validate(compose(['exp=4'], with_hydra=True)).k)")
+    api = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=120)
+    assert api.returncode == 0 and api.stdout.split()[-1] == "300.0", api.stderr[-2000:]
