@@ -15,13 +15,14 @@ from __future__ import annotations
 import contextlib
 import functools
 import gc
+import json
 import logging
 import math
 import signal
 import sys
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -190,9 +191,26 @@ class _Outcome:
     waypoints_reached: int = 0
 
 
+def _write_config(conf: TrialConf, out: Path) -> None:
+    """A run folder that Hydra did not make (the Python API, a test, the bench) gets the
+    resolved config where Hydra would have left it, ``.hydra/config.yaml``, so that
+    :mod:`admitsim.results` reads its settings as a command-line run's (a preset's keys among
+    them, not only what metrics.json says). The trial's dataclasses as JSON, a subset of YAML:
+    the same values as Hydra's file (tested), in a quarter of a millisecond."""
+    hydra_dir = out / ".hydra"
+    if hydra_dir.exists():
+        return
+    hydra_dir.mkdir()
+    text = json.dumps(asdict(conf), indent=1)
+    (hydra_dir / "config.yaml").write_text(
+        "# The trial's resolved config, written by admitsim.trial.run_trial (no Hydra run).\n"
+        + text + "\n")
+
+
 def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
                interrupt: "_Interrupt") -> dict:
     out.mkdir(parents=True, exist_ok=True)
+    _write_config(conf, out)
     wall0 = time.perf_counter()
     run = _Outcome()
     recorder = Recorder(out, COLUMNS, INT_COLUMNS, BOOL_COLUMNS)

@@ -142,3 +142,26 @@ def test_every_column_of_a_row_gets_its_own_value():
               "com_std_z_m": 143}
     assert {k: row[k] for k in expect} == expect
     assert len(COLUMNS) == sum(len(cols) for _, cols in _LAYOUT)
+
+
+@pytest.mark.parametrize("overrides", [
+    ["exp=3"], ["exp=4", "+sixaxes=reorient_rotk20_tcomp"], ["+compliance=push_k300_gated_damped"],
+    ["exp=3", "backend=rtde", "backend.host=127.0.0.2"], ["exp=2", "backend=mujoco"],
+])
+def test_a_folder_hydra_did_not_make_gets_hydras_config_file(tmp_path, overrides):
+    """run_trial outside Hydra (the Python API) leaves the resolved config where Hydra would,
+    ``.hydra/config.yaml``, with the values Hydra's own file has (OmegaConf's YAML of the
+    same config), so the aggregator reads a preset's settings from it; a folder Hydra made
+    keeps Hydra's file."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    from admitsim.trial import _write_config
+
+    trial = validate(compose(overrides))
+    _write_config(trial, tmp_path)
+    written = yaml.safe_load((tmp_path / ".hydra" / "config.yaml").read_text())
+    assert written == yaml.safe_load(OmegaConf.to_yaml(OmegaConf.structured(trial)))
+    (tmp_path / ".hydra" / "config.yaml").write_text("hydra's: own\n")
+    _write_config(trial, tmp_path)
+    assert (tmp_path / ".hydra" / "config.yaml").read_text() == "hydra's: own\n"
