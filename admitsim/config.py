@@ -136,12 +136,12 @@ class TrialConf:
                    help="virtual stiffness K: one number, or [kx, ky, kz] (the rule is "
                    "diagonal)")
     compensation: Any = param("${oc.select:'experiments.${exp}.compensation'}", kind=bool,
-                              help="mass compensation (the excitation force, Eq. 13)")
+                              help="mass compensation (the excitation force, Eq. 11)")
     inertia_compensation: Any = flag(
         False, help="F_exc also cancels the payload's and gripper's inertia on x, y and z "
-        "(this project's extension of Eq. 13; not in the paper)")
+        "(this project's extension of Eq. 11; not in the paper)")
     m: float = param(4.0, unit="kg", ge=0.01, le=1000.0, help="virtual mass M")
-    damping_ratio: float = param(1.0, gt=0, help="B = 2 zeta sqrt(M K) (Eq. 16)")
+    damping_ratio: float = param(1.0, gt=0, help="B = 2 zeta sqrt(M K) (Eq. 15)")
     b: float | None = param(None, unit="N·s/m", gt=0,
                             help="virtual damping B; overrides damping_ratio when given")
     tracking_gain: float = param(10.0, unit="1/s", ge=0.0, le=100.0,
@@ -160,7 +160,7 @@ class TrialConf:
     settle_s: float = param(3.0, unit="s", gt=0,
                             help="time after the lift at which the sag window ends")
     rmse_steps: int = param(500, ge=1, le=10**6,
-                            help="control steps from the lift for the RMSE (Eq. 15)")
+                            help="control steps from the lift for the RMSE (Eq. 16)")
     payload: PayloadConf = param(PayloadConf())
     task: TaskConf = param(TaskConf())
     estimator: EstimatorConf = param(EstimatorConf())

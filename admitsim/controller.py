@@ -1,8 +1,8 @@
 """The mass-adaptive admittance controller: one control tick from an observation to a command.
 
 It wires the pure parts together and nothing else: the waypoint sequencer gives ``p0``, the
-estimator gives ``m_u`` and ``F_exc`` (Eq. 12, 13), the admittance rule gives ``p_a, p_a'``
-(Eq. 6, 7, 9), and the command is the TCP twist for ``speedL``. It knows no simulator and no
+estimator gives ``m_u`` and ``F_exc`` (Eq. 10, 11), the admittance rule gives ``p_a, p_a'``
+(Eq. 4, 5, 7), and the command is the TCP twist for ``speedL``. It knows no simulator and no
 robot; the trial loop (:mod:`admitsim.trial`) feeds it observations from any backend.
 
 Torques, in the same sign and about the TCP, base frame: the gripper's own static torque
@@ -16,7 +16,7 @@ Forces, in this project's sign (what the tool side exerts on the robot, base fra
 * ``force_total`` = the FT reading with the gripper's weight in it (added back if the backend
   removed it), conditioned (stale samples skipped, outliers gated, moving averages) by the
   controller's :class:`~admitsim.core.filters.ForceConditioner`: the estimator's input,
-  because Eq. (10) counts the gripper mass ``m_g``.
+  because Eq. (8) counts the gripper mass ``m_g``.
 * ``f_ext`` = the same conditioned force minus the gripper's static weight: the admittance's
   input, like UR's ``actual_TCP_force`` with the gripper set as payload. The gripper's weight
   is handled in exactly this one place.
@@ -24,7 +24,7 @@ Forces, in this project's sign (what the tool side exerts on the robot, base fra
 One filter serves both, as in the paper ("smoothed force ... fed into the admittance controller
 and mass estimator"). The estimator is the mode ``estimator.mode`` names
 (:data:`admitsim.core.estimator.ESTIMATORS`); it returns a mass, and the excitation force of
-Eq. (13) is formed here from it. A consequence worth knowing: in ``continuous`` mode, with a
+Eq. (11) is formed here from it. A consequence worth knowing: in ``continuous`` mode, with a
 valid estimate, ``F_ext,z + F_exc,z = -m_g p''_z`` exactly, whatever the force: every vertical
 force, a table's reaction or a person's push, is absorbed as "mass", and the vertical axis
 keeps only the gripper's inertia. That is what removes the sag, and also what makes the
@@ -51,7 +51,7 @@ its ``angular_speed_cap``). With
 ``acceleration``, :class:`~admitsim.core.admittance.MotionLimits`): ``p_a`` is then a motion
 the arm can make, and the cap above only ever trims the tracking term, so ``p_a`` cannot run
 ahead of the TCP while the cap acts. With ``task.reference=ruckig`` the sequencer's reference
-moves within fractions of the same two limits and comes with ``p0'`` and ``p0''`` (Eq. 4).
+moves within fractions of the same two limits and comes with ``p0'`` and ``p0''`` (Eq. 1).
 """
 
 from __future__ import annotations
@@ -151,14 +151,14 @@ class TickOutput:
     ref : Reference
         The sequencer's reference of this tick.
     f_ext : (3,) list of float
-        Conditioned external force into Eq. (9) (gripper weight removed), base frame, N.
+        Conditioned external force into Eq. (7) (gripper weight removed), base frame, N.
     f_exc : (3,) list of float
-        Excitation force of Eq. (13), base frame, N (only z is non-zero, unless
+        Excitation force of Eq. (11), base frame, N (only z is non-zero, unless
         ``inertia_compensation`` extends it to every axis).
     force_total : (3,) list of float
         Conditioned total force (gripper weight in it), the estimator's ``f``, base frame, N.
     specific_force : (3,) list of float
-        Conditioned specific force ``p'' - g``, base frame, m/s² (Eq. 12's denominator is
+        Conditioned specific force ``p'' - g``, base frame, m/s² (Eq. 10's denominator is
         its z).
     estimate : EstimatorOutput
         The estimator's output of this tick.
@@ -379,12 +379,12 @@ class MassAdaptiveController:
         f_ext = out.f_ext
         f_ext[0], f_ext[1], f_ext[2] = ff[0] - gw[0], ff[1] - gw[1], ff[2] - gw[2]
         f_exc = out.f_exc
-        if prm.inertia_compensation:  # this project's extension of Eq. (13), on every axis
+        if prm.inertia_compensation:  # this project's extension of Eq. (11), on every axis
             f_exc[0], f_exc[1], f_exc[2] = excitation_force_inertia(
                 est.mass_kg, prm.gripper_mass_kg, sf, prm.compensation)
         elif prm.compensation:
-            f_exc[2] = excitation_force_z(est.mass_kg, sf[2])  # Eq. (13)
-        # Eq. (4) with the reference's p0' and p0'' (None for the paper's static waypoints).
+            f_exc[2] = excitation_force_z(est.mass_kg, sf[2])  # Eq. (11)
+        # Eq. (1) with the reference's p0' and p0'' (None for the paper's static waypoints).
         v_a = self.rule.step(self.dt, f_ext, ref.p0, f_exc, ref.v0, ref.a0)
         self.ideal.step(self.dt, _ZERO3, ref.p0, None, ref.v0, ref.a0)
 

@@ -132,7 +132,7 @@ def fig_z_error(runs: dict[int, Run] | Sequence[Run], steps: int | None = None,
         Segment length; default each run's ``rmse_steps`` (500), as the RMSE of Table 3.
     reference : {"pref", "p0"}
         ``pref``: p_a,z − p_ref,z (the payload-free response; Table 3's RMSE);
-        ``p0``: p_a,z − p_0,z (Eq. 15 literally).
+        ``p0``: p_a,z − p_0,z (Eq. 16 literally).
     """
     if reference not in ("pref", "p0"):
         raise ValueError("reference must be 'pref' or 'p0'")

@@ -2,7 +2,7 @@
 docs/tracking.md, from the run folders of the sweep that page shows (nothing is re-run).
 
 The table has one row per (K, reference, anti-windup, inertia option): the largest
-``|p_a - p_tcp|``, the overshoot of ``p_a`` past a waypoint, the sag, the RMSE of Eq. (15)
+``|p_a - p_tcp|``, the overshoot of ``p_a`` past a waypoint, the sag, the RMSE of Eq. (16)
 against ``p_ref``, the time at the speed cap and the task time, all from each run's
 ``metrics.json``. The figure shows ``p0``, ``p_a`` and the TCP along z during the lift, the
 paper's step reference against the generated one with anti-windup and the inertia option.

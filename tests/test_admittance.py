@@ -1,4 +1,4 @@
-"""Unit tests of the admittance rule (paper Eq. 4, 6, 9): pure numpy, milliseconds."""
+"""Unit tests of the admittance rule (paper Eq. 1, 4, 7): pure numpy, milliseconds."""
 
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ def test_excitation_force_cancels_weight():
 
 def test_estimated_excitation_force_cancels_the_sag(rng):
     """The loop of the paper on a synthetic still arm holding 1.5 kg under a 1 kg gripper: the
-    estimator (Eq. 12) reads noisy force (1.2 N) and specific force (0.05 m/s²), Eq. 13 turns
+    estimator (Eq. 10) reads noisy force (1.2 N) and specific force (0.05 m/s²), Eq. 11 turns
     its estimate into F_exc, and the rule gets the measured force with the gripper removed.
     With the loop's 100-sample filters one estimate scatters by 1.2 N / (g sqrt(100)) =
     12 g, so it is held to 3 sigma, 2.5 %. Without F_exc the spring sags m g / K = 49 mm;
@@ -153,7 +153,7 @@ def test_orientation_error_matches_rotation_matrices(rng):
         np.testing.assert_allclose(got, expected, atol=1e-9)
 
 
-# ---- moving reference (Eq. 4 with p0', p0'') and anti-windup --------------------------------
+# ---- moving reference (Eq. 1 with p0', p0'') and anti-windup --------------------------------
 
 
 def _ramp_reference(n: int, v: float = 0.25, a: float = 1.0):
@@ -170,7 +170,7 @@ def _ramp_reference(n: int, v: float = 0.25, a: float = 1.0):
 
 @pytest.mark.parametrize("k", [300.0, 2500.0])
 def test_moving_reference_is_followed_exactly_without_force(k):
-    """Eq. (4) with p0' and p0'': with no force and a start on the reference, the error
+    """Eq. (1) with p0' and p0'': with no force and a start on the reference, the error
     M e'' + B e' + K e = 0 stays zero, so p_a is the reference itself (to 1e-12 m) and p_a' its
     velocity, however fast it moves. Fed as static waypoints instead (the paper's form), the
     same samples make p_a lag: the spring drags it after the reference by about

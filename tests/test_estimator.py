@@ -1,4 +1,4 @@
-"""Unit tests of the mass estimators (paper Eq. 10-13) and the force conditioner in front of
+"""Unit tests of the mass estimators (paper Eq. 8-11) and the force conditioner in front of
 them, on synthetic signals."""
 
 from __future__ import annotations
@@ -97,8 +97,8 @@ def test_recovers_known_mass_within_one_percent(rng, m_u):
 
 @pytest.mark.parametrize("m_u", [0.5, 3.0])
 def test_reported_spread_is_what_the_filtered_noise_predicts(m_u):
-    """``std_kg`` is the spread of Eq. (12) over the last ``spread_window`` (W = 100) ticks, of
-    signals through a 25-sample moving average. Linearised, Eq. (12)'s noise is
+    """``std_kg`` is the spread of Eq. (10) over the last ``spread_window`` (W = 100) ticks, of
+    signals through a 25-sample moving average. Linearised, Eq. (10)'s noise is
     ``-(δf_z + m δa_z) / g`` (``m`` the held mass with the gripper), of variance
     ``(σ_f² + m² σ_a²) / (N g²)`` after the N-sample average, whose autocorrelation is
     ``1 - k/N``; a window's spread then has the mean square
@@ -124,7 +124,7 @@ def test_reported_spread_is_what_the_filtered_noise_predicts(m_u):
 
 
 def test_recovers_mass_while_accelerating(rng):
-    """Eq. (12) divides by (p'' - g).z, so a mass is recovered while the arm accelerates."""
+    """Eq. (10) divides by (p'' - g).z, so a mass is recovered while the arm accelerates."""
     est = MassEstimator(M_G, DT)
     hist: list[float] = []
     run(est, 2500, rng, 2.7, accel_z=lambda i: 2.0 * np.sin(0.004 * i), history=hist)
@@ -201,7 +201,7 @@ def test_guard_holds_estimate_near_free_fall(rng):
 
 
 def test_excitation_force_opposes_weight():
-    """Eq. (13): F_exc = m_u (p'' - g).z z_hat points up and equals the payload's weight at rest."""
+    """Eq. (11): F_exc = m_u (p'' - g).z z_hat points up and equals the payload's weight at rest."""
     f = excitation_force(1.5, G)
     np.testing.assert_allclose(f, [0.0, 0.0, 1.5 * G])
 
@@ -315,7 +315,7 @@ def test_gated_empty_gripper_gives_no_excitation_force(rng):
 
 def test_gated_push_holds_the_estimate_and_release_ends_it(rng):
     """After 1 s of free carrying, a 20 N push down for 0.5 s is detected as a contact: the
-    estimate does not move by a gram while the raw Eq. (12) value sees 2 kg more; once the
+    estimate does not move by a gram while the raw Eq. (10) value sees 2 kg more; once the
     push has gone the contact clears and the fit goes on; the gripper opening ends it."""
     est = gated()
     before = run(est, 500, rng, 1.5)
@@ -334,7 +334,7 @@ def test_gated_push_holds_the_estimate_and_release_ends_it(rng):
 
 def test_gated_follows_eq12_until_the_fit_is_used(rng):
     """Between the lift and fit_min_s of fitted blocks the gated estimate is the running
-    Eq. (12) value, as the latched mode's is before it latches."""
+    Eq. (10) value, as the latched mode's is before it latches."""
     est = gated(fit_min_s=0.5)
     out = run(est, 200, rng, 1.5)  # 0.4 s: still within the 0.3 s delay + 0.5 s of blocks
     assert est.estimator.m_fit is None and out.mass_kg == out.raw_kg
@@ -344,7 +344,7 @@ def test_gated_follows_eq12_until_the_fit_is_used(rng):
 
 def test_gated_carries_the_fingers_load_at_the_gripper_events(rng):
     """At a gripper event the payload rests on a support while the fingers close on it or let
-    go of it. The gated estimate is then the running Eq. (12) value where it is positive: F_exc
+    go of it. The gated estimate is then the running Eq. (10) value where it is positive: F_exc
     cancels the load the fingers carry (F_ext,z + F_exc,z = -m_g p''_z: the spring does not
     sink the arm into the support). A negative value, the support pushing the held payload
     up, is left to the spring (estimate zero). It starts at zero (an empty gripper in free
@@ -362,7 +362,7 @@ def test_gated_carries_the_fingers_load_at_the_gripper_events(rng):
     f_z, a_z = est.conditioner.force[2], est.specific_force_z
     net = (f_z + M_G * G) + excitation_force(out.mass_kg, a_z)[2]  # F_ext,z + F_exc,z
     assert net == pytest.approx(-M_G * (a_z - G), abs=1e-9)  # the gripper's inertia alone
-    # The arm presses the payload onto the floor with 8 N: a negative Eq. (12) value, not
+    # The arm presses the payload onto the floor with 8 N: a negative Eq. (10) value, not
     # compensated (the spring meets the press and yields).
     out = run(est, 100, rng, 1.5, contact_up=1.5 * G + 8.0, carrying=False, gripper_event=True)
     assert out.raw_kg == pytest.approx(-8.0 / G, abs=0.05) and out.mass_kg == 0.0

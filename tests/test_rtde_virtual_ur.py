@@ -234,7 +234,7 @@ def test_robot_not_in_remote_control(vur_factory):
 
 def test_accelerometer_that_does_not_read_up_is_refused_at_reset(vur_factory):
     """At rest the tool accelerometer, rotated into the base frame, reads +g up. One that reads
-    -g (a flipped sign, a TCP offset rotated 180 degrees) would turn Eq. 12's estimate negative
+    -g (a flipped sign, a TCP offset rotated 180 degrees) would turn Eq. 10's estimate negative
     and F_exc into a push down: reset refuses it in one line, before any motion."""
     from admitsim.backends.rtde_backend import from_trial_conf
 

@@ -186,7 +186,7 @@ def test_spectral_radius_of_polynomials_with_a_ring_of_roots(rng):
 
 def test_linearisation_against_the_estimator_and_the_controllers_f_exc(rng):
     """The real chain (ForceConditioner, ContinuousEstimator, the controller's F_exc) under a
-    perturbed free-space motion: Eq. (13) gives f̄_z + F_exc = -m_g ā_z for any valid sample,
+    perturbed free-space motion: Eq. (11) gives f̄_z + F_exc = -m_g ā_z for any valid sample,
     which the registry's linearisation (dF/df̄ = -1, dF/dā = -m_g) predicts to round-off; the
     inertia extension's F_exc on x is predicted to second order in the perturbation."""
     from admitsim.core.estimator import (

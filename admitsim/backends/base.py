@@ -16,7 +16,7 @@ Conventions (one place for them, see also :mod:`admitsim.frames`):
   stated by :attr:`Backend.wrench_includes_gripper`; the controller adds or removes it in one
   place (:func:`admitsim.frames.gripper_weight_base`) and never twice.
 * ``accel_base`` is what an accelerometer reads: the specific force ``p'' - g`` in m/s². At
-  rest it is ``(0, 0, +9.81)``. So the paper's ``(p'' - g) . z`` (Eq. 12) is ``accel_base[2]``.
+  rest it is ``(0, 0, +9.81)``. So the paper's ``(p'' - g) . z`` (Eq. 10) is ``accel_base[2]``.
 """
 
 from __future__ import annotations

@@ -656,7 +656,7 @@ class RtdeBackend(Backend):
         accel = np.mean([o.accel_base for o in samples], axis=0)
         # The arm is still: the tool accelerometer, rotated into the base frame with the
         # TCP's rotation, must read +g up. Anything else means the frames do not hold (a TCP
-        # offset with a rotation, a robot mounted other than upright) and Eq. 12-13 would be
+        # offset with a rotation, a robot mounted other than upright) and Eq. 10-11 would be
         # wrong.
         if float(np.linalg.norm(accel - np.array([0.0, 0.0, G]))) > ACCEL_REST_TOLERANCE:
             raise BackendError(

@@ -1,10 +1,10 @@
-"""Cartesian admittance rule (paper Eq. 4, 6, 9).
+"""Cartesian admittance rule (paper Eq. 1, 4, 7).
 
 Per axis i, with virtual mass M_i, damping B_i, stiffness K_i and the error
-``e = p_a - p0`` against the reference ``p0``, Eq. (4)
+``e = p_a - p0`` against the reference ``p0``, Eq. (1)
 ``M (p_a'' - p0'') + B (p_a' - p0') + K (p_a - p0) = F`` reads
 
-    M e'' + B e' + K e = F_ext + F_exc                          # Eq. (9)
+    M e'' + B e' + K e = F_ext + F_exc                          # Eq. (7)
 
 for a moving reference as for a static one: the reference's motion is not in the error's
 dynamics at all. Two kinds of reference (:mod:`admitsim.core.reference`):
@@ -61,7 +61,7 @@ __all__ = ["AdmittanceParams", "AdmittanceRule", "AdmittanceState", "MotionLimit
 
 
 def critical_damping(m: float, k: float, damping_ratio: float = 1.0) -> float:
-    """Damping ``b = 2 zeta sqrt(m k)`` (Eq. 16 with zeta = 1), N·s/m."""
+    """Damping ``b = 2 zeta sqrt(m k)`` (Eq. 15 with zeta = 1), N·s/m."""
     return 2.0 * damping_ratio * float(np.sqrt(m * k))
 
 
@@ -111,7 +111,7 @@ class AdmittanceState:
 
     p_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m
     v_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s
-    a_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s², last Eq. (6) value
+    a_a: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m/s², last Eq. (4) value
     # The reference sample (m, m/s) that p_a, v_a were last stated against: where a moving
     # reference's next step starts its error from.
     p0: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -154,7 +154,7 @@ class AdmittanceRule:
         Diagonal M, B, K.
     limits : MotionLimits, optional
         Anti-windup: hold the rule's motion to the arm's speed and acceleration (see the
-        module docstring). None: the rule is the unlimited Eq. (9), as in the paper.
+        module docstring). None: the rule is the unlimited Eq. (7), as in the paper.
 
     Examples
     --------
@@ -214,7 +214,7 @@ class AdmittanceRule:
         self._dt = dt
 
     def step(self, dt: float, wrench_base, p0, f_exc=None, v0=None, a0=None) -> list:
-        """Advance the ideal system by ``dt`` and return its velocity ``p_a'`` (Eq. 7).
+        """Advance the ideal system by ``dt`` and return its velocity ``p_a'`` (Eq. 5).
 
         Parameters
         ----------
@@ -226,7 +226,7 @@ class AdmittanceRule:
         p0 : (3,) sequence of float
             Reference position, base frame, m.
         f_exc : (3,) sequence of float, optional
-            Excitation force (Eq. 13), N. Zero when compensation is off.
+            Excitation force (Eq. 11), N. Zero when compensation is off.
         v0 : (3,) sequence of float, optional
             Reference velocity ``p0'``, m/s, of a moving reference sampled at the step's end;
             None for the paper's static waypoints (``p0' = 0``, a new ``p0`` replaces the old
@@ -257,7 +257,7 @@ class AdmittanceRule:
                 ed = va[i] - rv[i]
             e_new = pe * e + pv * ed + gp * u
             ed_new = ve * e + vv * ed + gv * u
-            aa[i] = (u - b * ed_new - k * e_new) / m  # Eq. (6), at the end of the step
+            aa[i] = (u - b * ed_new - k * e_new) / m  # Eq. (4), at the end of the step
             pa[i] = p0[i] + e_new
             rp[i] = p0[i]
             if v0 is None:

@@ -1,14 +1,14 @@
-"""Online payload mass estimators and the excitation force (paper Eq. 10-13).
+"""Online payload mass estimators and the excitation force (paper Eq. 8-11).
 
 Sign convention (see :mod:`admitsim.backends.base`): the wrench is what the tool side exerts
-*on the robot*, so a still mass reads ``f_z = -m g``. The paper's ``f`` (Eq. 10) is the force
+*on the robot*, so a still mass reads ``f_z = -m g``. The paper's ``f`` (Eq. 8) is the force
 the sensor exerts on the load, i.e. minus ours. With ``a_z = (p'' - g) . z`` the accelerometer's
-vertical specific force (``+g`` at rest), Eq. (12) reads here::
+vertical specific force (``+g`` at rest), Eq. (10) reads here::
 
     m_g + m_u = -f_z / a_z            ->   m_u = -f_z / a_z - m_g
 
-and the excitation force of Eq. (13) is ``F_exc = m_u a_z z_hat``: upward, and equal and
-opposite to the payload's weight plus inertia, so that it cancels them in Eq. (9).
+and the excitation force of Eq. (11) is ``F_exc = m_u a_z z_hat``: upward, and equal and
+opposite to the payload's weight plus inertia, so that it cancels them in Eq. (7).
 
 The seam. An estimator is one class with ``reset()`` and ``update(sample) -> EstimatorOutput``
 (:class:`Estimator`), registered by its mode name in :data:`ESTIMATORS`; ``estimator.mode``
@@ -17,7 +17,7 @@ picks it and :func:`make_estimator` builds it from :class:`EstimatorConf`. Its i
 outliers gated, moving averages taken by :class:`admitsim.core.filters.ForceConditioner`,
 which the controller owns because the same smoothed force also drives the admittance), whether
 the gripper carries, and whether the filters are fresh. The estimator never sees raw samples
-and forms no force: ``F_exc`` (Eq. 13) is made by the controller from ``mass_kg``.
+and forms no force: ``F_exc`` (Eq. 11) is made by the controller from ``mass_kg``.
 
 Three modes:
 
@@ -62,30 +62,30 @@ __all__ = ["ESTIMATORS", "MODES", "ContinuousEstimator", "Estimator", "Estimator
 
 
 def excitation_force(mass_kg: float, specific_force_z: float) -> np.ndarray:
-    """Eq. (13): ``F_exc = m_u ((p'' - g) . z) z_hat``, N, base frame."""
+    """Eq. (11): ``F_exc = m_u ((p'' - g) . z) z_hat``, N, base frame."""
     return excitation_force_z(mass_kg, specific_force_z) * Z_HAT
 
 
 def excitation_force_z(mass_kg: float, specific_force_z: float) -> float:
-    """The z component of Eq. (13), the only one it has, N (scalar form for the tick)."""
+    """The z component of Eq. (11), the only one it has, N (scalar form for the tick)."""
     return mass_kg * specific_force_z
 
 
 def excitation_force_inertia(mass_kg: float, gripper_mass_kg: float, specific_force,
                              weight: bool) -> tuple[float, float, float]:
-    """This project's extension of Eq. (13): the held masses' inertia cancelled on every axis.
+    """This project's extension of Eq. (11): the held masses' inertia cancelled on every axis.
 
     Not in the paper (``inertia_compensation``, off by default). In free space the tool side
     exerts ``f = -(m_g + m_u) (p'' - g)`` on the robot, and the admittance's ``f_ext`` has
-    only the gripper's static weight removed. Eq. (13) cancels ``m_u (p'' - g) . z`` along z
+    only the gripper's static weight removed. Eq. (11) cancels ``m_u (p'' - g) . z`` along z
     alone, so along x and y the gripper and the payload add their mass to the virtual M:
     damping ratio ``sqrt(M / (M + m_g + m_u))``, 0.78 for 1.5 kg under a 1 kg gripper with
     M = 4 kg, and ``p_a`` overshoots a waypoint. This force cancels both masses' inertia::
 
-        F_exc = m_u (p'' - g) + m_g p''    (weight True: with Eq. 13's weight compensation)
+        F_exc = m_u (p'' - g) + m_g p''    (weight True: with Eq. 11's weight compensation)
         F_exc = (m_u + m_g) p''            (weight False: inertia only; the weight still sags)
 
-    with ``p'' = (p'' - g) + g``, ``g = (0, 0, -9.81)`` m/s². Along z the first is Eq. (13)
+    with ``p'' = (p'' - g) + g``, ``g = (0, 0, -9.81)`` m/s². Along z the first is Eq. (11)
     plus the gripper's inertia ``m_g p''_z``. With a true estimate and the force and the
     specific force through the same filter, ``f_ext + F_exc`` is then zero in free space
     (weight True), and the loop is the virtual M-B-K system alone.
@@ -121,7 +121,7 @@ class EstimatorSample:
     ----------
     force : (3,) list of float
         Filtered force the tool side exerts on the robot, base frame, N, *including* the
-        gripper's weight and inertia (Eq. 10 counts ``m_g``).
+        gripper's weight and inertia (Eq. 8 counts ``m_g``).
     specific_force : (3,) list of float
         Filtered accelerometer specific force ``p'' - g``, base frame, m/s².
     carrying : bool
@@ -150,8 +150,8 @@ class EstimatorOutput:
     """What an estimator reports each tick (the trial logs it). One object per estimator,
     updated in place."""
 
-    mass_kg: float = 0.0  # estimate used for compensation (Eq. 12), kg
-    raw_kg: float = 0.0  # this tick's Eq. (12) value from the filtered signals, kg
+    mass_kg: float = 0.0  # estimate used for compensation (Eq. 10), kg
+    raw_kg: float = 0.0  # this tick's Eq. (10) value from the filtered signals, kg
     # Uncertainty, kg: the spread of raw_kg over the spread window (continuous, latched); the
     # standard error of the fit once the gated mode uses it.
     std_kg: float = 0.0
@@ -173,8 +173,8 @@ class Estimator(Protocol):
         """Take one conditioned sample; return the estimate (the same object each call)."""
 
 
-class _Eq12:
-    """Eq. (12) on the conditioned signals, with the guard and the spread, shared by the
+class _Eq10:
+    """Eq. (10) on the conditioned signals, with the guard and the spread, shared by the
     modes."""
 
     def __init__(self, conf: EstimatorConf, gripper_mass_kg: float, dt: float) -> None:
@@ -195,7 +195,7 @@ class _Eq12:
         a_z = sample.specific_force[2]
         out.valid = abs(a_z) >= self.min_specific_force
         if out.valid:
-            m_u = -sample.force[2] / a_z - self.m_g  # Eq. (12) in this project's sign convention
+            m_u = -sample.force[2] / a_z - self.m_g  # Eq. (10) in this project's sign convention
             if abs(m_u) <= self.max_mass_kg:
                 self._raw = m_u
             else:
@@ -206,8 +206,8 @@ class _Eq12:
         return out
 
 
-class ContinuousEstimator(_Eq12):
-    """``continuous``: the paper's estimator, Eq. (12) on every sample."""
+class ContinuousEstimator(_Eq10):
+    """``continuous``: the paper's estimator, Eq. (10) on every sample."""
 
     def update(self, sample: EstimatorSample) -> EstimatorOutput:
         if not sample.fresh:
@@ -218,8 +218,8 @@ class ContinuousEstimator(_Eq12):
         return out
 
 
-class LatchedEstimator(_Eq12):
-    """``latched``: follows Eq. (12) from the lift on, latches the median of a quiet free-space
+class LatchedEstimator(_Eq10):
+    """``latched``: follows Eq. (10) from the lift on, latches the median of a quiet free-space
     window, holds it until the gripper opens (the module docstring)."""
 
     def __init__(self, conf: EstimatorConf, gripper_mass_kg: float, dt: float) -> None:
@@ -264,7 +264,7 @@ class LatchedEstimator(_Eq12):
         return out
 
 
-class GatedEstimator(_Eq12):
+class GatedEstimator(_Eq10):
     """``gated``: accurate and compliant. A least-squares fit of the carried mass over the
     free carrying segment, held while something else touches.
 
@@ -286,8 +286,8 @@ class GatedEstimator(_Eq12):
 
     Gates. Blocks are taken only while the gripper carries, from ``latch_delay_s`` after the
     lift (the payload has left the table and the filters hold no table contact), on settled
-    filters, with a valid Eq. (12) guard, and while no contact is detected. Once the fit holds
-    ``fit_min_s`` of blocks its estimate replaces the running Eq. (12) value; from then on
+    filters, with a valid Eq. (10) guard, and while no contact is detected. Once the fit holds
+    ``fit_min_s`` of blocks its estimate replaces the running Eq. (10) value; from then on
     each tick's residual ``|r|`` (the fitted mass, the conditioned signals) beyond
     ``contact_residual_N`` is a *contact*: the fit takes no block and drops its pending one, so
     the estimate is held; the contact ends after ``B`` ticks in a row back inside the band
@@ -298,8 +298,8 @@ class GatedEstimator(_Eq12):
 
     Compensation. ``mass_kg`` is zero with an empty gripper (no ``F_exc`` on the approach, so
     the table, an obstacle or a hand meet the spring alone); at a gripper event (below), the
-    running Eq. (12) value where it is positive, else zero; between the lift and the fit's
-    first use, the running Eq. (12) value (as in ``latched`` mode); the fit from then on, held
+    running Eq. (10) value where it is positive, else zero; between the lift and the fit's
+    first use, the running Eq. (10) value (as in ``latched`` mode); the fit from then on, held
     through a contact (``F_exc = m̂ (p'' - g)_z`` with the held ``m̂``, so a push meets the
     spring alone: it moves the arm by ``F / K``); at the release's gripper event as at the
     grasp's; and zero once it is over. ``latched`` in the output is True while a contact
@@ -322,7 +322,7 @@ class GatedEstimator(_Eq12):
     RTDE the 50 N force cap stopped every run at the grasp, and with the grasp fixed alone
     one run in two at the release (422 N).
 
-    So at a gripper event ``F_exc`` carries the load the fingers carry, the running Eq. (12)
+    So at a gripper event ``F_exc`` carries the load the fingers carry, the running Eq. (10)
     value, which cancels it as ``continuous`` mode does (``F_ext,z + F_exc,z = -m_g p''_z``):
     the arm does not sink into the support, and the wrist reads the payload's weight. It
     never carries a *negative* value, a support pushing the held payload up (the arm
@@ -408,7 +408,7 @@ class GatedEstimator(_Eq12):
                 self._clear_fit()
             out.latched = False
             # A gripper event (grasp, release): F_exc carries the load the fingers carry (the
-            # running Eq. 12 value) and never a support's push (a negative value): see the
+            # running Eq. 10 value) and never a support's push (a negative value): see the
             # class docstring. Else an empty gripper: no F_exc.
             out.mass_kg = max(0.0, self._raw) if sample.gripper_event else 0.0
             return out
@@ -461,7 +461,7 @@ MODES = tuple(ESTIMATORS)
 
 @dataclass
 class EstimatorConf:
-    """The mass estimator (paper Eq. 10-13) and the shared filter in front of it
+    """The mass estimator (paper Eq. 8-11) and the shared filter in front of it
     (``estimator.*``). The filter keys (windows, gates) configure the controller's
     :class:`~admitsim.core.filters.ForceConditioner`, which serves the admittance too."""
 
@@ -469,7 +469,7 @@ class EstimatorConf:
                       help="continuous (the paper's), latched, or gated (fit in free space, "
                       "held during contacts)")
     force_window: int = param(100, ge=1, le=10000,
-                              help="samples of the moving average on force (Eq. 9 and 12)")
+                              help="samples of the moving average on force (Eq. 7 and 10)")
     accel_window: int = param(100, ge=1, le=10000,
                               help="samples of the moving average on acceleration")
     min_specific_force: float = param(2.0, unit="m/s²", gt=0,
@@ -484,7 +484,7 @@ class EstimatorConf:
                                     "this low")
     fit_min_s: float = param(0.4, unit="s", gt=0, le=60.0,
                              help="gated: free carrying time fitted before the fit replaces "
-                             "the running Eq. (12) value")
+                             "the running Eq. (10) value")
     contact_residual_N: float = param(1.5, unit="N", gt=0, le=1000.0,
                                       help="gated: |f + m (p''-g)| beyond this is a contact "
                                       "(the estimate is held)")
@@ -509,7 +509,7 @@ def make_estimator(conf: EstimatorConf, gripper_mass_kg: float, dt: float) -> Es
     ----------
     conf : EstimatorConf
     gripper_mass_kg : float
-        Known gripper mass ``m_g`` (Eq. 10), kg.
+        Known gripper mass ``m_g`` (Eq. 8), kg.
     dt : float
         Control period, s.
     """

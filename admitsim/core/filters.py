@@ -159,8 +159,8 @@ class ForceConditioner:
     """The paper's one shared filter: FT force and accelerometer in, smoothed signals out.
 
     "The smoothed force ... [is] fed into the admittance controller and mass estimator"
-    (paper Sec. 3): one conditioner serves both, so the admittance's ``F_ext`` (Eq. 9) and the
-    estimator's ``f`` (Eq. 12) are the same numbers. The controller owns it; the estimator only
+    (paper Sec. 3): one conditioner serves both, so the admittance's ``F_ext`` (Eq. 7) and the
+    estimator's ``f`` (Eq. 10) are the same numbers. The controller owns it; the estimator only
     sees its output (:class:`admitsim.core.estimator.EstimatorSample`).
 
     Each sample goes through three stages:

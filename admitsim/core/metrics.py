@@ -1,18 +1,18 @@
-"""Trial metrics: RMSE of Eq. (15), sag, mass-estimate statistics. Pure numpy on logged arrays.
+"""Trial metrics: RMSE of Eq. (16), sag, mass-estimate statistics. Pure numpy on logged arrays.
 
 The critical segment is the ``steps`` control steps that begin when the payload is lifted
 (the tick at which the waypoint after the grasp becomes the reference).
 
-The paper's Eq. (15) takes the error ``p_a,z - p_0,z`` with a static reference. Between two
+The paper's Eq. (16) takes the error ``p_a,z - p_0,z`` with a static reference. Between two
 waypoints the reference jumps by the whole lift (about 0.2 m), and the spring's step response
 toward it would then dominate the RMSE and make it a measure of how fast K moves the arm, not of
 payload sag. So two errors are computed over the same segment:
 
 * ``rmse_z``: ``p_a,z - p_ref,z`` where ``p_ref`` is the same admittance rule run beside the
   real one with no external force (the response the task asks for). It isolates what the
-  payload, the contacts and the compensation do, and equals Eq. (15) once ``p_ref`` has
+  payload, the contacts and the compensation do, and equals Eq. (16) once ``p_ref`` has
   settled on ``p_0``.
-* ``rmse_z_p0``: Eq. (15) taken literally, ``p_a,z - p_0,z``, for comparison.
+* ``rmse_z_p0``: Eq. (16) taken literally, ``p_a,z - p_0,z``, for comparison.
 
 A run's ``metrics.json`` (these, with its setting and how it ended) is assembled in one place,
 :func:`admitsim.summary.run_metrics`, which the trial and the aggregator both call.
@@ -75,7 +75,7 @@ def segment(start: int | None, steps: int, n: int) -> slice | None:
 
 
 def rmse(error: np.ndarray) -> float:
-    """Root mean square of an error signal (Eq. 15); NaN for an empty one."""
+    """Root mean square of an error signal (Eq. 16); NaN for an empty one."""
     error = np.asarray(error, dtype=float)
     if error.size == 0:
         return math.nan
@@ -116,7 +116,7 @@ def com_estimate(data: dict, rows: slice) -> tuple[list | None, list | None]:
 
 def spring_sag_mm(mass_kg, k_n_per_m):
     """Static sag of the virtual spring under a payload with no compensation, mm: m g / K
-    (Eq. 4 at rest). 49.0 mm for 1.5 kg at K = 300 N/m. Scalars or arrays."""
+    (Eq. 6). 49.0 mm for 1.5 kg at K = 300 N/m. Scalars or arrays."""
     return 1000.0 * np.asarray(mass_kg, dtype=float) * G / np.asarray(k_n_per_m, dtype=float)
 
 
@@ -255,7 +255,7 @@ def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500,
                   k_rot: Sequence[float] | None = None) -> dict:
     """The metrics of one trial from its time series (column name -> array).
 
-    * ``rmse_z_mm``, ``rmse_z_p0_mm``: Eq. (15) over the ``rmse_steps`` ticks from the lift
+    * ``rmse_z_mm``, ``rmse_z_p0_mm``: Eq. (16) over the ``rmse_steps`` ticks from the lift
       (see the module docstring for the two references).
     * ``sag_mm``: mean of ``p0_z - tcp_z`` over the 0.5 s that end ``settle_s`` after the lift,
       or end when the payload is released if that comes first (the waypoints after the lift

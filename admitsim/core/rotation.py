@@ -35,7 +35,7 @@ Command: ``omega_cmd = omega_a + k_rt log(R_a R_tcp^T)``, its norm capped at
 
 Torque compensation. The payload, its centre of mass at ``r`` (tool frame) from the TCP,
 exerts ``f = -m (p'' - g)`` and ``tau = r x f`` on the robot (``r`` and ``f`` in the base
-frame). The excitation torque cancels it as ``F_exc`` cancels the weight (Eq. 13)::
+frame). The excitation torque cancels it as ``F_exc`` cancels the weight (Eq. 11)::
 
     tau_exc = m_hat (r_hat_base x (p'' - g)) = r_hat_base x (m_hat (p'' - g))
 

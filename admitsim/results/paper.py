@@ -101,7 +101,7 @@ def per_axis_text(value: float | Sequence[float]) -> str:
 
 
 def damping(m: float, k: float, b: float | None, damping_ratio: float) -> float:
-    """The damping a run used, N·s/m: ``b`` when given, else 2 zeta sqrt(m k) (Eq. 16)."""
+    """The damping a run used, N·s/m: ``b`` when given, else 2 zeta sqrt(m k) (Eq. 15)."""
     return float(b) if b is not None else 2.0 * damping_ratio * math.sqrt(m * k)
 
 
@@ -130,14 +130,14 @@ def paper_experiment(k: float | Sequence[float], compensation: bool, payload_mas
     m : float
         Virtual mass, kg.
     b, damping_ratio : float
-        Damping, N·s/m (None: from the damping ratio, Eq. 16).
+        Damping, N·s/m (None: from the damping ratio, Eq. 15).
     anti_windup, inertia_compensation : bool
         This project's options past the paper (any of them on: not a paper experiment).
     payload_shape, com_offset_m, rot_mode : str, (3,) sequence, str
         The payload's shape and centre of mass (the paper's: a cube held at its centre) and
         the orientation control (the paper's: ``hold``); anything else is past the paper.
     estimator_mode, pushed : str, bool
-        The mass estimator (the paper's: ``continuous``, Eq. 12) and whether configured pushes
+        The mass estimator (the paper's: ``continuous``, Eq. 10) and whether configured pushes
         acted on the arm: another estimator or a push is past the paper.
     contact_admittance : bool
         The contact admittance (``contact.enabled``, :mod:`admitsim.core.contact`): past the

@@ -236,9 +236,9 @@ def table3(runs: Sequence[Run]) -> Table:
                       "RMSE paper (mm)": f"{p.rmse_mm:.3f}", "notes": _notes_for(group)})
     shown_df = _drop_empty(pd.DataFrame(shown), has_variant)
     notes = [
-        ("RMSE sim: Eq. (15) over the 500 control steps from the lift, of p_a,z − p_ref,z "
+        ("RMSE sim: Eq. (16) over the 500 control steps from the lift, of p_a,z − p_ref,z "
         "(p_ref: the same admittance rule with no payload); vs p0: of p_a,z − p_0,z, "
-        "Eq. (15) taken literally (admitsim/core/metrics.py)."),
+        "Eq. (16) taken literally (admitsim/core/metrics.py)."),
     ]
     return Table("table3", "Table 3: RMSE of position tracking (simulation beside paper)",
                  pd.DataFrame(rows), shown_df, used, notes)

@@ -23,7 +23,7 @@ window.
 Linearised, and where:
 
 * ``F_exc`` in ``continuous`` mode, about the carried mass (the tool of mass ``m_g + m_u``
-  at rest, ``ā_z = g``). Eq. (12)-(13) give ``F_exc = m_u ā = -f̄ - m_g ā`` for any valid
+  at rest, ``ā_z = g``). Eq. (10)-(11) give ``F_exc = m_u ā = -f̄ - m_g ā`` for any valid
   sample, so the linearisation is exact there: the payload's own inertia cancels and the z
   axis keeps the gripper's, ``-m_g ā`` (see :mod:`admitsim.controller`).
 * ``latched`` after the latch and ``gated`` once its fit is used: the held mass is a constant
@@ -86,7 +86,7 @@ class LoopSetting:
     mode : str
         Estimator mode (a key of :data:`admitsim.stability.modes.MODES`).
     compensation : bool
-        Excitation force on (Eq. 13).
+        Excitation force on (Eq. 11).
     inertia_compensation : bool
         ``F_exc`` on every axis, the held masses' inertia cancelled
         (:func:`admitsim.core.estimator.excitation_force_inertia`).

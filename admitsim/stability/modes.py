@@ -1,6 +1,6 @@
 """How each estimator mode feeds back through ``F_exc``: one registry entry per mode.
 
-The controller forms ``F_exc`` from the estimator's mass (:mod:`admitsim.controller`): Eq. (13)
+The controller forms ``F_exc`` from the estimator's mass (:mod:`admitsim.controller`): Eq. (11)
 on z, ``F_exc,z = m̂ ā_z``, or with ``inertia_compensation`` this project's extension on every
 axis (:func:`admitsim.core.estimator.excitation_force_inertia`). So a mode's entry in
 :data:`MODES` only says how its *estimate* moves, linearised about an operating point of the
@@ -10,12 +10,12 @@ constant), and what the estimate's response to the payload's mass is for Remark 
 :func:`excitation` turns an estimate into each axis's linearised ``F_exc``. A new estimator
 mode adds one :class:`ModeModel` with :func:`register_mode`; nothing else changes.
 
-Linearisation of Eq. (12), ``m̂ = -f̄_z / ā_z - m_g``, about a tool of mass ``m = m_g + m_u``
+Linearisation of Eq. (10), ``m̂ = -f̄_z / ā_z - m_g``, about a tool of mass ``m = m_g + m_u``
 at rest (``f̄_z = -m ā_z``, ``ā_z = g``)::
 
     dm̂/df̄_z = -1 / ā_z = -1 / g          dm̂/dā_z = f̄_z / ā_z² = -m / g
 
-With Eq. (13), ``dF_exc,z = m_u dā + g dm̂ = -df̄ - m_g dā``: ``u_z = f̄ + F_exc`` keeps only
+With Eq. (11), ``dF_exc,z = m_u dā + g dm̂ = -df̄ - m_g dā``: ``u_z = f̄ + F_exc`` keeps only
 ``-m_g ā`` (the payload's inertia is cancelled, the gripper's is not: its *weight* is removed
 from the force, not its inertia). The linearisation is exact here, ``F_exc = -f̄ - m_g ā`` for
 any valid sample, and the carried mass drops out of the z loop.
@@ -141,7 +141,7 @@ def moving_average_s(window_s: float, pade_order: int = 6) -> control.TransferFu
 
 
 def _eq12(op: OperatingPoint) -> Estimate:
-    """Eq. (12) on every sample, linearised (module docstring)."""
+    """Eq. (10) on every sample, linearised (module docstring)."""
     a = op.specific_force_z
     f = -op.tool_mass * a  # filtered force at the operating point, project sign
     return Estimate(value=-f / a - op.gripper_mass, d_force=-1.0 / a, d_accel=f / (a * a))
@@ -152,7 +152,7 @@ def _continuous(op: OperatingPoint) -> list[tuple[str, Estimate]]:
 
 
 def _held_after(held: str, before: str) -> Callable[[OperatingPoint], list]:
-    """A mode that is zero with an empty gripper, follows Eq. (12) from the lift (``before``)
+    """A mode that is zero with an empty gripper, follows Eq. (10) from the lift (``before``)
     and then holds a constant (``held``)."""
 
     def phases(op: OperatingPoint) -> list[tuple[str, Estimate]]:
@@ -185,7 +185,7 @@ def excitation(setting, axis: int, op: OperatingPoint, est: Estimate | None) -> 
 
     * ``inertia_compensation``: ``(m̂ + m_g) ā`` on x and y (``dm̂`` times ``ā_x = 0``
       vanishes); on z ``m̂ ā + m_g (ā - g)`` with ``compensation``, else ``(m̂ + m_g)(ā - g)``.
-    * ``compensation`` alone: Eq. (13), ``m̂ ā`` on z, nothing on x and y.
+    * ``compensation`` alone: Eq. (11), ``m̂ ā`` on z, nothing on x and y.
     * neither: nothing (``est`` is None).
     """
     if est is None:
