@@ -210,30 +210,38 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
             kinds[line] = _is_value_override(p, choices, referenced)
         return p
 
-    composed: dict[tuple[str, ...], TrialConf] = {}
+    composed: dict[tuple[str, ...], TrialConf | None] = {}
     checked: list[TrialConf] = []
+    whole = 0  # jobs composed whole
     for job in jobs:
         parsed = [parse(line) for line in job]
         fast = [p for line, p in zip(job, parsed) if kinds[line]]
         groups = tuple(line for line in job if not kinds[line])
-        base = composed.get(groups)
-        if base is None:
+        if groups not in composed:
             try:
-                base = composed[groups] = validate(load(list(groups)))
-            except ConfigError as err:
-                raise _in_job(err, job) from None
+                composed[groups] = validate(load(list(groups)))
+            except ConfigError:
+                # The group choices alone make no valid trial: a key they leave required is
+                # one of the job's values (backend=rtde backend.host=...). Such jobs are
+                # composed whole, each, and their own error is the one shown.
+                composed[groups] = None
+        base = composed[groups]
         keys = [p.key_or_group for p in fast]
         try:
-            # The base passed every check; the job differs from it in `keys` alone. Copy what
-            # those keys change (the dataclasses on their paths, not the tree), check each
-            # changed field against its declaration and every cross-field rule: the checks a
-            # full validate() makes that the job's values can fail.
-            tc = _copy_paths(base, keys)
-            for p in fast:
-                _assign(tc, p.key_or_group, p.value())
-            for key in keys:
-                check_key(tc, key)
-            tc.check()
+            if base is None:
+                whole += 1
+                tc = validate(load(list(job)))
+            else:
+                # The base passed every check; the job differs from it in `keys` alone. Copy
+                # what those keys change (the dataclasses on their paths, not the tree), check
+                # each changed field against its declaration and every cross-field rule: the
+                # checks a full validate() makes that the job's values can fail.
+                tc = _copy_paths(base, keys)
+                for p in fast:
+                    _assign(tc, p.key_or_group, p.value())
+                for key in keys:
+                    check_key(tc, key)
+                tc.check()
             checked.append(tc)
             if tc.stability_check == "refuse":
                 # Refusing must happen before anything runs; a warning is each job's own
@@ -241,7 +249,32 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
                 stability_verdict(tc)
         except ConfigError as err:
             raise _in_job(err, job) from None
-    return SweepCheck(jobs=checked, compositions=len(composed))
+    _check_one_job_per_robot(master, checked)
+    return SweepCheck(jobs=checked, compositions=len(composed) + whole)
+
+
+def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> None:
+    """Two jobs of a sweep on one real robot (``backend=rtde``, the same ``backend.host``)
+    must not run at once: each uploads its control script and drives the arm, so two would
+    take the controller from each other mid-motion. A launcher that may run jobs side by side
+    (joblib with ``n_jobs`` other than 1, Ray, Slurm) is refused for such a sweep."""
+    hosts = [getattr(tc.backend, "host", None) for tc in jobs if tc.backend.name == "rtde"]
+    shared = next((h for i, h in enumerate(hosts) if h in hosts[:i]), None)
+    if shared is None:
+        return
+    launcher = master.hydra.launcher
+    target = str(launcher.get("_target_", ""))
+    if target.endswith("BasicLauncher"):
+        return
+    if "joblib" in target:
+        if launcher.get("n_jobs") == 1:
+            return
+        raise ConfigError("hydra.launcher.n_jobs", launcher.get("n_jobs"),
+                         f"expected 1: {hosts.count(shared)} jobs drive the robot at {shared} "
+                         "(backend=rtde), one at a time")
+    raise ConfigError("hydra/launcher", target.rsplit(".", 1)[-1],
+                     f"{hosts.count(shared)} jobs drive the robot at {shared} (backend=rtde): "
+                     "run them one at a time (the joblib launcher with hydra.launcher.n_jobs=1)")
 
 
 def _copy_paths(tc: TrialConf, keys: Sequence[str]) -> TrialConf:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 import subprocess
@@ -55,6 +56,8 @@ def test_rtde_backend_needs_a_host():
     assert isinstance(tc.backend, RtdeConf)
 
 
+_RAY = importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is not None
+
 BAD = [
     (["k=-5"], "k=-5", "0 < k <= 100000 N/m"),
     (["k=0"], "k=0", "0 < k"),
@@ -100,6 +103,26 @@ BAD = [
      "backend.watchdog_hz=0.0", "dry_run"),
     (["backend=rtde", "backend.host=192.168.1.10", "faults.command_drop_rate=0.1"],
      "faults='active'", "not a real robot at 192.168.1.10"),
+    # Checks that run once a sample must run often: at 0.1 s a force cap of 50 N stopped
+    # the virtual UR at 601 N.
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.control_period_s=0.1"],
+     "backend.control_period_s=0.1", "0.002..0.008 s"),
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.watchdog_hz=1000"],
+     "backend.watchdog_hz=1000.0", "<= 500 Hz"),
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.watchdog_hz=3"],
+     "backend.watchdog_hz=3.0", ">= 5 Hz"),
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.start_tolerance=1.0"],
+     "backend.start_tolerance=1.0", "<= 0.05 m"),
+    (["backend=rtde", "backend.host=127.0.0.1", "backend.gripper_cog=[0,0,100]"],
+     "backend.gripper_cog[2]=100", "<= 0.3 m"),
+    # A sweep on one robot: its own bad value is named (not the host the groups alone lack),
+    # and two jobs may not drive the robot at once.
+    (["-m", "backend=rtde", "backend.host=127.0.0.1", "k=-1,300"], "k=-1", "0 < k"),
+    (["-m", "exp=3,4", "backend=rtde", "backend.host=127.0.0.1"],
+     "hydra.launcher.n_jobs=-1", "one at a time"),
+    pytest.param(["-m", "exp=3,4", "backend=rtde", "backend.host=127.0.0.1",
+                  "hydra/launcher=ray_local"], "hydra/launcher='RayLauncher'", "one at a time",
+                 marks=pytest.mark.skipif(not _RAY, reason="the ray extra is not installed")),
 ]
 
 
@@ -314,7 +337,9 @@ def test_a_sweep_is_expanded_as_hydras_sweeper_expands_it():
 
 def test_a_sweep_is_checked_with_one_composition_per_group_choice():
     """Values are applied to one composition; config-group choices and keys an interpolation
-    reads (exp) are composed: a 3 x 2 value sweep composes once, backend=a,b twice."""
+    reads (exp) are composed: a 3 x 2 value sweep composes once, backend=a,b twice; a group
+    whose composition alone is invalid (backend=rtde without its host) has its jobs composed
+    whole."""
     check, loads = _sweep_check(["k=300,1000,2500", "payload.mass=0.5,3.0"])
     assert len(check.jobs) == 6 and check.compositions == 1 == len(loads)
     check, _ = _sweep_check(["exp=1,4", "seed=0,1"])
@@ -322,7 +347,12 @@ def test_a_sweep_is_checked_with_one_composition_per_group_choice():
     loads: list = []
     with pytest.raises(ConfigError, match="backend.host"):  # the rtde jobs have no host
         _sweep_check(["backend=pybullet,rtde", "k=300,1000"], loads)
-    assert [job for job in loads] == [["backend=pybullet"], ["backend=rtde"]]
+    # The rtde group alone is no valid trial, so its first job is composed whole: its error.
+    assert loads == [["backend=pybullet"], ["backend=rtde"], ["backend=rtde", "k=300"]]
+    # A host given as a value (two robots, a job each): each rtde job composed whole.
+    check, loads = _sweep_check(["backend=rtde", "backend.host=127.0.0.1,127.0.0.2", "k=300"])
+    assert [j.backend.host for j in check.jobs] == ["127.0.0.1", "127.0.0.2"]
+    assert check.compositions == 3 == len(loads)
 
 
 @pytest.mark.parametrize("job", [

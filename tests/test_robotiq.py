@@ -234,3 +234,25 @@ def test_unreachable_gripper_is_one_line():
     with pytest.raises(GripperError, match="cannot reach") as err:
         RobotiqGripper(free_loopback(), timeout_s=0.5).connect()
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.slow
+def test_the_backends_activation_deadline_reaches_the_urcap_client(vur, monkeypatch):
+    """``backend.gripper_activation_timeout_s`` is the deadline of the URCap client's own
+    wait for STA 3 too (it waited its default 5 s, whatever the key said)."""
+    from admitsim.backends.rtde_backend import _GripperPoller
+
+    asked: list[float] = []
+    real = RobotiqGripper.activate
+
+    def activate(self, timeout_s: float = 5.0) -> None:
+        asked.append(timeout_s)
+        real(self, timeout_s)
+
+    monkeypatch.setattr(RobotiqGripper, "activate", activate)
+    poller = _GripperPoller(vur.host, 63352, dry=False, speed=255, force=100)
+    try:
+        poller.activate(12.5)
+    finally:
+        poller.close()
+    assert asked == [12.5]

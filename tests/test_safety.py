@@ -290,3 +290,23 @@ def test_a_short_disturbance_is_forgiven():
         return np.array([0.0 if 1.0 <= t < 1.15 else v, 0, 0, 0, 0, 0])
 
     assert _follow(mon, cmd, measured, 3.0) is None
+
+
+@pytest.mark.parametrize("key, value, shown", [
+    ("speed_cap", 3.0, "backend.speed_cap=3.0"), ("force_cap", 500.0, "backend.force_cap=500.0"),
+    ("watchdog_hz", 0.0, "backend.watchdog_hz=0.0"),
+    ("control_period_s", 0.1, "backend.control_period_s=0.1"),
+])
+def test_a_config_changed_after_validation_does_not_reach_the_arm(key, value, shown):
+    """The Python API can change a validated config; the backend checks the caps, the
+    watchdog and every cross-field rule again when it is built, before it connects (the
+    virtual UR took 2004 speedL at 3 m/s with no watchdog before)."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+    from admitsim.cli import compose
+    from admitsim.config import ConfigError, validate
+
+    conf = validate(compose(["exp=3", "backend=rtde", "backend.host=127.0.0.1"]))
+    setattr(conf.backend, key, value)
+    with pytest.raises(ConfigError) as err:
+        from_trial_conf(conf)  # nothing listens on 127.0.0.1: it would fail to connect later
+    assert shown in str(err.value)

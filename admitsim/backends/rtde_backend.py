@@ -121,7 +121,7 @@ from admitsim.backends.rtde_control_process import (
 )
 from admitsim.backends.sim import check_reachable
 from admitsim.frames import G, rotvec_to_matrix
-from admitsim.params import ParamError, flag, param
+from admitsim.params import ParamError, check_params, flag, param
 from admitsim.robotiq import GripperError, ObjectStatus, RobotiqGripper, opening_m
 from admitsim.core.sequencer import TaskConf
 from admitsim.safety import (
@@ -158,6 +158,9 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+#: s, the control periods a real robot's RTDE stream allows: 500 Hz (an e-Series such as the
+#: UR5e) to 125 Hz (a CB3). The safety checks run on every sample, so once a period.
+RTDE_PERIOD_S = (0.002, 0.008)
 #: The default workspace: the default task's waypoints with WORKSPACE_MARGIN_M around them.
 _DEFAULT_BOX = workspace_around(TaskConf().waypoints, WORKSPACE_MARGIN_M)
 
@@ -175,8 +178,8 @@ class RtdeConf(BackendConf):
     gripper_is_payload: Any = flag(True, help="the gripper is set as the controller's payload")
     zero_ft_sensor: Any = flag(True, help="zeroFtSensor at reset (arm still, gripper open, "
                                "no payload)")
-    gripper_cog: list[float] = param([0.0, 0.0, 0.1], unit="m", length=3,
-                                     help="gripper centre of mass, flange frame")
+    gripper_cog: list[float] = param([0.0, 0.0, 0.1], unit="m", length=3, ge=-0.3, le=0.3,
+                                     help="gripper centre of mass, flange frame (setPayload)")
     safety: Any = flag(True, help="the safety envelope (false keeps only the speed cap)")
     force_cap: float = param(FORCE_CAP_N, unit="N", ge=1.0, le=FORCE_CAP_N,
                              help="measured |F| that stops the arm (the FT sensor's range)")
@@ -203,8 +206,9 @@ class RtdeConf(BackendConf):
     stop_deceleration: float = param(10.0, unit="m/s²", ge=0.1, le=20.0,
                                      help="speedStop's deceleration (at least what stops the "
                                      "arm within 0.1 m from speed_cap)")
-    start_tolerance: float = param(0.01, unit="m", gt=0,
-                                   help="TCP distance to waypoint 1 accepted at reset")
+    start_tolerance: float = param(0.01, unit="m", gt=0, le=0.05,
+                                   help="TCP distance to waypoint 1 accepted at reset (jog "
+                                   "the arm there first: the FT sensor is zeroed where it is)")
     dry_run_log: Optional[str] = param(None, help="dry run: command log path "
                                        "(default: the run folder)")
     gripper: Any = flag(True, help="a Robotiq 2F-140 on the URCap socket")
@@ -260,11 +264,28 @@ class RtdeConf(BackendConf):
                              "not with backend.dry_run=true: the raw wrench's torque is about "
                              "the flange, and the TCP offset that moves it to the TCP is read "
                              "from the control script, which a dry run does not upload")
+        period = self.control_period_s
+        if not RTDE_PERIOD_S[0] <= period <= RTDE_PERIOD_S[1]:
+            # Every safety check runs on each sample, and the samples come once a period.
+            raise ParamError("backend.control_period_s", period,
+                             f"expected {RTDE_PERIOD_S[0]:g}..{RTDE_PERIOD_S[1]:g} s on a real "
+                             "robot (RTDE at 500 Hz on an e-Series, 125 Hz on a CB3): the "
+                             "force, torque, speed and workspace checks run once a period")
         if 0 < self.watchdog_hz < 2:
             raise ParamError("backend.watchdog_hz", self.watchdog_hz, "expected 0 (off) or >= 2")
         if self.watchdog_hz == 0 and not self.dry_run:
             raise ParamError("backend.watchdog_hz", self.watchdog_hz, "expected >= 2 on a "
                              "moving arm (0 is allowed with backend.dry_run=true)")
+        if self.watchdog_hz > 1.0 / period:
+            raise ParamError("backend.watchdog_hz", self.watchdog_hz,
+                             f"expected <= {1.0 / period:g} Hz, one kick a control period "
+                             f"(backend.control_period_s = {period:g} s)")
+        if self.watchdog_hz > 0 and self.speed_cap / self.watchdog_hz > STOP_DISTANCE_M:
+            raise ParamError("backend.watchdog_hz", self.watchdog_hz,
+                             f"expected >= {self.speed_cap / STOP_DISTANCE_M:g} Hz: at "
+                             f"backend.speed_cap = {self.speed_cap:g} m/s a silent link may "
+                             f"move the arm at most {STOP_DISTANCE_M:g} m before the watchdog "
+                             "stops it")
         least = min_stop_deceleration(self.speed_cap)
         if self.stop_deceleration < least:
             raise ParamError("backend.stop_deceleration", self.stop_deceleration,
@@ -517,6 +538,13 @@ class RtdeBackend(Backend):
 
     def __init__(self, conf: RtdeConf, task_start: np.ndarray | None = None,
                  run_dir: Path | str | None = None) -> None:
+        # The caps and the watchdog are checked again here, not only when the config was
+        # validated: a config changed after validate() (the Python API) must not reach the
+        # arm with a cap above its declaration or the watchdog off on a moving arm.
+        check_params(conf, "backend.")
+        if conf.watchdog_hz <= 0 and not conf.dry_run:
+            raise ParamError("backend.watchdog_hz", conf.watchdog_hz, "expected >= 2 on a "
+                             "moving arm (0 is allowed with backend.dry_run=true)")
         self.conf = conf
         self.dt = float(conf.control_period_s)
         self.gripper_mass_kg = float(conf.gripper_mass)
@@ -848,6 +876,8 @@ class RtdeBackend(Backend):
             if self._dry_log is not None and not self._dry_log.closed:
                 self._dry_log.write(json.dumps({"cmd": "speedStop"}) + "\n")
             return
+        if self._gripper is not None:
+            self._gripper.cancel()  # a request not yet sent: the fingers hold what they hold
         if not self._taken_over or self._program_stopped:
             return  # nothing sent yet, or the program already ended by the dashboard
         sent = False
@@ -1052,23 +1082,25 @@ class RtdeBackend(Backend):
         deadline is the cause (its hung script let the controller's watchdog stop the
         program, say), as when the loop, which waited for each speedL, found it itself."""
         ctl = self._ctl
-        if v.reason == "connection_lost":
-            self._link_lost = True
-            if ctl is not None:
-                # First, before the stop: ends ur_rtde's reconnection with its process.
-                ctl.kill()
-        elif ctl is not None and self._ctl_connected and not self._link_lost \
-                and not v.reason.startswith("robot_timeout:"):
-            late = ctl.settle()
-            if late is not None:
-                v = Violation(f"robot_timeout:{late}", (
-                    f"{late} did not return within backend.command_timeout_s = "
-                    f"{self.conf.command_timeout_s:g} s (then: {v.reason}, {v.detail})"))
-        log.error("safety stop: %s (%s)", v.reason, v.detail)
         try:
-            self.stop()
-        finally:
-            raise SafetyStop(v.reason, v.detail)
+            if v.reason == "connection_lost":
+                self._link_lost = True
+                if ctl is not None:
+                    # First, before the stop: ends ur_rtde's reconnection with its process.
+                    ctl.kill()
+            elif ctl is not None and self._ctl_connected and not self._link_lost \
+                    and not v.reason.startswith("robot_timeout:"):
+                late = ctl.settle()
+                if late is not None:
+                    v = Violation(f"robot_timeout:{late}", (
+                        f"{late} did not return within backend.command_timeout_s = "
+                        f"{self.conf.command_timeout_s:g} s (then: {v.reason}, {v.detail})"))
+        finally:  # a Ctrl-C while settling neither skips the stop nor replaces the reason
+            log.error("safety stop: %s (%s)", v.reason, v.detail)
+            try:
+                self.stop()
+            finally:
+                raise SafetyStop(v.reason, v.detail)
 
     def run_stats(self) -> dict:
         """Measured control period (ms, p50 / p99 / max), overruns (> 1.5 periods), commands."""
@@ -1105,6 +1137,7 @@ class _GripperPoller:
         self._last_cmd: str | None = None
         self._requested: int | None = None  # the POS last asked for
         self._error: str | None = None
+        self._activation_timeout_s = 10.0  # activate() sets the caller's deadline
         self._state = self._poll_once()
         self._stop = threading.Event()
         self._th = threading.Thread(target=self._run, daemon=True, name="robotiq-poller")
@@ -1126,7 +1159,7 @@ class _GripperPoller:
                 with self._lock:
                     cmd, self._pending = self._pending, None
                 if cmd == "activate":
-                    self._g.activate()  # the fingers may move to calibrate
+                    self._g.activate(self._activation_timeout_s)  # the fingers may move
                     self._activated.set()
                 elif cmd is not None:
                     if self._dry:
@@ -1145,11 +1178,19 @@ class _GripperPoller:
                         else f"{type(err).__name__}: {err}"
                 return
 
+    def cancel(self) -> None:
+        """Forget an open or close not yet sent (a stop: a payload held stays held); an
+        activation in progress goes on."""
+        with self._lock:
+            if self._pending != "activate":
+                self._pending = None
+
     def activate(self, timeout_s: float = 10.0, wait=time.sleep) -> None:
         """Activate the gripper (its socket is the poller thread's) and wait until it is."""
         if self._dry or self._activated.is_set():
             return
         with self._lock:
+            self._activation_timeout_s = float(timeout_s)  # the URCap's own wait, the same
             self._pending = "activate"
         deadline = time.monotonic() + timeout_s
         while not self._activated.is_set():
@@ -1183,5 +1224,7 @@ def from_trial_conf(conf: "TrialConf", run_dir: Path | str | None = None) -> Rtd
     validated config describes; ``run_dir`` is the trial's run folder (the dry-run log)."""
     if not isinstance(conf.backend, RtdeConf):
         raise BackendError(f"backend=rtde needs an RtdeConf, got {type(conf.backend).__name__}")
+    check_params(conf.backend, "backend.")  # the declarations, then every cross-field rule,
+    conf.backend.check(conf)  # again (see RtdeBackend.__init__)
     return RtdeBackend(conf.backend, task_start=np.asarray(conf.task.waypoints[0], dtype=float),
                        run_dir=run_dir)
