@@ -525,3 +525,29 @@ def test_a_robot_timeout_exits_the_process_within_seconds(vur_factory, tmp_path)
     assert cmd.proc.returncode == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["failure_reason"] == "robot_timeout:setPayload", m
+
+
+@pytest.mark.parametrize("twist, moving", [
+    ([0.001, 0.0, 0.0, 0.0, 0.0, 0.005], False),  # PyBullet's creep under load: at rest
+    ([0.0, 0.02, 0.0, 0.0, 0.0, 0.0], True),  # 20 mm/s: freedrive, a program, coasting
+    ([0.0, 0.0, 0.0, 0.05, 0.0, 0.0], True),  # turning
+])
+def test_a_moving_arm_is_not_at_rest(twist, moving):
+    """The read-only check at reset (before the FT sensor is zeroed there) refuses an arm
+    whose measured TCP twist is above 5 mm/s or 0.02 rad/s, in one line."""
+    from types import SimpleNamespace as NS
+
+    from admitsim.backends.rtde_backend import RtdeBackend, RtdeConf
+    from admitsim.frames import G
+
+    b = object.__new__(RtdeBackend)  # only what the check reads: no robot
+    b.conf, b._start = RtdeConf(host="127.0.0.1"), np.array([0.4, -0.15, 0.25])
+    obs = NS(tcp_twist=np.asarray(twist), accel_base=np.array([0.0, 0.0, G]),
+             tcp_pose=np.array([0.4, -0.15, 0.25, 0.0, 3.14159, 0.0]))
+    b._rest_samples = lambda seconds: [obs] * 10
+    if moving:
+        with pytest.raises(BackendError, match="the arm is moving") as err:
+            b._check_at_rest()
+        assert "\n" not in str(err.value)
+    else:
+        b._check_at_rest()

@@ -329,6 +329,11 @@ UR_RTDE_VERSION = "1.6.5"
 #: m/s², largest distance of the accelerometer at rest (base frame) from +g accepted at reset.
 #: The UR5e's accelerometer scatters by ~0.05 m/s²; a 6 degree frame error gives 1 m/s².
 ACCEL_REST_TOLERANCE = 1.0
+#: m/s and rad/s: the largest measured TCP speed over the window at rest at reset (the arm
+#: held by a program, moved by hand in freedrive, or still coasting is not at rest; the FT
+#: sensor is zeroed there). PyBullet's arm behind the virtual UR creeps at about 1 mm/s.
+REST_SPEED_MPS = 0.005
+REST_TURN_RADPS = 0.02
 #: Frame in which the controller reports ``ft_raw_wrench`` (the tool flange's), its torque
 #: about the sensor's own point, the flange: it is moved to the TCP here, with the TCP offset
 #: the controller reports (``getTCPOffset``). (``actual_TCP_force`` is already about the TCP,
@@ -677,10 +682,17 @@ class RtdeBackend(Backend):
             self._last_kick = now
 
     def _check_at_rest(self) -> None:
-        """Read-only: the FT reading is alive, the accelerometer reads +g, the TCP is at
-        waypoint 1. Each fails with one line."""
+        """Read-only: the FT reading is alive, the arm is still, the accelerometer reads +g,
+        the TCP is at waypoint 1. Each fails with one line."""
         # Long enough for the frozen-FT check to see a frozen reading.
         samples = self._rest_samples(max(REST_WINDOW_S, 2.0 * self.conf.ft_stale_s))
+        speed = max(float(np.linalg.norm(o.tcp_twist[:3])) for o in samples)
+        turn = max(float(np.linalg.norm(o.tcp_twist[3:])) for o in samples)
+        if speed > REST_SPEED_MPS or turn > REST_TURN_RADPS:
+            raise BackendError(
+                f"the arm is moving ({speed * 1000:.0f} mm/s, {turn:.3f} rad/s at the TCP; at "
+                f"rest is under {REST_SPEED_MPS * 1000:g} mm/s and {REST_TURN_RADPS:g} rad/s): "
+                "stop the program or freedrive on the pendant first")
         accel = np.mean([o.accel_base for o in samples], axis=0)
         # The arm is still: the tool accelerometer, rotated into the base frame with the
         # TCP's rotation, must read +g up. Anything else means the frames do not hold (a TCP
