@@ -69,6 +69,7 @@ REASONS: dict[str, str] = {
     "force_cap": "measured force magnitude above backend.force_cap",
     "torque_cap": "measured torque magnitude (about the TCP) above backend.torque_cap",
     "speed_cap": "measured TCP speed above backend.tcp_speed_limit",
+    "angular_speed_cap": "measured TCP angular speed above backend.tcp_angular_speed_limit",
     "workspace": "TCP outside the box backend.workspace_min..workspace_max",
     "protective_stop": "the controller reports a protective stop",
     "emergency_stop": "the controller reports an emergency stop",
@@ -131,6 +132,8 @@ class EnvelopeParams:
     tcp_speed_limit : float
         m/s; a *measured* TCP speed above this stops the arm (something else is moving it, or
         the speed cap failed).
+    tcp_angular_speed_limit : float
+        rad/s; the same for the measured angular speed of the TCP.
     force_cap : float
         N; a measured force magnitude above this stops the arm.
     torque_cap : float
@@ -149,13 +152,14 @@ class EnvelopeParams:
     workspace_max: tuple
     force_cap: float = FORCE_CAP_N
     torque_cap: float = TORQUE_CAP_NM
+    tcp_angular_speed_limit: float = 1.5
 
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.workspace_min, float), np.asarray(self.workspace_max, float)
         if lo.shape != (3,) or hi.shape != (3,) or np.any(lo >= hi):
             raise ValueError(f"workspace box is empty: min={lo.tolist()} max={hi.tolist()}")
         for name in ("speed_cap", "angular_speed_cap", "tcp_speed_limit", "force_cap",
-                     "torque_cap"):
+                     "torque_cap", "tcp_angular_speed_limit"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
@@ -206,9 +210,14 @@ class SafetyEnvelope:
         if not math.isfinite(tau) or tau > self.p.torque_cap:
             return Violation("torque_cap", f"|tau| = {tau:.2f} N·m > {self.p.torque_cap:g} N·m "
                                            "(about the TCP)")
-        s = float(np.linalg.norm(np.asarray(tcp_twist, dtype=float)[:3]))
+        tw = np.asarray(tcp_twist, dtype=float)
+        s = float(np.linalg.norm(tw[:3]))
         if not np.isfinite(s) or s > self.p.tcp_speed_limit:
             return Violation("speed_cap", f"|v| = {s:.3f} m/s > {self.p.tcp_speed_limit:g} m/s")
+        w = math.hypot(*tw[3:6].tolist())
+        if not math.isfinite(w) or w > self.p.tcp_angular_speed_limit:
+            return Violation("angular_speed_cap", f"|w| = {w:.3f} rad/s > "
+                                                  f"{self.p.tcp_angular_speed_limit:g} rad/s")
         pos = np.asarray(tcp_pose, dtype=float)[:3]
         if not np.all(np.isfinite(pos)) or np.any(pos < self._lo) or np.any(pos > self._hi):
             return Violation("workspace", f"TCP at {np.round(pos, 4).tolist()} m outside "

@@ -55,12 +55,16 @@ def test_a_command_never_pushes_further_out_of_the_box(env):
 
 def test_a_still_arm_holding_a_payload_passes(env):
     assert env.check(POSE, STILL, HANGING) is None
+    # Turning at the commanded cap (1 rad/s) is within the measured limit (1.5 rad/s).
+    assert env.check(POSE, np.array([0, 0, 0, 0.0, 0.0, 1.0]), HANGING) is None
 
 
 @pytest.mark.parametrize("pose, twist, wrench, reason", [
     (POSE, STILL, np.array([0, 0, -61.0, 0, 0, 0]), "force_cap"),
     (POSE, STILL, np.array([45.0, 45.0, 0, 0, 0, 0]), "force_cap"),  # |F| = 63.6 N
     (POSE, np.array([0.8, 0, 0, 0, 0, 0]), HANGING, "speed_cap"),
+    (POSE, np.array([0, 0, 0, 1.2, 0, 1.2]), HANGING, "angular_speed_cap"),  # 1.70 rad/s
+    (POSE, np.array([0, 0, 0, 0, np.nan, 0]), HANGING, "angular_speed_cap"),
     (np.array([0.4, -0.15, -0.06, np.pi, 0, 0]), STILL, HANGING, "workspace"),
     (POSE, STILL, np.array([np.nan, 0, 0, 0, 0, 0]), "force_cap"),
     (POSE, STILL, np.array([0, 0, -24.5, 10.5, 0, 0]), "torque_cap"),

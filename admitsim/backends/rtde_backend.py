@@ -190,6 +190,8 @@ class RtdeConf(BackendConf):
                                    help="measured TCP speed that stops the arm")
     angular_speed_cap: float = param(1.0, unit="rad/s", ge=1e-3, le=3.2,
                                      help="commanded angular speed cap")
+    tcp_angular_speed_limit: float = param(1.5, unit="rad/s", ge=1e-3, le=3.2,
+                                           help="measured TCP angular speed that stops the arm")
     workspace_min: list[float] = param(_DEFAULT_BOX[0], unit="m", length=3,
                                        help="workspace box, lower corner, base frame (default: "
                                        "the default task's waypoints, 0.1 m around)")
@@ -253,6 +255,10 @@ class RtdeConf(BackendConf):
         if self.tcp_speed_limit < self.speed_cap:
             raise ParamError("backend.tcp_speed_limit", self.tcp_speed_limit,
                              f"expected >= backend.speed_cap = {self.speed_cap:g}")
+        if self.tcp_angular_speed_limit < self.angular_speed_cap:
+            raise ParamError("backend.tcp_angular_speed_limit", self.tcp_angular_speed_limit,
+                             f"expected >= backend.angular_speed_cap = "
+                             f"{self.angular_speed_cap:g}")
         rot_cap = trial.rot.angular_speed_cap
         if trial.rot.mode != "hold" and self.angular_speed_cap < rot_cap:
             # As tcp_speed_limit against speed_cap: the backend's cap is the safety net under
@@ -565,6 +571,7 @@ class RtdeBackend(Backend):
             EnvelopeParams(speed_cap=conf.speed_cap, angular_speed_cap=conf.angular_speed_cap,
                            tcp_speed_limit=conf.tcp_speed_limit, force_cap=conf.force_cap,
                            torque_cap=conf.torque_cap,
+                           tcp_angular_speed_limit=conf.tcp_angular_speed_limit,
                            workspace_min=tuple(conf.workspace_min),
                            workspace_max=tuple(conf.workspace_max)),
             enabled=conf.safety)
@@ -919,6 +926,8 @@ class RtdeBackend(Backend):
                 "force_cap": self.conf.force_cap, "torque_cap": self.conf.torque_cap,
                 "speed_cap": self.conf.speed_cap,
                 "angular_speed_cap": self.conf.angular_speed_cap,
+                "tcp_speed_limit": self.conf.tcp_speed_limit,
+                "tcp_angular_speed_limit": self.conf.tcp_angular_speed_limit,
                 "watchdog_hz": self.conf.watchdog_hz, "dt": self.dt}
 
     # ------------------------------------------------------------------ reading
