@@ -254,11 +254,14 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
 
 
 def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> None:
-    """Two jobs of a sweep on one real robot (``backend=rtde``, the same ``backend.host``)
-    must not run at once: each uploads its control script and drives the arm, so two would
-    take the controller from each other mid-motion. A launcher that may run jobs side by side
-    (joblib with ``n_jobs`` other than 1, Ray, Slurm) is refused for such a sweep."""
-    hosts = [getattr(tc.backend, "host", None) for tc in jobs if tc.backend.name == "rtde"]
+    """Two jobs of a sweep on one real robot (``backend=rtde``, the same ``backend.host``, not
+    dry runs, which upload nothing) must not run at once: each uploads its control script and
+    drives the arm, so two would take the controller from each other mid-motion. (The host is
+    compared as written: one robot under two names is not seen.) A launcher that may run
+    jobs side by side (joblib with ``n_jobs`` other than 1, Ray, Slurm) is refused for such a
+    sweep."""
+    hosts = [getattr(tc.backend, "host", None) for tc in jobs
+             if tc.backend.name == "rtde" and not getattr(tc.backend, "dry_run", False)]
     shared = next((h for i, h in enumerate(hosts) if h in hosts[:i]), None)
     if shared is None:
         return

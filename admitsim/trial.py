@@ -18,6 +18,7 @@ import gc
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import time
@@ -30,7 +31,7 @@ from admitsim.backends import make_backend
 from admitsim.backends.base import Backend, BackendError, SafetyStop
 from admitsim.config import TrialConf
 from admitsim.controller import MassAdaptiveController
-from admitsim.recorder import Recorder, write_json_atomic
+from admitsim.recorder import Recorder, _json_default, write_json_atomic
 from admitsim.summary import METRICS, run_metrics, summary_line
 
 log = logging.getLogger(__name__)
@@ -191,26 +192,33 @@ class _Outcome:
     waypoints_reached: int = 0
 
 
+#: The first line of a ``.hydra/config.yaml`` that :func:`_write_config` wrote (not Hydra).
+_CONFIG_HEADER = ("# The trial's resolved config, written by admitsim.trial.run_trial "
+                  "(no Hydra run).")
+
+
 def _write_config(conf: TrialConf, out: Path) -> None:
     """A run folder that Hydra did not make (the Python API, a test, the bench) gets the
     resolved config where Hydra would have left it, ``.hydra/config.yaml``, so that
     :mod:`admitsim.results` reads its settings as a command-line run's (a preset's keys among
     them, not only what metrics.json says). The trial's dataclasses as JSON, a subset of YAML:
-    the same values as Hydra's file (tested), in a quarter of a millisecond."""
-    hydra_dir = out / ".hydra"
-    if hydra_dir.exists():
-        return
-    hydra_dir.mkdir()
-    text = json.dumps(asdict(conf), indent=1)
-    (hydra_dir / "config.yaml").write_text(
-        "# The trial's resolved config, written by admitsim.trial.run_trial (no Hydra run).\n"
-        + text + "\n")
+    the values of Hydra's file, resolved (tested), in a quarter of a millisecond. Hydra's own file
+    is left as it is; one written here before (a rerun into the same folder) is replaced."""
+    path = out / ".hydra" / "config.yaml"
+    if path.exists():
+        with open(path) as fh:
+            if fh.readline().rstrip("\n") != _CONFIG_HEADER:
+                return  # Hydra's
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(asdict(conf), indent=1, default=_json_default)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(_CONFIG_HEADER + "\n" + text + "\n")
+    os.replace(tmp, path)
 
 
 def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
                interrupt: "_Interrupt") -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    _write_config(conf, out)
     wall0 = time.perf_counter()
     run = _Outcome()
     recorder = Recorder(out, COLUMNS, INT_COLUMNS, BOOL_COLUMNS)
@@ -218,6 +226,7 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
     backend: Backend | None = None
     gc_was_enabled = gc.isenabled()
     try:
+        _write_config(conf, out)
         backend = backend_factory(conf)
         run.extra["backend"] = backend.info()
         obs = backend.reset(conf.seed)

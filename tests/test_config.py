@@ -429,3 +429,13 @@ def test_a_preset_key_the_backend_lacks_is_one_line_naming_the_preset():
     names the preset and the key (Hydra raises it as the context of its own error)."""
     line = refusal(["exp=3", "backend=rtde", "backend.host=127.0.0.5", "+scenario=offcentre"])
     assert "scenario/offcentre sets backend.scene" in line and "\n" not in line
+
+
+def test_dry_runs_on_one_robot_may_run_side_by_side():
+    """A dry run uploads no script and drives nothing: a sweep of dry runs on one robot is
+    not refused under a parallel launcher (jobs that move the arm are)."""
+    check, _ = _sweep_check(["exp=3,4", "backend=rtde", "backend.host=127.0.0.1",
+                             "backend.dry_run=true"])
+    assert [j.exp for j in check.jobs] == [3, 4]
+    with pytest.raises(ConfigError, match="one at a time"):
+        _sweep_check(["exp=3,4", "backend=rtde", "backend.host=127.0.0.1"])

@@ -332,7 +332,7 @@ def test_gated_push_holds_the_estimate_and_release_ends_it(rng):
     assert out.mass_kg == 0.0 and not out.latched
 
 
-def test_gated_follows_eq12_until_the_fit_is_used(rng):
+def test_gated_follows_eq10_until_the_fit_is_used(rng):
     """Between the lift and fit_min_s of fitted blocks the gated estimate is the running
     Eq. (10) value, as the latched mode's is before it latches."""
     est = gated(fit_min_s=0.5)

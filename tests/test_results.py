@@ -486,7 +486,7 @@ def test_runners_shims_still_run_the_commands(sweep_dir, tmp_path):
     assert bad.stderr.startswith("python -m runners.figures: no such folder")
 
 
-def _six_axes_run(seed: int, est_mm, grasp_mm=None) -> "Run":
+def _six_axes_run(seed: int, est_mm, grasp_mm=None):
     """A run of the off-centre bar preset as Table 5 reads it: its config (the payload, the
     rotational admittance) and the metrics it uses."""
     from admitsim.results.runs import Run

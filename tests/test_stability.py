@@ -212,12 +212,12 @@ def test_linearisation_against_the_estimator_and_the_controllers_f_exc(rng):
     op = OperatingPoint(m_g, m_u, carrying=True)
     ((_, estimate),) = MODES["continuous"].phases(op)
 
-    eq13 = excitation_force_z(out.mass_kg, a_bar[2])
+    eq11 = excitation_force_z(out.mass_kg, a_bar[2])
     exc = excitation(setting(), 2, op, estimate)
     assert (exc.d_force, exc.d_accel) == pytest.approx((-1.0, -m_g))
     linear = exc.d_force * (f_bar[2] + m * G) + exc.d_accel * (a_bar[2] - G) + m_u * G
-    assert eq13 == pytest.approx(linear, abs=1e-9)
-    assert f_bar[2] + eq13 == pytest.approx(-m_g * a_bar[2], abs=1e-9)
+    assert eq11 == pytest.approx(linear, abs=1e-9)
+    assert f_bar[2] + eq11 == pytest.approx(-m_g * a_bar[2], abs=1e-9)
 
     inertia = excitation_force_inertia(out.mass_kg, m_g, a_bar, True)
     exc_x = excitation(setting(inertia_compensation=True), 0, op, estimate)

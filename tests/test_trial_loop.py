@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from types import SimpleNamespace as NS
 
 import numpy as np
@@ -144,24 +145,45 @@ def test_every_column_of_a_row_gets_its_own_value():
     assert len(COLUMNS) == sum(len(cols) for _, cols in _LAYOUT)
 
 
+@pytest.mark.sim  # a real run through Hydra for its file, a second or two
 @pytest.mark.parametrize("overrides", [
-    ["exp=3"], ["exp=4", "+sixaxes=reorient_rotk20_tcomp"], ["+compliance=push_k300_gated_damped"],
-    ["exp=3", "backend=rtde", "backend.host=127.0.0.2"], ["exp=2", "backend=mujoco"],
+    ["exp=4", "+sixaxes=reorient_rotk20_tcomp"], ["+compliance=push_k300_gated_damped"],
+    ["exp=2", "backend=mujoco"],
 ])
 def test_a_folder_hydra_did_not_make_gets_hydras_config_file(tmp_path, overrides):
     """run_trial outside Hydra (the Python API) leaves the resolved config where Hydra would,
-    ``.hydra/config.yaml``, with the values Hydra's own file has (OmegaConf's YAML of the
-    same config), so the aggregator reads a preset's settings from it; a folder Hydra made
-    keeps Hydra's file."""
+    ``.hydra/config.yaml``, with the values Hydra's own file has for the same command line
+    (a real run of run.py; resolved, which Hydra's leaves to its reader), so the aggregator reads a preset's settings from it; a folder
+    Hydra made keeps Hydra's file, and a rerun into a folder of the API's gets its own."""
+    import subprocess
+    import sys
+
+    import numpy as np
     import yaml
-    from omegaconf import OmegaConf
 
     from admitsim.trial import _write_config
 
-    trial = validate(compose(overrides))
-    _write_config(trial, tmp_path)
-    written = yaml.safe_load((tmp_path / ".hydra" / "config.yaml").read_text())
-    assert written == yaml.safe_load(OmegaConf.to_yaml(OmegaConf.structured(trial)))
-    (tmp_path / ".hydra" / "config.yaml").write_text("hydra's: own\n")
-    _write_config(trial, tmp_path)
-    assert (tmp_path / ".hydra" / "config.yaml").read_text() == "hydra's: own\n"
+    root = Path(__file__).resolve().parent.parent
+
+    if "backend=mujoco" in overrides:
+        pytest.importorskip("mujoco")
+    done = subprocess.run([sys.executable, "run.py", *overrides, "max_duration_s=0.02",
+                           f"hydra.run.dir={tmp_path / 'hydra'}"], cwd=root,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    from omegaconf import OmegaConf
+
+    # Hydra's file leaves the exp presets' interpolations (k, compensation) unresolved.
+    hydra_file = tmp_path / "hydra" / ".hydra" / "config.yaml"
+    hydras = OmegaConf.to_container(OmegaConf.load(hydra_file), resolve=True)
+    trial = validate(compose([*overrides, "max_duration_s=0.02"]))
+    _write_config(trial, tmp_path / "api")  # (a folder run_trial made)
+    ours = yaml.safe_load((tmp_path / "api" / ".hydra" / "config.yaml").read_text())
+    assert ours == hydras
+    _write_config(validate(compose(["exp=1"])), tmp_path / "hydra")  # Hydra's is kept
+    assert OmegaConf.to_container(OmegaConf.load(hydra_file), resolve=True) == hydras
+    rerun = validate(compose(["exp=1"]))
+    rerun.seed = np.int64(3)  # as from np.arange: JSON takes it as the number
+    _write_config(rerun, tmp_path / "api")  # a rerun into the API's folder: its own config
+    again = yaml.safe_load((tmp_path / "api" / ".hydra" / "config.yaml").read_text())
+    assert again["exp"] == 1 and again["k"] == 1800.0 and again["seed"] == 3

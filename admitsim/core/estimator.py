@@ -190,7 +190,7 @@ class _Eq10:
         self.out = EstimatorOutput()
         self._raw = 0.0
 
-    def _eq12(self, sample: EstimatorSample) -> EstimatorOutput:
+    def _eq10(self, sample: EstimatorSample) -> EstimatorOutput:
         out = self.out
         a_z = sample.specific_force[2]
         out.valid = abs(a_z) >= self.min_specific_force
@@ -213,7 +213,7 @@ class ContinuousEstimator(_Eq10):
         if not sample.fresh:
             self.out.valid = False
             return self.out
-        out = self._eq12(sample)
+        out = self._eq10(sample)
         out.mass_kg = self._raw
         return out
 
@@ -240,7 +240,7 @@ class LatchedEstimator(_Eq10):
         if not sample.fresh:
             out.valid = False
             return out
-        self._eq12(sample)
+        self._eq10(sample)
         if not sample.carrying:
             # Gripper open, or the payload not yet carried: nothing to compensate.
             if self._carry_ticks:
@@ -401,7 +401,7 @@ class GatedEstimator(_Eq10):
         if not sample.fresh:
             out.valid = False
             return out
-        self._eq12(sample)
+        self._eq10(sample)
         if not sample.carrying:
             if self._carry_ticks:
                 self._carry_ticks = 0

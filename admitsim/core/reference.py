@@ -5,7 +5,7 @@ target; a reference generator decides how ``p0`` gets there. Two generators
 (``task.reference``):
 
 * ``step`` (the paper, the default): ``p0`` jumps to each new waypoint and stays there, with
-  ``p0' = p0'' = 0``. The admittance rule then sees a static reference, exactly as Eq. (7) is
+  ``p0' = p0'' = 0``. The admittance rule then sees a static reference, exactly as Eq. (4) is
   written in the paper, and the spring's step response moves the arm. A 0.195 m step at
   K = 300 N/m asks for 0.60 m/s, over the arm's 0.5 m/s cap, and 1.13 m/s at K = 1000.
 * ``ruckig``: ``p0`` moves along the straight line from one waypoint to the next with a

@@ -163,8 +163,9 @@ def table5(runs: Sequence[Run]) -> Table:
         ("COM error: |r̂ − r| of the centre-of-mass estimate (least squares of τ = r × f over "
          "the carried stretch) against where the simulated grasp holds the payload's centre "
          "of mass (payload_com_grasp_m, 0.3-0.5 mm below the configured offset; the offset "
-         "for a run without it); std. error: the norm of its standard error. Without a reorientation r's component along the weight is not "
-         "observable (n/a when the estimate never became observable)."),
+         "for a run without it); std. error: the norm of its standard error. Without a "
+         "reorientation r's component along the weight is not observable (n/a when the "
+         "estimate never became observable)."),
     ]
     return Table("table5", "Table 5: Off-centre payload, six axes (simulation)",
                  pd.DataFrame(rows), pd.DataFrame(shown), len(runs), notes)

@@ -140,7 +140,7 @@ def moving_average_s(window_s: float, pade_order: int = 6) -> control.TransferFu
     return control.tf(diff[:-1], [window_s * c for c in den])
 
 
-def _eq12(op: OperatingPoint) -> Estimate:
+def _eq10(op: OperatingPoint) -> Estimate:
     """Eq. (10) on every sample, linearised (module docstring)."""
     a = op.specific_force_z
     f = -op.tool_mass * a  # filtered force at the operating point, project sign
@@ -148,7 +148,7 @@ def _eq12(op: OperatingPoint) -> Estimate:
 
 
 def _continuous(op: OperatingPoint) -> list[tuple[str, Estimate]]:
-    return [("continuous estimate", _eq12(op))]
+    return [("continuous estimate", _eq10(op))]
 
 
 def _held_after(held: str, before: str) -> Callable[[OperatingPoint], list]:
@@ -158,7 +158,7 @@ def _held_after(held: str, before: str) -> Callable[[OperatingPoint], list]:
     def phases(op: OperatingPoint) -> list[tuple[str, Estimate]]:
         if not op.carrying:
             return [("no estimate (gripper empty)", Estimate(0.0))]
-        return [(before, _eq12(op)), (held, Estimate(op.payload_mass))]
+        return [(before, _eq10(op)), (held, Estimate(op.payload_mass))]
 
     return phases
 
