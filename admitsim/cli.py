@@ -273,11 +273,11 @@ def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> N
         if launcher.get("n_jobs") == 1:
             return
         raise ConfigError("hydra.launcher.n_jobs", launcher.get("n_jobs"),
-                         f"expected 1: {hosts.count(shared)} jobs drive the robot at {shared} "
-                         "(backend=rtde), one at a time")
+                          f"expected 1: {hosts.count(shared)} jobs drive the robot at {shared} "
+                          "(backend=rtde), one at a time")
     raise ConfigError("hydra/launcher", target.rsplit(".", 1)[-1],
-                     f"{hosts.count(shared)} jobs drive the robot at {shared} (backend=rtde): "
-                     "run them one at a time (the joblib launcher with hydra.launcher.n_jobs=1)")
+                      f"{hosts.count(shared)} jobs drive the robot at {shared} (backend=rtde): "
+                      "run them one at a time (the joblib launcher with hydra.launcher.n_jobs=1)")
 
 
 def _copy_paths(tc: TrialConf, keys: Sequence[str]) -> TrialConf:

@@ -202,8 +202,9 @@ def _write_config(conf: TrialConf, out: Path) -> None:
     resolved config where Hydra would have left it, ``.hydra/config.yaml``, so that
     :mod:`admitsim.results` reads its settings as a command-line run's (a preset's keys among
     them, not only what metrics.json says). The trial's dataclasses as JSON, a subset of YAML:
-    the values of Hydra's file, resolved (tested), in a quarter of a millisecond. Hydra's own file
-    is left as it is; one written here before (a rerun into the same folder) is replaced."""
+    the values of Hydra's file, resolved (tested), in a quarter of a millisecond. Hydra's own
+    file is left as it is; one written here before (a rerun into the same folder) is
+    replaced."""
     path = out / ".hydra" / "config.yaml"
     if path.exists():
         with open(path) as fh:
