@@ -103,6 +103,8 @@ BAD = [
      "backend.watchdog_hz=0.0", "dry_run"),
     (["backend=rtde", "backend.host=192.168.1.10", "faults.command_drop_rate=0.1"],
      "faults='active'", "not a real robot at 192.168.1.10"),
+    (["backend=rtde", "backend.host=192.168.1.10", "backend.safety=false"],
+     "backend.safety=False", "stays on for a real robot at 192.168.1.10"),
     # Checks that run once a sample must run often: at 0.1 s a force cap of 50 N stopped
     # the virtual UR at 601 N.
     (["backend=rtde", "backend.host=127.0.0.1", "backend.control_period_s=0.1"],

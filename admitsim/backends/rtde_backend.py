@@ -180,7 +180,8 @@ class RtdeConf(BackendConf):
                                "no payload)")
     gripper_cog: list[float] = param([0.0, 0.0, 0.1], unit="m", length=3, ge=-0.3, le=0.3,
                                      help="gripper centre of mass, flange frame (setPayload)")
-    safety: Any = flag(True, help="the safety envelope (false keeps only the speed cap)")
+    safety: Any = flag(True, help="the safety envelope (false keeps only the speed cap; "
+                       "only against the virtual UR)")
     force_cap: float = param(FORCE_CAP_N, unit="N", ge=1.0, le=FORCE_CAP_N,
                              help="measured |F| that stops the arm (the FT sensor's range)")
     torque_cap: float = param(TORQUE_CAP_NM, unit="N·m", ge=1.0, le=TORQUE_CAP_NM,
@@ -310,6 +311,10 @@ class RtdeConf(BackendConf):
                              f"{room:.3f} m of room to the box's {face} {'xyz'[axis]}: keep "
                              f"{WORKSPACE_MARGIN_M:g} m (the admittance moves the TCP off its "
                              "waypoints)")
+        if not self.safety and not is_loopback(self.host):
+            raise ParamError("backend.safety", self.safety,
+                             f"the safety envelope stays on for a real robot at {self.host} "
+                             "(off only against the virtual UR, 127.x.x.x)")
         if trial.faults.active() and not is_loopback(self.host):
             raise ParamError("faults", "active", "injected faults are for simulation and the "
                              f"virtual UR (127.x.x.x), not a real robot at {self.host}")
