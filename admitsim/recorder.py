@@ -215,6 +215,27 @@ def _write_parquet(table, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _tables(run_dir: Path | str, columns: Sequence[str] | None):
+    """A run's time series as Arrow tables: the joined file's, or (for a killed run) one per
+    chunk, with the requested columns each file has (None: all of them); and whether it is
+    partial (read from chunks). One open of each file for its schema and its data
+    (``pd.read_parquet`` opens it again and costs half as much more)."""
+    import pyarrow.parquet as pq
+
+    run_dir = Path(run_dir)
+    final = run_dir / TIMESERIES
+    partial = not final.exists()
+    tables = []
+    for path in [final] if not partial else sorted((run_dir / CHUNKS_DIR).glob("part-*.parquet")):
+        pf = pq.ParquetFile(path)
+        cols = columns
+        if cols is not None:
+            have = set(pf.schema_arrow.names)
+            cols = [c for c in cols if c in have]
+        tables.append(pf.read(columns=cols))
+    return tables, partial
+
+
 def read_timeseries(run_dir: Path | str, columns: Sequence[str] | None = None):
     """Read a run's time series as a DataFrame, joined or (for a killed run) from its chunks.
 
@@ -228,16 +249,13 @@ def read_timeseries(run_dir: Path | str, columns: Sequence[str] | None = None):
         The data (None if there is none) and whether it is partial (read from chunks).
     """
     import pandas as pd
-    import pyarrow.parquet as pq
 
-    run_dir = Path(run_dir)
-    final = run_dir / TIMESERIES
-    if final.exists():
-        return _read(pq.ParquetFile(final), columns), False
-    parts = sorted((run_dir / CHUNKS_DIR).glob("part-*.parquet"))
-    if not parts:
+    tables, partial = _tables(run_dir, columns)
+    if not tables:
         return None, True
-    return pd.concat([_read(pq.ParquetFile(p), columns) for p in parts], ignore_index=True), True
+    if len(tables) == 1:
+        return tables[0].to_pandas(), partial
+    return pd.concat([t.to_pandas() for t in tables], ignore_index=True), partial
 
 
 def read_columns(run_dir: Path | str, columns: Sequence[str]):
@@ -252,29 +270,10 @@ def read_columns(run_dir: Path | str, columns: Sequence[str]):
         is partial (read from chunks).
     """
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    run_dir = Path(run_dir)
-    final = run_dir / TIMESERIES
-    partial = not final.exists()
-    parts = [final] if not partial else sorted((run_dir / CHUNKS_DIR).glob("part-*.parquet"))
-    if not parts:
+    tables, partial = _tables(run_dir, columns)
+    if not tables:
         return None, 0, True
-    tables = []
-    for path in parts:
-        pf = pq.ParquetFile(path)
-        have = set(pf.schema_arrow.names)
-        tables.append(pf.read(columns=[c for c in columns if c in have]))
     table = tables[0] if len(tables) == 1 else pa.concat_tables(tables)
     return {name: table.column(name).to_numpy() for name in table.column_names}, \
         table.num_rows, partial
-
-
-def _read(pf, columns: Sequence[str] | None):
-    """The requested columns that the Parquet file ``pf`` has (None: all of them), as a
-    DataFrame: one open of the file for its schema and its data (``pd.read_parquet`` opens
-    it again and costs half as much more)."""
-    if columns is not None:
-        have = set(pf.schema_arrow.names)
-        columns = [c for c in columns if c in have]
-    return pf.read(columns=columns).to_pandas()

@@ -362,12 +362,6 @@ class MujocoBackend(Backend):
         return {"physics_steps": self._physics_steps, "physics_wall_s": self._physics_s,
                 "payload_com_grasp_m": self._held_com.mean()}
 
-    def _payload_com_tool(self) -> list[float]:
-        """The payload's true centre of mass from the TCP, tool frame, m (the tcp site has the
-        flange's orientation)."""
-        d, t = self.data, self._tcp_site
-        return (d.site_xmat[t].reshape(3, 3).T
-                @ (d.xipos[self._payload_body] - d.site_xpos[t])).tolist()
 
     # ------------------------------------------------------------------ control
 
@@ -484,12 +478,12 @@ class MujocoBackend(Backend):
                 and s[self._pads[1]] > 0:
             self._set_held(True)
         contacts = frozenset(label for i, label in self._touch if s[i] > 0)
-        if self._held and not contacts and self._t_ticks % HeldComTruth.PERIOD == 0:
-            self._held_com.add(self._payload_com_tool())
         # sensordata: force 0:3, torque 3:6, accel 6:9, tcp_pos 9:12, quat (w, x, y, z) 12:16,
         # x/y/z axes 16:25 (the columns of the flange's rotation), tcp_linvel 25:28,
         # angvel 28:31, joint positions 31:39 (arm, fingers), finger velocities 39:41.
         rot = (s[16], s[19], s[22], s[17], s[20], s[23], s[18], s[21], s[24])
+        if self._held and not contacts and self._t_ticks % HeldComTruth.PERIOD == 0:
+            self._held_com.add(rot, s[9:12], self.data.xipos[self._payload_body].tolist())
         # The sensors read what the parent exerts on the gripper: minus base.py's convention.
         wrench_flange = (-s[0], -s[1], -s[2], -s[3], -s[4], -s[5])
         grip = gripper_state(self._grip_cmd == "close", self._held, s[37] + s[38], s[39:41],

@@ -422,15 +422,6 @@ class PyBulletBackend(Backend):
         return {"physics_steps": self._physics_steps, "physics_wall_s": self._physics_s,
                 "payload_com_grasp_m": self._held_com.mean()}
 
-    def _payload_com_tool(self) -> list[float]:
-        """The payload's true centre of mass from the TCP, tool frame, m (PyBullet's base
-        position is its inertial frame's)."""
-        cid = self._cid
-        pos = p.getBasePositionAndOrientation(self._payload, physicsClientId=cid)[0]
-        ls = p.getLinkState(self._rob, _FT, computeForwardKinematics=1, physicsClientId=cid)
-        rot = p.getMatrixFromQuaternion(ls[5])  # the flange's frame, row-major
-        tcp = [o + self._tcp_z * z for o, z in zip(ls[4], rot[2::3])]  # along the tool z
-        return list(_rotate_t(rot, *(c - t for c, t in zip(pos, tcp))))
 
     def apply_external_force(self, body: str, force_base: np.ndarray) -> None:
         """Apply ``force_base`` (3,) N, base (= world) frame, at the centre of mass of
@@ -509,14 +500,16 @@ class PyBulletBackend(Backend):
                 self._make_grasp()
         elif self._t_ticks % CONTACT_PERIOD == 0:
             self._contacts = self._read_contacts()[0]
-            if self._grasp is not None and not self._contacts \
-                    and self._t_ticks % HeldComTruth.PERIOD == 0:
-                self._held_com.add(self._payload_com_tool())
         s0, s1, s2, s3, s4, s5 = js[:6]
         q = [s0[0], s1[0], s2[0], s3[0], s4[0], s5[0]]
         # speedL's Jacobian, closed form (PyBullet's calculateJacobian, to 1e-10, tested).
         self._jac = ur5e.tcp_kinematics(q, self._jac_z)[3]
         rot, tcp, quat, twist, accel_tool = self._flange_motion()
+        if self._grasp is not None and not self._contacts \
+                and self._t_ticks % HeldComTruth.PERIOD == 0:
+            # PyBullet's base position is the payload's inertial frame: its centre of mass.
+            com = p.getBasePositionAndOrientation(self._payload, physicsClientId=self._cid)[0]
+            self._held_com.add(rot, tcp, com)
         left, right = js[_FINGERS[0]], js[_FINGERS[1]]
         grip = gripper_state(self._grip_cmd == "close", self._grasp is not None,
                              left[0] + right[0], (left[1], right[1]), self._grip_ticks)

@@ -434,9 +434,9 @@ class HeldComTruth:
 
     Not the configured ``payload.com_offset_m``: a simulated grasp seats the payload a fraction
     of a millimetre off its configured place (0.49 mm below it in PyBullet, 0.33 in MuJoCo, for
-    the 0.1 m bar), and it holds it there within 0.01 mm over a carry. A backend queries its
-    engine for each sample; one every :attr:`PERIOD` ticks costs a tenth of a microsecond a
-    tick.
+    the 0.1 m bar), and it holds it there within 0.01 mm over a carry. A sample takes the
+    flange pose the tick's observation already has and asks the engine only for the payload's
+    position (PyBullet: one call every :attr:`PERIOD` ticks; MuJoCo: a read of its data).
     """
 
     PERIOD = 20
@@ -445,7 +445,13 @@ class HeldComTruth:
         self._sum = [0.0, 0.0, 0.0]
         self._n = 0
 
-    def add(self, r) -> None:
+    def add(self, rot, tcp, com) -> None:
+        """One sample: the payload's centre of mass ``com`` and the TCP ``tcp`` (base frame,
+        m), with ``rot`` the tool frame's row-major rotation (tool -> base) of the same tick:
+        the backend's own flange pose of its observation, so nothing is computed twice."""
+        dx, dy, dz = com[0] - tcp[0], com[1] - tcp[1], com[2] - tcp[2]
+        r = (rot[0] * dx + rot[3] * dy + rot[6] * dz, rot[1] * dx + rot[4] * dy + rot[7] * dz,
+             rot[2] * dx + rot[5] * dy + rot[8] * dz)  # R^T (com - tcp)
         self._sum = [s + float(x) for s, x in zip(self._sum, r)]
         self._n += 1
 
