@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import ipaddress
 import os
+import socket
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -254,30 +256,60 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
 
 
 def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> None:
-    """Two jobs of a sweep on one real robot (``backend=rtde``, the same ``backend.host``, not
-    dry runs, which upload nothing) must not run at once: each uploads its control script and
-    drives the arm, so two would take the controller from each other mid-motion. (The host is
-    compared as written: one robot under two names is not seen.) A launcher that may run
-    jobs side by side (joblib with ``n_jobs`` other than 1, Ray, Slurm) is refused for such a
-    sweep."""
+    """Two jobs of a sweep on one real robot (``backend=rtde``, the same robot, not dry runs,
+    which upload nothing) must not run at once: each uploads its control script and drives
+    the arm, so two would take the controller from each other mid-motion. A launcher that may
+    run jobs side by side (joblib with ``n_jobs`` other than 1, Ray, Slurm) is refused for
+    such a sweep. One robot under two names (``192.168.1.10`` and a host name that resolves to
+    it, ``::ffff:192.168.1.10``) is one robot: :func:`_robot_addresses`."""
     hosts = [getattr(tc.backend, "host", None) for tc in jobs
              if tc.backend.name == "rtde" and not getattr(tc.backend, "dry_run", False)]
-    shared = next((h for i, h in enumerate(hosts) if h in hosts[:i]), None)
-    if shared is None:
+    if len(hosts) < 2:
         return
     launcher = master.hydra.launcher
     target = str(launcher.get("_target_", ""))
-    if target.endswith("BasicLauncher"):
+    if target.endswith("BasicLauncher") or ("joblib" in target and launcher.get("n_jobs") == 1):
+        return  # one job at a time
+    addresses: dict[str, frozenset] = {}  # each name resolved once
+    keys = [addresses.setdefault(h, _robot_addresses(h)) for h in hosts]
+    seen: dict[str, int] = {}  # address -> the first job on it
+    pair = None
+    for j, key in enumerate(keys):
+        i = next((seen[a] for a in key if a in seen), None)
+        if i is not None:
+            pair = (i, j)
+            break
+        seen.update((a, j) for a in key)
+    if pair is None:
         return
+    i, j = pair
+    names = hosts[i] if hosts[i] == hosts[j] else f"{hosts[i]} (also named {hosts[j]})"
+    n = sum(1 for k in keys if k & keys[i])
     if "joblib" in target:
-        if launcher.get("n_jobs") == 1:
-            return
         raise ConfigError("hydra.launcher.n_jobs", launcher.get("n_jobs"),
-                          f"expected 1: {hosts.count(shared)} jobs drive the robot at {shared} "
+                          f"expected 1: {n} jobs drive the robot at {names} "
                           "(backend=rtde), one at a time")
     raise ConfigError("hydra/launcher", target.rsplit(".", 1)[-1],
-                      f"{hosts.count(shared)} jobs drive the robot at {shared} (backend=rtde): "
+                      f"{n} jobs drive the robot at {names} (backend=rtde): "
                       "run them one at a time (the joblib launcher with hydra.launcher.n_jobs=1)")
+
+
+def _robot_addresses(host) -> frozenset:
+    """The addresses a ``backend.host`` names, so that one robot under two names is seen
+    (jobs whose sets meet drive one robot): an IP address in its canonical form (an
+    IPv4-mapped IPv6 address as the IPv4 one), a host name as every address it resolves to.
+    A name that does not resolve stays as written (the trial's preflight then refuses it)."""
+    text = str(host).strip().lower()
+    try:
+        found = [ipaddress.ip_address(text)]
+    except ValueError:
+        try:
+            info = socket.getaddrinfo(text, None, type=socket.SOCK_STREAM)
+        except (OSError, UnicodeError):
+            return frozenset([text])
+        found = [ipaddress.ip_address(a[4][0].split("%", 1)[0]) for a in info]
+    return frozenset(str(getattr(ip, "ipv4_mapped", None) or ip) for ip in found) \
+        or frozenset([text])
 
 
 def _copy_paths(tc: TrialConf, keys: Sequence[str]) -> TrialConf:

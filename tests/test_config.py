@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from admitsim import cli
 from admitsim.backends.pybullet_backend import PyBulletConf
 from admitsim.backends.rtde_backend import RtdeConf
 from admitsim.cli import compose, one_line
@@ -441,3 +442,15 @@ def test_dry_runs_on_one_robot_may_run_side_by_side():
     assert [j.exp for j in check.jobs] == [3, 4]
     with pytest.raises(ConfigError, match="one at a time"):
         _sweep_check(["exp=3,4", "backend=rtde", "backend.host=127.0.0.1"])
+
+
+def test_one_robot_under_two_names_is_one_robot():
+    """The one-robot check compares the addresses a host names, not its spelling: localhost
+    and 127.0.0.1, an IPv4-mapped IPv6 address and its IPv4 one, are one robot; two robots
+    are two."""
+    for hosts in (["127.0.0.1", "localhost"], ["192.168.1.10", "::ffff:192.168.1.10"]):
+        with pytest.raises(ConfigError, match=r"2 jobs drive the robot at .* \(also named"):
+            _sweep_check(["exp=3", f"backend.host={','.join(hosts)}", "backend=rtde"])
+    check, _ = _sweep_check(["exp=3", "backend=rtde", "backend.host=192.168.1.10,192.168.1.11"])
+    assert [j.backend.host for j in check.jobs] == ["192.168.1.10", "192.168.1.11"]
+    assert cli._robot_addresses("no-such-robot.invalid") == {"no-such-robot.invalid"}
