@@ -295,68 +295,103 @@ def check_zeroed(wrench_mean, force_tol: float = FT_ACCURACY_N,
 
 class FollowingMonitor:
     """Does the arm do what it is told? ``speedL`` ramps the TCP towards each commanded twist
-    at its acceleration; this follows the same ramp (the velocity an obedient arm would have)
-    and compares the measured linear velocity with it.
+    at its acceleration (the linear part at ``a`` m/s², the angular part at ``a`` rad/s²:
+    URScript's ``speedl`` takes ``aRot = a`` when it is not given, as ur_rtde's script does);
+    this follows the same ramps (the twist an obedient arm would have) and compares the
+    measured twist with them, the linear and the angular part each against its own bound.
 
     An arm that is held (a stall, a collision the controller did not stop, speed scaling on
-    the pendant) leaves that ramp; a lag of a few samples or a moment's disturbance does not
-    last. So the check has a bound and a grace period: the error must exceed
-    ``bound_mps`` for longer than ``grace_s`` of robot time.
+    the pendant, a blocked wrist) leaves that ramp; a lag of a few samples or a moment's
+    disturbance does not last. So the check has a bound and a grace period: an error must
+    exceed its bound for longer than ``grace_s`` of robot time.
 
     Parameters
     ----------
     acceleration : float
-        m/s², speedL's acceleration argument.
+        m/s² (and rad/s²), speedL's acceleration argument.
     bound_mps : float
         m/s, the largest tolerated |v_measured - v_expected| (``backend.following_error_mps``).
     grace_s : float
-        s the error may stay above the bound (``backend.following_grace_s``).
+        s an error may stay above its bound (``backend.following_grace_s``).
+    bound_radps : float, optional
+        rad/s, the largest tolerated |w_measured - w_expected|
+        (``backend.following_error_radps``); None: the angular part is not checked.
+
+    Attributes
+    ----------
+    worst_mps, worst_radps : float
+        The largest linear and angular errors seen so far (what a bound would have to
+        tolerate on this run: ``following_error_max_*`` in the RTDE backend's run stats).
     """
 
-    def __init__(self, acceleration: float, bound_mps: float, grace_s: float) -> None:
+    def __init__(self, acceleration: float, bound_mps: float, grace_s: float,
+                 bound_radps: float | None = None) -> None:
         self.acceleration = float(acceleration)
         self.bound = float(bound_mps)
+        self.bound_rot = None if bound_radps is None else float(bound_radps)
         self.grace_s = float(grace_s)
         # Plain floats: this runs on every 2 ms sample (NumPy costs 30 us here, floats 3 us).
         self.expected = (0.0, 0.0, 0.0)
-        self._command = (0.0, 0.0, 0.0)
+        self.expected_rot = (0.0, 0.0, 0.0)
+        self._command = (0.0,) * 6
         self._t: float | None = None
         self._since: float | None = None
+        self._since_rot: float | None = None
+        self.worst_mps = 0.0
+        self.worst_radps = 0.0
 
     def commanded(self, twist) -> None:
-        """The twist ``(6,)`` array just sent (its linear part is followed)."""
-        x, y, z = twist[:3].tolist()
-        self._command = (x, y, z)
+        """The twist ``(6,)`` array just sent."""
+        self._command = tuple(twist[:6].tolist())
 
     def check(self, t: float, measured_twist) -> Violation | None:
         """Feed the measured twist ``(6,)`` array of robot time ``t`` (s)."""
-        vx, vy, vz = measured_twist[:3].tolist()
-        if self._t is None:
-            self._t, self.expected = t, (vx, vy, vz)  # the ramp starts where the arm is
+        vx, vy, vz, wx, wy, wz = measured_twist[:6].tolist()
+        if self._t is None:  # the ramps start where the arm is
+            self._t, self.expected, self.expected_rot = t, (vx, vy, vz), (wx, wy, wz)
             return None
         dt, self._t = max(0.0, t - self._t), t
-        ex, ey, ez = self.expected
-        cx, cy, cz = self._command
-        dx, dy, dz = cx - ex, cy - ey, cz - ez
-        n = math.sqrt(dx * dx + dy * dy + dz * dz)
         step = self.acceleration * dt
-        if n > step:
-            k = step / n
-            dx, dy, dz = dx * k, dy * k, dz * k
-        ex, ey, ez = ex + dx, ey + dy, ez + dz
-        self.expected = (ex, ey, ez)
-        err = math.sqrt((vx - ex) ** 2 + (vy - ey) ** 2 + (vz - ez) ** 2)
+        c = self._command
+        self.expected = ex = _ramp(self.expected, c[0], c[1], c[2], step)
+        err = math.sqrt((vx - ex[0]) ** 2 + (vy - ex[1]) ** 2 + (vz - ex[2]) ** 2)
+        self.worst_mps = max(self.worst_mps, err)
         if err <= self.bound:
             self._since = None
+        else:
+            if self._since is None:
+                self._since = t
+            if t - self._since > self.grace_s:
+                return Violation("not_following", (
+                    f"the TCP moves at {math.sqrt(vx * vx + vy * vy + vz * vz):.3f} m/s where "
+                    f"{math.hypot(*ex):.3f} m/s is commanded: |error| "
+                    f"{err:.3f} m/s > {self.bound:g} m/s for {(t - self._since) * 1000:.0f} ms"))
+        if self.bound_rot is None:
             return None
-        if self._since is None:
-            self._since = t
-        if t - self._since > self.grace_s:
+        self.expected_rot = ew = _ramp(self.expected_rot, c[3], c[4], c[5], step)
+        err = math.sqrt((wx - ew[0]) ** 2 + (wy - ew[1]) ** 2 + (wz - ew[2]) ** 2)
+        self.worst_radps = max(self.worst_radps, err)
+        if err <= self.bound_rot:
+            self._since_rot = None
+            return None
+        if self._since_rot is None:
+            self._since_rot = t
+        if t - self._since_rot > self.grace_s:
             return Violation("not_following", (
-                f"the TCP moves at {math.sqrt(vx * vx + vy * vy + vz * vz):.3f} m/s where "
-                f"{math.sqrt(ex * ex + ey * ey + ez * ez):.3f} m/s is commanded: |error| "
-                f"{err:.3f} m/s > {self.bound:g} m/s for {(t - self._since) * 1000:.0f} ms"))
+                f"the TCP turns at {math.sqrt(wx * wx + wy * wy + wz * wz):.3f} rad/s where "
+                f"{math.hypot(*ew):.3f} rad/s is commanded: |error| {err:.3f} rad/s > "
+                f"{self.bound_rot:g} rad/s for {(t - self._since_rot) * 1000:.0f} ms"))
         return None
+
+
+def _ramp(v, cx: float, cy: float, cz: float, step: float) -> tuple[float, float, float]:
+    """``v`` (3 floats) moved towards ``(cx, cy, cz)`` by at most ``step`` (Euclidean)."""
+    dx, dy, dz = cx - v[0], cy - v[1], cz - v[2]
+    n = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if n > step:
+        k = step / n
+        dx, dy, dz = dx * k, dy * k, dz * k
+    return (v[0] + dx, v[1] + dy, v[2] + dz)
 
 
 def workspace_shortfall(points: Sequence[Sequence[float]], workspace_min, workspace_max,

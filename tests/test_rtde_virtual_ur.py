@@ -294,6 +294,10 @@ def test_experiment_3_over_rtde_completes(vur_factory, tmp_path):
     assert m["tick_period_p50_ms"] > 1.9
     assert m["tick_period_p99_ms"] >= m["tick_period_p50_ms"]
     assert json.loads((tmp_path / "metrics.json").read_text())["tick_period_p50_ms"] > 0
+    # The arm followed speedL's ramps: the largest errors the following check saw, inside
+    # its bounds (0.1 m/s, 0.2 rad/s) with room (measured: 0.012-0.020 m/s, 0.009 rad/s).
+    assert 0.0 < m["following_error_max_mps"] < 0.5 * 0.1, m["following_error_max_mps"]
+    assert 0.0 < m["following_error_max_radps"] < 0.5 * 0.2, m["following_error_max_radps"]
     st = v.status()
     assert st["last_command_received"] in ("speed_stop", "stop_script")
     # The close at the grasp waypoint stopped on the payload, which the scene's fingers

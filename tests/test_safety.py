@@ -296,6 +296,28 @@ def test_a_short_disturbance_is_forgiven():
     assert _follow(mon, cmd, measured, 3.0) is None
 
 
+def test_a_blocked_wrist_stops_after_the_grace_period_and_the_linear_part_alone_passes():
+    """The angular part has its own ramp (speedL's acceleration, in rad/s²) and bound:
+    commanded 0.5 rad/s about z while the wrist stands still (the TCP still moves as told),
+    the expected angular speed passes 0.2 rad/s after 0.2 / 5 = 40 ms, then the 0.2 s grace
+    runs out: a stop at 0.24 s (+- one sample) naming the angular velocity. Without an angular
+    bound the same arm passes; one that turns two samples late never leaves the bound."""
+    cmd = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.5])
+    linear = lambda t: min(0.1, 5.0 * t)
+    wrist_held = lambda t: np.array([linear(t), 0, 0, 0, 0, 0.0])
+    hit = _follow(FollowingMonitor(5.0, 0.1, 0.2, 0.2), cmd, wrist_held, 2.0)
+    assert hit is not None
+    t, v = hit
+    assert t == pytest.approx(0.242, abs=0.005)
+    assert v.reason == "not_following" and "rad/s" in v.detail and "\n" not in v.detail
+    assert _follow(FollowingMonitor(5.0, 0.1, 0.2), cmd, wrist_held, 2.0) is None
+    late = lambda t: np.array([linear(t), 0, 0, 0, 0, min(0.5, 5.0 * max(0.0, t - 0.004))])
+    mon = FollowingMonitor(5.0, 0.1, 0.2, 0.2)
+    assert _follow(mon, cmd, late, 2.0) is None
+    # The worst errors are kept: two samples of 5 rad/s² (0.02 rad/s), no linear error.
+    assert mon.worst_radps == pytest.approx(0.02, abs=1e-9) and mon.worst_mps < 1e-12
+
+
 @pytest.mark.parametrize("key, value, shown", [
     ("speed_cap", 3.0, "backend.speed_cap=3.0"), ("force_cap", 500.0, "backend.force_cap=500.0"),
     ("watchdog_hz", 0.0, "backend.watchdog_hz=0.0"),

@@ -49,8 +49,9 @@ the backend's own clock inside :meth:`RtdeBackend.command` (what ur_rtde's ``ini
 the overruns are in :meth:`RtdeBackend.run_stats` (merged into ``metrics.json``). Every twist
 first passes the safety envelope (:mod:`admitsim.safety`); every sample is checked against it,
 against the robot's state, for a frozen FT reading (``ft_frozen``, bit-identical for longer
-than ``backend.ft_stale_s``) and for an arm that does not follow its commands
-(``not_following``); a violation stops the arm and raises
+than ``backend.ft_stale_s``) and for an arm that does not follow its commands, in its
+linear or its angular velocity (``not_following``: ``backend.following_error_mps`` and
+``following_error_radps``, the largest errors seen in the run stats); a violation stops the arm and raises
 :class:`~admitsim.backends.base.SafetyStop` with its reason. The controller's RTDE watchdog
 (``setWatchdog``) stops the program if the commands stop coming (a crashed or frozen client).
 
@@ -224,9 +225,12 @@ class RtdeConf(BackendConf):
     following_error_mps: float = param(0.1, unit="m/s", gt=0.0, le=1.0,
                                        help="largest distance of the measured TCP velocity "
                                        "from speedL's ramp to the command")
+    following_error_radps: float = param(0.2, unit="rad/s", gt=0.0, le=3.0,
+                                         help="largest distance of the measured TCP angular "
+                                         "velocity from speedL's ramp to the command")
     following_grace_s: float = param(0.2, unit="s", ge=0.0, le=5.0,
-                                     help="time the velocity may stay farther than "
-                                     "following_error_mps (then not_following)")
+                                     help="time a velocity may stay farther than its bound "
+                                     "(following_error_*; then not_following)")
     # Deadlines, one per kind of call to the robot: on expiry robot_timeout:<call>.
     interface_timeout_s: float = param(5.0, unit="s", ge=0.5, le=60.0,
                                        help="connecting each ur_rtde interface (receive, "
@@ -581,8 +585,7 @@ class RtdeBackend(Backend):
                            workspace_max=tuple(conf.workspace_max)),
             enabled=conf.safety)
         self._frozen = FrozenSignal(conf.ft_stale_s)
-        self._following = FollowingMonitor(conf.acceleration, conf.following_error_mps,
-                                           conf.following_grace_s)
+        self._following = _following_monitor(conf)
         self._calls = _Calls()
         self._closed = False
         self._taken_over = False  # the control script was sent: from now on stops are due
@@ -825,8 +828,7 @@ class RtdeBackend(Backend):
             # Only now that the arm is where it should be: activation may move the fingers.
             self._gripper.activate(self.conf.gripper_activation_timeout_s, wait=self._pause)
         self._t_period_start = None
-        self._following = FollowingMonitor(self.conf.acceleration, self.conf.following_error_mps,
-                                           self.conf.following_grace_s)
+        self._following = _following_monitor(self.conf)
         self._watchdog_pending = self._ctl_connected and self.conf.watchdog_hz > 0 \
             and not self._watchdog_armed
         return self._sample(wait_new=True)
@@ -1129,16 +1131,26 @@ class RtdeBackend(Backend):
                 raise SafetyStop(v.reason, v.detail)
 
     def run_stats(self) -> dict:
-        """Measured control period (ms, p50 / p99 / max), overruns (> 1.5 periods), commands."""
+        """Measured control period (ms, p50 / p99 / max), overruns (> 1.5 periods), commands,
+        the largest following errors (m/s, rad/s) of a run that moved the arm."""
         p = np.asarray(self._periods) * 1000.0
         stats = {"tick_period_target_ms": self.dt * 1000.0, "overruns": int(self._overruns),
                  "commands_sent": 0 if self._dry else int(self._n_commands),
                  "commands_logged_dry": int(self._n_commands) if self._dry else 0}
+        if self._n_commands and not self._dry:
+            # What the following check saw: the bounds a run of this task needs.
+            stats.update({"following_error_max_mps": self._following.worst_mps,
+                          "following_error_max_radps": self._following.worst_radps})
         if p.size:
             stats.update({"tick_period_p50_ms": float(np.percentile(p, 50)),
                           "tick_period_p99_ms": float(np.percentile(p, 99)),
                           "tick_period_max_ms": float(p.max())})
         return stats
+
+
+def _following_monitor(conf: RtdeConf) -> FollowingMonitor:
+    return FollowingMonitor(conf.acceleration, conf.following_error_mps, conf.following_grace_s,
+                            conf.following_error_radps)
 
 
 def _first_line(err: BaseException) -> str:
