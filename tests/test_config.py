@@ -118,6 +118,12 @@ BAD = [
      "backend.start_tolerance=1.0", "<= 0.05 m"),
     (["backend=rtde", "backend.host=127.0.0.1", "backend.gripper_cog=[0,0,100]"],
      "backend.gripper_cog[2]=100", "<= 0.3 m"),
+    # A release that does not pass over the shelf board would leave the crossbar's posts
+    # no height (MuJoCo's compile failed mid-trial; PyBullet built them inverted).
+    (["backend=mujoco", "task.waypoints=[[0.4,-0.15,0.25],[0.4,-0.15,0.22],[0.4,-0.15,0.10],"
+      "[0.4,-0.15,0.05]]", "task.grasp_waypoint=3", "task.release_waypoint=4",
+      "task.dwell_s=[0,3.0,0,0]"],
+     "task.waypoints[3]=[0.4, -0.15, 0.05]", "set backend.scene.crossbar_underside_z"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),
     # and two jobs may not drive the robot at once.
     (["-m", "backend=rtde", "backend.host=127.0.0.1", "k=-1,300"], "k=-1", "0 < k"),

@@ -94,6 +94,19 @@ class SimConf(BackendConf):
         if sc.crossbar_underside_z is not None and sc.crossbar_underside_z <= top:
             raise ParamError("backend.scene.crossbar_underside_z", sc.crossbar_underside_z,
                              f"expected above the payload's top on the board ({top:g} m)")
+        if sc.crossbar_underside_z is None:
+            # Computed from the path to the release: a release that does not pass over the
+            # board puts it lower, and the crossbar's posts would have no height (MuJoCo
+            # refuses such a box; PyBullet builds it inverted).
+            zc = crossbar_underside_z(self, trial.payload, trial.task)
+            if zc <= top:
+                i = trial.task.release_waypoint
+                raise ParamError(
+                    f"task.waypoints[{i - 1}]", list(trial.task.waypoints[i - 1]),
+                    f"the path to the release waypoint {i} puts the crossbar's underside at "
+                    f"{zc:.3f} m (its highest point + backend.scene.slot_clearance), not above "
+                    f"the payload's top on the shelf board ({top:g} m): release on the board, "
+                    "or set backend.scene.crossbar_underside_z")
         if self.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY") \
                 and not os.environ.get("WAYLAND_DISPLAY"):
             raise ParamError("backend.gui", True, "no display to open a window on "
