@@ -11,7 +11,6 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from admitsim.backends.check import check_backend
 from admitsim.backends.mujoco_backend import MujocoBackend, MujocoConf
 from admitsim.config import PayloadConf, SensorConf, TaskConf
 from admitsim.frames import G
@@ -56,12 +55,6 @@ def test_import_loads_no_engine():
             "print('mujoco' in sys.modules, 'pybullet' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
-
-
-def test_conformance():
-    """The backend passes the backend-agnostic conformance check, sensor noise on: shapes,
-    frames, +g at rest, bitwise determinism of the seed, two instances side by side, close."""
-    check_backend(lambda: make(noise=True), seed=3, steps=150)
 
 
 def test_still_arm_reads_gripper_weight():

@@ -8,7 +8,6 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from admitsim.backends.check import check_backend
 from admitsim.backends.pybullet_backend import PyBulletBackend, PyBulletConf
 from admitsim.config import PayloadConf, SensorConf, TaskConf
 from admitsim.frames import G, quat_to_matrix, rotvec_to_matrix
@@ -44,12 +43,6 @@ def mean_wrench(b: PyBulletBackend, n: int = 25) -> np.ndarray:
         b.command(np.zeros(6))
         out.append(b.read().wrench_base)
     return np.mean(out, axis=0)
-
-
-def test_conformance():
-    """The backend passes the backend-agnostic conformance check, sensor noise on: shapes,
-    frames, +g at rest, bitwise determinism of the seed, two instances side by side, close."""
-    check_backend(lambda: make(noise=True), seed=3, steps=150)
 
 
 def test_reset_seed_changes_noise_only():

@@ -268,15 +268,14 @@ def test_accelerometer_that_does_not_read_up_is_refused_at_reset(vur_factory):
 @pytest.mark.sim
 def test_check_backend_passes_against_the_virtual_ur(vur_factory):
     """The conformance check of every backend, over RTDE (readings cannot repeat exactly)."""
-    from admitsim.backends.check import check_backend
-    from admitsim.backends.rtde_backend import from_trial_conf
+    from admitsim.backends.check import check_registered
 
     v = vur_factory(robot="pybullet")
     # The PyBullet arm's controller process on two shared cores stalls now and then for more
     # than the 0.1 s a real controller never needs (the connection and command deadlines):
     # this test is about the interface, not about those deadlines (tests/test_rtde_faults.py).
-    conf = _conf(v.host, *TOLERANT)
-    check_backend(lambda: from_trial_conf(conf), deterministic=False, steps=100)
+    # Not a simulation: the check asks for whole periods, not repeated readings.
+    check_registered("rtde", ["exp=3", f"backend.host={v.host}", *TOLERANT], steps=100)
 
 
 @pytest.mark.sim

@@ -54,6 +54,10 @@ class BackendConf:
     #: The Python module a backend needs beyond admitsim's own dependencies, and the extra
     #: of admitsim's that installs it (``pip install -e ".[extra]"``); None: nothing extra.
     requires: ClassVar[tuple[str, str] | None] = None
+    #: A simulation: one seed gives the same readings bit for bit (the conformance check
+    #: compares two resets and two instances); False for a robot, whose readings cannot
+    #: repeat (the check then asks only for whole control periods).
+    simulated: ClassVar[bool] = True
 
     name: str = param("pybullet", help="the backend (a config group option: backend=NAME)")
     control_period_s: float = param(0.002, unit="s", ge=1e-4, le=0.1,

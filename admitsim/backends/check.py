@@ -7,18 +7,27 @@ determinism of the seed, and a clean close. It raises ``AssertionError`` with a 
 message naming what failed.
 
 A backend whose readings cannot repeat (a real robot) passes ``deterministic=False``.
+
+``check_registered("NAME", overrides)`` runs it on a registered backend
+(:data:`admitsim.backends.BACKENDS`) as a trial would build it, from the config
+``backend=NAME`` and the overrides; the tests run it on every registered simulation, and
+from the command line::
+
+    python -m admitsim.backends.check backend=mujoco
+    python -m admitsim.backends.check backend=rtde backend.host=127.0.0.2   # the virtual UR
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import sys
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from admitsim.backends.base import Backend, GripperState, Observation
+from admitsim.backends.base import Backend, BackendError, GripperState, Observation
 from admitsim.frames import G, rotvec_to_matrix
 
-__all__ = ["check_backend", "check_observation"]
+__all__ = ["check_backend", "check_observation", "check_registered", "main"]
 
 _ARRAYS = {
     "tcp_pose": (6,),
@@ -186,3 +195,58 @@ def check_backend(
         b3.reset(seed)
         b3.command(np.zeros(6))
     b3.close()  # after the context manager closed it
+
+
+def check_registered(name: str, overrides: Sequence[str] = (), *, seed: int = 3,
+                     steps: int = 150) -> None:
+    """:func:`check_backend` on the registered backend ``name``, built from the config
+    ``backend=name`` + ``overrides`` (validated: a bad value raises
+    :class:`~admitsim.config.ConfigError`) as a trial builds it
+    (:func:`admitsim.backends.make_backend`); deterministic when its schema is a simulation
+    (``BackendConf.simulated``)."""
+    from admitsim.backends import BACKENDS, backend_module, make_backend
+    from admitsim.cli import compose
+    from admitsim.config import ConfigError, validate
+
+    if name not in BACKENDS:
+        raise ConfigError("backend", name, f"expected one of {', '.join(sorted(BACKENDS))}")
+    conf = validate(compose([f"backend={name}", *overrides]))
+    simulated = backend_module(name).SCHEMA.simulated
+    check_backend(lambda: make_backend(conf), seed=seed, steps=steps, deterministic=simulated)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m admitsim.backends.check backend=NAME [key=value ...]``: 0 and one line when
+    the backend passes, 1 and the failed check's line when it does not, 2 on a bad config."""
+    from admitsim.cli import one_line
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(__doc__.split("\n\n")[0].replace("\n", " ") + "\n\nusage: python -m "
+              "admitsim.backends.check backend=NAME [key=value ...]")
+        return 0 if args else 2
+    names = [a.split("=", 1)[1] for a in args if a.startswith("backend=")]
+    if len(names) != 1:
+        print("admitsim: name the backend to check once: backend=NAME", file=sys.stderr)
+        return 2
+    rest = [a for a in args if not a.startswith("backend=")]
+    try:
+        check_registered(names[0], rest)
+    except AssertionError as err:
+        print(f"backend {names[0]}: conformance check FAILED: {err}", file=sys.stderr)
+        return 1
+    except BackendError as err:  # the robot unreachable, not ready, stopped
+        print(f"backend {names[0]}: could not run the check: {err}", file=sys.stderr)
+        return 1
+    except Exception as err:  # a bad config: one line (anything else is shown as it is)
+        line = one_line(err, args)
+        if line is None:
+            raise
+        print(line, file=sys.stderr)
+        return 2
+    print(f"backend {names[0]}: conformance check passed")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

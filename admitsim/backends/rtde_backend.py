@@ -171,6 +171,7 @@ class RtdeConf(BackendConf):
     """``backend=rtde``: a real UR5e (or the virtual UR) over RTDE with ur_rtde."""
 
     requires: ClassVar[tuple[str, str] | None] = ("rtde_control", "rtde")
+    simulated: ClassVar[bool] = False
 
     name: str = param("rtde", help="the backend (a config group option: backend=NAME)")
     host: Optional[str] = param(None, help="the robot's IP address (required)")
