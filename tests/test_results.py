@@ -254,6 +254,22 @@ def test_files_are_written_in_markdown_latex_and_csv(sweep_copy):
     assert list(csv["exp"]) == [1, 2, 3, 4] and list(csv["n"]) == [2, 1, 2, 1]
     runs = pd.read_csv(sweep_copy / "runs.csv")
     assert len(runs) == 8 and "swept:max_duration_s" in runs.columns
+    # Every metric of metrics.json, listed or not: the backend's facts as backend.<key>, a
+    # list as JSON (a run killed before metrics.json has only what its chunks give).
+    whole = next(r for r in coll.runs if not r.partial)
+    row = runs.set_index("path").loc[str(whole.path)]
+    assert row["real_time_factor"] == pytest.approx(whole.metrics["real_time_factor"])
+    assert {f"backend.{k}" for k in whole.metrics["backend"]} <= set(runs.columns)
+    assert json.loads(row["payload_com_offset_m"]) == whole.metrics["payload_com_offset_m"]
+
+
+def test_a_bar_in_a_header_does_not_break_the_markdown_table():
+    from admitsim.results.tables import Table
+
+    md = Table("t", "T", pd.DataFrame(), pd.DataFrame({"Peak |F| (N)": ["1 | 2"]}), 1,
+               []).markdown().splitlines()
+    cells = [[c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]] for line in md[2:]]
+    assert cells == [["Peak \\|F\\| (N)"], [cells[1][0]], ["1 \\| 2"]], md  # one column
 
 
 @pytest.mark.parametrize("args, message", [

@@ -13,6 +13,7 @@ import json
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -257,7 +258,13 @@ def collect(roots: Sequence[Path | str]) -> Collection:
 
 
 def runs_frame(runs: Sequence[Run]) -> pd.DataFrame:
-    """One row per run: its metrics, its swept keys (prefixed ``swept:``) and its folder."""
+    """One row per run: its metrics, its swept keys (prefixed ``swept:``) and its folder.
+
+    The table columns come first (:data:`NUMERIC_METRICS` as floats, NaN when missing), then
+    every other key of metrics.json in its order: numbers, flags and text as they are, a
+    dictionary's scalars as ``key.sub`` (``backend.dt``), a list as its JSON text
+    (``com_estimate_m``, ``pushes``), so that a metric a run writes is in ``runs.csv``
+    without being listed here."""
     rows = []
     for r in runs:
         row = {"path": str(r.path), "paper_exp": r.paper_exp, "engine": r.engine,
@@ -269,7 +276,22 @@ def runs_frame(runs: Sequence[Run]) -> pd.DataFrame:
             v = r.metrics.get(key)
             row[key] = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) \
                 else np.nan
+        for key, v in r.metrics.items():
+            if isinstance(v, dict):
+                for sub, w in v.items():
+                    name = f"{key}.{sub}"
+                    if name not in row:
+                        row[name] = _cell(w)
+            elif key not in row:
+                row[key] = _cell(v)
         for key, v in r.swept.items():
             row[f"swept:{key}"] = v
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _cell(v: Any) -> Any:
+    """A metrics.json value as one CSV cell: a scalar as it is, anything else as JSON."""
+    if v is None or isinstance(v, (bool, int, float, str)):
+        return v
+    return json.dumps(v, default=str)

@@ -48,6 +48,7 @@ class Table:
             lines.append("_(no runs)_")
         else:
             cells = self.shown.astype(str).map(lambda s: s.replace("|", "\\|"))
+            cells.columns = [str(c).replace("|", "\\|") for c in cells.columns]  # "Peak |F|"
             # disable_numparse: the cells are formatted already ("2.50" must stay "2.50").
             lines.append(cells.to_markdown(index=False, disable_numparse=True))
         lines += [""] + [f"- {n}" for n in self.notes]
