@@ -496,8 +496,15 @@ def one_line(err: BaseException, argv: Sequence[str] = ()) -> str | None:
         key = getattr(cause, "full_key", None)
         if where and key and isinstance(cause, (ConfigAttributeError, ConfigKeyError)):
             # The key is the preset's, not the user's: say which file sets it.
+            group = where.split("/")[0]
+            if key == group or key.startswith(group + "."):
+                # Its keys landed under its group's name: Hydra's default package.
+                return (f"admitsim: invalid config: {where} sets {key}: a preset's first "
+                        "line must be '# @package _global_' (its keys are then the trial's, "
+                        "as the shipped presets' are)")
+            why = " (a preset for another backend?)" if key.startswith("backend.") else ""
             return (f"admitsim: invalid config: {where} sets {key}, a key this config does "
-                    "not have (a preset for another backend?); --help lists every key")
+                    f"not have{why}; --help lists every key")
         return f"admitsim: {_omegaconf_line(cause, argv)}"
     if isinstance(err, OmegaConfBaseException):
         return f"admitsim: {_omegaconf_line(err, argv)}"
@@ -515,9 +522,33 @@ def one_line(err: BaseException, argv: Sequence[str] = ()) -> str | None:
         return f"admitsim: invalid override{what}: a config group's option is a name " \
                f"({str(err).strip().splitlines()[0][:80]})"
     if isinstance(err, ConfigCompositionException):
+        unlisted = _unlisted_group(argv)
+        if unlisted is not None and repr(unlisted.split("=")[0]) in str(err):
+            return (f"admitsim: invalid override {unlisted!r}: the group "
+                    f"{unlisted.split('=')[0]} is not in the defaults list: add it with "
+                    f"+{unlisted}")
+    if isinstance(err, ConfigCompositionException):
         # Hydra's own composition rules (a `+` on an existing key, a group option that is no
         # group): their text is the only field these exceptions have; keep its first line.
         return f"admitsim: invalid config: {str(err).strip().splitlines()[0]}"
+    return None
+
+
+#: The config groups conf/config.yaml's defaults list chooses from (an option of any other
+#: group is added with ``+group=name``).
+_DEFAULT_GROUPS = ("backend", "disturbance")
+
+
+def _unlisted_group(argv: Sequence[str]) -> str | None:
+    """The first override that sets an option of a config group the defaults list does not
+    hold without the ``+`` that adds it (``preset=mine`` for ``+preset=mine``), or None."""
+    groups = _config_groups()
+    for a in argv:
+        if a.startswith(("+", "~", "-")) or "=" not in a:
+            continue
+        key = a.split("=", 1)[0]
+        if key in groups and key not in _DEFAULT_GROUPS and not key.startswith("hydra"):
+            return a
     return None
 
 

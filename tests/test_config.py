@@ -120,10 +120,12 @@ BAD = [
      "backend.gripper_cog[2]=100", "<= 0.3 m"),
     # A release that does not pass over the shelf board would leave the crossbar's posts
     # no height (MuJoCo's compile failed mid-trial; PyBullet built them inverted).
-    (["backend=mujoco", "task.waypoints=[[0.4,-0.15,0.25],[0.4,-0.15,0.22],[0.4,-0.15,0.10],"
-      "[0.4,-0.15,0.05]]", "task.grasp_waypoint=3", "task.release_waypoint=4",
+    (["backend=mujoco", ("task.waypoints=[[0.4,-0.15,0.25],[0.4,-0.15,0.22],[0.4,-0.15,0.10],"
+                         "[0.4,-0.15,0.05]]"), "task.grasp_waypoint=3", "task.release_waypoint=4",
       "task.dwell_s=[0,3.0,0,0]"],
      "task.waypoints[3]=[0.4, -0.15, 0.05]", "set backend.scene.crossbar_underside_z"),
+    # A group the defaults list does not hold needs its +.
+    (["scenario=push"], "invalid override 'scenario=push'", "add it with +scenario=push"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),
     # and two jobs may not drive the robot at once.
     (["-m", "backend=rtde", "backend.host=127.0.0.1", "k=-1,300"], "k=-1", "0 < k"),
@@ -460,3 +462,21 @@ def test_one_robot_under_two_names_is_one_robot():
     check, _ = _sweep_check(["exp=3", "backend=rtde", "backend.host=192.168.1.10,192.168.1.11"])
     assert [j.backend.host for j in check.jobs] == ["192.168.1.10", "192.168.1.11"]
     assert cli._robot_addresses("no-such-robot.invalid") == {"no-such-robot.invalid"}
+
+
+def test_a_preset_without_its_package_line_is_told_to_add_it(tmp_path):
+    """A user's preset (``--config-dir``) without ``# @package _global_`` puts its keys
+    under its group's name: the line says what the first line must be; a key the schema lacks
+    is named as such, without the hint meant for another backend's preset."""
+    (tmp_path / "preset").mkdir()
+    (tmp_path / "preset" / "nopkg.yaml").write_text("k: 800.0\n")
+    (tmp_path / "preset" / "typo.yaml").write_text("# @package _global_\nkk: 800.0\n")
+    lines = {}
+    for name in ("nopkg", "typo"):
+        argv = [f"+preset={name}"]
+        with pytest.raises(Exception) as err:
+            compose(argv, config_dir=tmp_path)
+        lines[name] = one_line(err.value, argv)
+    assert "preset/nopkg sets preset" in lines["nopkg"], lines
+    assert "'# @package _global_'" in lines["nopkg"] and "\n" not in lines["nopkg"]
+    assert "preset/typo sets kk" in lines["typo"] and "another backend" not in lines["typo"]
