@@ -534,3 +534,22 @@ def test_table5_measures_the_estimate_against_the_grasp_it_was_made_in():
     assert len(t.data) == 1 and int(t.data["n"].iloc[0]) == 3
     assert t.data["com_error_mm_mean"].iloc[0] == pytest.approx(2.0, abs=1e-9)
     assert t.data["com_error_mm_std"].iloc[0] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_the_sweep_table_shows_an_exp_key_only_where_it_is_what_ran(tmp_path):
+    """exp=3 k=800 ran no experiment 3: its exp cell is "—" (with compensation on at 300 N/m
+    the exp=3 run keeps its 3); the K column says what ran."""
+    from admitsim.results.runs import Run
+    from admitsim.results.tables import general_table
+
+    def run(name, k, comp):
+        m = {"exp": 3, "k": k, "compensation": comp, "payload_mass_kg": 1.5,
+             "completed": True, "sag_mm": 0.1}
+        return Run(tmp_path / name, m, swept={"k": str(k)})
+
+    t = general_table([run("a", 800.0, True), run("b", 300.0, True), run("c", 300.0, False)])
+    shown = t.shown.set_index("K (N/m)")
+    assert shown.loc["800", "exp"] == "—" and shown.loc["800", "paper exp"] == "—"
+    at300 = dict(zip(shown.loc["300", "M comp."], shown.loc["300", "exp"]))
+    assert at300 == {"Yes": "3", "No": "—"}, at300
+    assert any("overridden" in n for n in t.notes)

@@ -259,7 +259,7 @@ def general_table(runs: Sequence[Run]) -> Table:
     groups: dict[tuple, list[Run]] = {}
     for r in runs:
         m = r.metrics
-        gk = (str(m.get("exp")), float(m["k"]), per_axis_text(m.get("k_axes", m["k"])),
+        gk = (_exp_key(m), float(m["k"]), per_axis_text(m.get("k_axes", m["k"])),
               bool(m["compensation"]), float(m["payload_mass_kg"]), r.engine) \
             + tuple(r.swept.get(k, "") for k in other)
         groups.setdefault(gk, []).append(r)
@@ -304,12 +304,33 @@ def general_table(runs: Sequence[Run]) -> Table:
     if not shown_df.empty and not shown_df["notes"].astype(bool).any():
         shown_df = shown_df.drop(columns="notes")
     notes = [("Swept keys from each run's .hydra/overrides.yaml; exp, K, compensation and "
-             "payload from its metrics.json. Seeds are pooled (mean ± sample std).")]
+             "payload from its metrics.json. Seeds are pooled (mean ± sample std)."),
+             ("exp: the run's exp key where its K and compensation are that experiment's "
+              "(— where they were overridden: the K and M comp. columns say what ran); paper "
+              "exp: the paper's experiment the run is, payload, task, M and B included.")]
     if any("k_axes" in r.metrics for r in runs):
         notes.append("K per axis is written x-y-z; its m·g/K is along z, the axis of every "
                      "metric.")
     return Table("sweep", "Sweep: every swept key against the metrics",
                  pd.DataFrame(rows), shown_df, len(runs), notes)
+
+
+def _exp_key(m: dict) -> str:
+    """The run's ``exp`` key as the sweep table shows it: the number where the run's K and
+    compensation are that experiment's (Table 1), "—" where either was overridden (``exp=3
+    k=800`` ran no experiment 3)."""
+    from admitsim.results.paper import PAPER, same_value
+
+    exp = m.get("exp")
+    try:
+        paper = PAPER[int(exp)]
+    except (KeyError, TypeError, ValueError):
+        return "—"
+    k = m.get("k_axes", m.get("k"))
+    ks = k if isinstance(k, (list, tuple)) else [k]
+    ok = all(same_value(float(v), paper.k) for v in ks) \
+        and bool(m.get("compensation")) == paper.compensation
+    return str(paper.exp) if ok else "—"
 
 
 def _sortable(x: Any):
