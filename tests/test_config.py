@@ -124,6 +124,9 @@ BAD = [
                          "[0.4,-0.15,0.05]]"), "task.grasp_waypoint=3", "task.release_waypoint=4",
       "task.dwell_s=[0,3.0,0,0]"],
      "task.waypoints[3]=[0.4, -0.15, 0.05]", "set backend.scene.crossbar_underside_z"),
+    # Pushes need a backend that applies them: refused before the trial, not in it.
+    (["backend=rtde", "backend.host=192.168.1.10", "push.force_N=[0,0,5]"],
+     "push.force_N=[0.0, 0.0, 5.0]", "pushed by a person"),
     # A group the defaults list does not hold needs its +.
     (["scenario=push"], "invalid override 'scenario=push'", "add it with +scenario=push"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),
@@ -480,3 +483,24 @@ def test_a_preset_without_its_package_line_is_told_to_add_it(tmp_path):
     assert "preset/nopkg sets preset" in lines["nopkg"], lines
     assert "'# @package _global_'" in lines["nopkg"] and "\n" not in lines["nopkg"]
     assert "preset/typo sets kk" in lines["typo"] and "another backend" not in lines["typo"]
+
+
+def test_a_backend_that_applies_no_pushes_is_refused_a_push_when_validated():
+    """A backend's schema says whether it applies configured pushes (BackendConf.pushable,
+    False unless it says so; the simulations' SimConf says True): a push on one that does
+    not is refused with the key and the reason, before anything runs."""
+    import dataclasses
+
+    from admitsim.backends.base import BackendConf
+    from admitsim.params import ParamError
+
+    @dataclasses.dataclass
+    class Kinematic(BackendConf):
+        name: str = "kinematic"
+
+    tc = validate(compose(["push.force_N=[0,0,5]"]))
+    tc.backend.check(tc)  # PyBullet applies it
+    with pytest.raises(ParamError, match=r"push.force_N=\[0.0, 0.0, 5.0\].*backend=kinematic "
+                                         "does not apply them"):
+        Kinematic().check(tc)
+    Kinematic().check(validate(compose([])))  # no push: nothing to refuse

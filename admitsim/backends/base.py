@@ -58,6 +58,10 @@ class BackendConf:
     #: compares two resets and two instances); False for a robot, whose readings cannot
     #: repeat (the check then asks only for whole control periods).
     simulated: ClassVar[bool] = True
+    #: The backend applies configured pushes (``push.*``, ``disturbance.pushes``) through
+    #: :meth:`Backend.apply_external_force`; a config that pushes any other backend is
+    #: refused when it is validated, not mid-trial (:meth:`no_push_reason` says why).
+    pushable: ClassVar[bool] = False
 
     name: str = param("pybullet", help="the backend (a config group option: backend=NAME)")
     control_period_s: float = param(0.002, unit="s", ge=1e-4, le=0.1,
@@ -83,6 +87,21 @@ class BackendConf:
             if not found:
                 raise ParamError("backend", self.name,
                                  f'needs the {module} module: pip install -e ".[{extra}]"')
+        if not self.pushable:
+            from admitsim.disturbances import configured_pushes
+
+            pushes = configured_pushes(trial)
+            if pushes:
+                i = next((i for i, q in enumerate(trial.disturbance.pushes) if q is pushes[0]),
+                         None)
+                key = "push.force_N" if i is None else f"disturbance.pushes[{i}].force_N"
+                raise ParamError(key, list(pushes[0].force_N),
+                                 f"configured pushes need a simulated backend: "
+                                 f"{self.no_push_reason()}")
+
+    def no_push_reason(self) -> str:
+        """Why this backend applies no configured pushes (the end of a one-line error)."""
+        return f"backend={self.name} does not apply them"
 
 
 class BackendError(RuntimeError):

@@ -250,6 +250,12 @@ class RtdeConf(BackendConf):
     gripper_activation_timeout_s: float = param(10.0, unit="s", ge=0.5, le=60.0,
                                                 help="the gripper's activation (STA 3)")
 
+    def no_push_reason(self) -> str:
+        if is_loopback(self.host):
+            return "the virtual UR does not apply them yet"
+        at = f" at {self.host}" if self.host else ""
+        return f"a real robot{at} is pushed by a person, not by the config"
+
     def check(self, trial: "TrialConf") -> None:
         super().check(trial)
         check_reachable(trial)
@@ -323,16 +329,6 @@ class RtdeConf(BackendConf):
         if trial.faults.active() and not is_loopback(self.host):
             raise ParamError("faults", "active", "injected faults are for simulation and the "
                              f"virtual UR (127.x.x.x), not a real robot at {self.host}")
-        from admitsim.disturbances import configured_pushes
-
-        pushes = configured_pushes(trial)
-        if pushes:
-            i = next((i for i, q in enumerate(trial.disturbance.pushes) if q is pushes[0]), None)
-            key = "push.force_N" if i is None else f"disturbance.pushes[{i}].force_N"
-            why = ("the virtual UR does not apply them yet" if is_loopback(self.host) else
-                   f"a real robot at {self.host} is pushed by a person, not by the config")
-            raise ParamError(key, list(pushes[0].force_N),
-                             f"configured pushes need a simulated backend: {why}")
 
 
 #: The schema registered for ``backend=rtde`` (:data:`admitsim.backends.BACKENDS`).

@@ -20,7 +20,7 @@ import math
 import os
 import sys
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Optional
+from typing import TYPE_CHECKING, Any, ClassVar, Optional
 
 import numpy as np
 
@@ -72,6 +72,8 @@ def check_reachable(trial: "TrialConf") -> None:
 @dataclass
 class SimConf(BackendConf):
     """A simulated UR5e with a Robotiq 2F-140-like gripper in the bin-to-shelf scene."""
+
+    pushable: ClassVar[bool] = True  # its backends apply_external_force in the engine
 
     gui: Any = flag(False, help="open the engine's viewer (needs a display)")
     physics_substeps: int = param(1, ge=1, le=100, help="physics steps per control period")
