@@ -173,7 +173,7 @@ def bench_trial(smoke: bool) -> dict:
                 runs.append((time.perf_counter() - t0, m))
         trial, m = min(runs, key=lambda r: r[0])
         steps, physics, ticks = m["physics_steps"], m["physics_wall_s"], m["ticks"]
-        settle, io_us = _engine_io(conf, engine, 200 if smoke else 5000)
+        settle, io_us, glue_us = _engine_io(conf, engine, 200 if smoke else 5000)
         # The trial's wall time in four parts: the engine's stepping, its other calls in the
         # loop (io), the rest of the loop (the framework's Python), and everything outside
         # the loop but the settling steps (set-up and end).
@@ -194,53 +194,90 @@ def bench_trial(smoke: bool) -> dict:
             "python_budget_us_per_tick": 1e6 * (
                 (1.5 * physics if engine == "pybullet" else m["sim_time_s"] / 40.0) - floor
             ) / ticks,
+            # The least a tick compiled as one kernel would still do in Python around the
+            # engine's calls (the readings into one float64 array, a row written from it,
+            # the velocities back as a list, the tick's clock): what is left of the budget is
+            # what the whole compiled tick's arithmetic would have to fit in.
+            "compiled_glue_us_per_tick": glue_us,
+            "compiled_tick_budget_us_per_tick": 1e6 * (
+                (1.5 * physics if engine == "pybullet" else m["sim_time_s"] / 40.0) - floor
+            ) / ticks - glue_us,
             "trial_wall_s": trial, "physics_wall_s": physics, "physics_steps": steps,
             "ticks": ticks,
         }
     return out
 
 
-def _engine_io(conf, engine: str, n: int) -> tuple[float, float]:
+def _engine_io(conf, engine: str, n: int) -> tuple[float, float, float]:
     """The wall time of the settling steps of a reset (s: in ``physics_wall_s``, though not in
-    the loop), and the µs per tick of the engine calls a tick makes besides stepping: the
-    reads and the motor command, as the backend's ``command`` and ``_update_state`` make them
-    (for PyBullet its contact query every ``CONTACT_PERIOD`` ticks), timed in a tight loop at
-    the state after the reset, so with warm caches: a lower bound of what they cost in the
-    trial, where each follows a physics step."""
+    the loop), the µs per tick of the engine calls a tick makes besides stepping: the reads
+    and the motor command, as the backend's ``command`` and ``_update_state`` make them (for
+    PyBullet its contact query every ``CONTACT_PERIOD`` ticks), timed in a tight loop at the
+    state after the reset, so with warm caches: a lower bound of what they cost in the trial,
+    where each follows a physics step; and the µs per tick that the same loop adds when it
+    also does the least a tick compiled as one kernel would leave in Python (the readings
+    into one float64 array, a row of the preallocated table written from it in one
+    assignment, six velocities back as a list, the tick's clock)."""
     from admitsim.backends import make_backend
 
     clock = time.perf_counter
     with make_backend(conf) as b:
         b.reset(conf.seed)
         settle = b.run_stats()["physics_wall_s"]
+        rows = np.zeros((n, 64))
         if engine == "pybullet":
             import pybullet as p
 
             from admitsim.backends import pybullet_backend as pbb
 
-            cid, rob, qd = b.client_id, b.body_ids["robot"], [0.0] * 6
-            t0 = clock()
-            for i in range(n):
-                p.getJointStates(rob, pbb._ALL_JOINTS, physicsClientId=cid)
-                p.getMatrixFromQuaternion(p.getLinkState(
-                    rob, pbb._FT, computeLinkVelocity=1, computeForwardKinematics=1,
-                    physicsClientId=cid)[5])
-                p.setJointMotorControlArray(rob, pbb._ARM, p.VELOCITY_CONTROL,
-                                            targetVelocities=qd, forces=b._torque_limits,
-                                            physicsClientId=cid)
-                if i % pbb.CONTACT_PERIOD == 0:
-                    p.getContactPoints(physicsClientId=cid)
+            cid, rob, qd0 = b.client_id, b.body_ids["robot"], [0.0] * 6
+            arm, joints, ft, period = pbb._ARM, pbb._ALL_JOINTS, pbb._FT, pbb.CONTACT_PERIOD
+
+            def loop(glue: bool) -> float:
+                qd = qd0
+                t0 = prev = clock()
+                for i in range(n):
+                    js = p.getJointStates(rob, joints, physicsClientId=cid)
+                    ls = p.getLinkState(rob, ft, computeLinkVelocity=1,
+                                        computeForwardKinematics=1, physicsClientId=cid)
+                    rot = p.getMatrixFromQuaternion(ls[5])
+                    if glue:
+                        s0, s1, s2, s3, s4, s5 = js[:6]
+                        x = np.array([s0[0], s1[0], s2[0], s3[0], s4[0], s5[0], *ls[0],
+                                      *ls[4], *ls[5], *ls[6], *ls[7], *rot, *js[ft][2]])
+                        rows[i, :x.size] = x
+                        qd = x[:6].tolist()
+                        now = clock()
+                        rows[i, -1], prev = now - prev, now
+                    p.setJointMotorControlArray(rob, arm, p.VELOCITY_CONTROL,
+                                                targetVelocities=qd, forces=b._torque_limits,
+                                                physicsClientId=cid)
+                    if i % period == 0:
+                        p.getContactPoints(physicsClientId=cid)
+                return clock() - t0
         else:
             import mujoco
 
-            m, d, qd = b.model, b.data, [0.0] * 6
-            t0 = clock()
-            for _ in range(n):
-                mujoco.mj_jacSite(m, d, b._jacp, b._jacr, b._tcp_site)
-                b._jac_arm_t.ravel().tolist()
-                d.ctrl[:6] = qd
-                d.sensordata.tolist()
-        return settle, 1e6 * (clock() - t0) / n
+            m, d, qd0 = b.model, b.data, [0.0] * 6
+
+            def loop(glue: bool) -> float:
+                qd = qd0
+                t0 = prev = clock()
+                for i in range(n):
+                    mujoco.mj_jacSite(m, d, b._jacp, b._jacr, b._tcp_site)
+                    jac = b._jac_arm_t.ravel().tolist()
+                    d.ctrl[:6] = qd
+                    sensed = d.sensordata.tolist()
+                    if glue:
+                        x = np.array(sensed + jac)
+                        rows[i, :min(x.size, 63)] = x[:63]
+                        qd = x[:6].tolist()
+                        now = clock()
+                        rows[i, -1], prev = now - prev, now
+                return clock() - t0
+        io = min(loop(False) for _ in range(2))
+        with_glue = min(loop(True) for _ in range(2))
+        return settle, 1e6 * io / n, 1e6 * max(0.0, with_glue - io) / n
 
 
 # --------------------------------------------------------------------------- 3, 4 and 6 sweeps
@@ -479,7 +516,9 @@ def _side_by_side(res: dict) -> str:
             ("  Python in the loop", "python_us_per_tick", "{:.1f}"),
             ("  set-up and end", "outside_loop_us_per_tick", "{:.1f}"),
             ("floor: no Python", "floor_ratio", "{:.2f}x"),
-            ("Python's budget, µs/tick", "python_budget_us_per_tick", "{:.1f}")]
+            ("Python's budget, µs/tick", "python_budget_us_per_tick", "{:.1f}"),
+            ("  a compiled tick's glue", "compiled_glue_us_per_tick", "{:.1f}"),
+            ("  left for its arithmetic", "compiled_tick_budget_us_per_tick", "{:.1f}")]
     engines = [e for e in ENGINES if "skipped" not in res.get(e, {"skipped": 1})]
     lines = ["         " + f"{'':24s}" + "".join(f"{e:>12s}" for e in engines)]
     for label, key, fmt in rows:

@@ -49,6 +49,69 @@ def nonzero(poles, tol=1e-6):
 # ------------------------------------------------------------------------------ the model
 
 
+def _forward_by_control(s: LoopSetting, axis: int) -> control.TransferFunction:
+    """The forward path built by python-control alone (its c2d of the rule and of the arm,
+    series and feedback of transfer functions): the independent check of the NumPy algebra
+    of forward_poly that the check before a trial uses."""
+    dt = s.dt
+    k, b = s.k[axis], s.damping(axis)
+    rule = control.c2d(control.ss([[0.0, 1.0], [-k / s.m, -b / s.m]], [[0.0], [1.0 / s.m]],
+                                  np.eye(2), np.zeros((2, 1))), dt, method="zoh")
+    row = np.array([[s.tracking_gain, 1.0]])
+    h_w = control.tf(control.ss(rule.A, rule.B, row @ rule.A, row @ rule.B, dt))
+    arm = s.arm.discrete(dt)
+    if s.latency_ticks:
+        arm = arm * control.tf([1.0], [1.0] + [0.0] * s.latency_ticks, dt)
+    if s.tracking_gain > 0:
+        arm = control.feedback(arm, control.tf([s.tracking_gain * dt, 0.0], [1.0, -1.0], dt))
+    return h_w * arm
+
+
+@pytest.mark.parametrize("kw", [
+    {}, {"k": (300.0, 300.0, 2500.0), "damping_ratio": 0.2},
+    {"tracking_gain": 0.0}, {"latency_ticks": 3, "tracking_gain": 25.0},
+    {"arm": ArmModel(gain=0.97, lag_s=0.004, delay_s=0.006)},
+    {"arm": ArmModel(lag_s=0.0125), "m": 0.5, "k": (5000.0,) * 3},
+])
+def test_the_numpy_forward_path_is_python_controls(kw):
+    """forward_poly (NumPy: the controller's own ZOH, polynomial products) is the transfer
+    function python-control builds from the same blocks, to 1e-9 of its gain on the unit
+    circle (the two ZOHs round differently near the zero at z = 1), on every axis; and the
+    loops' characteristic polynomial is the denominator of control.feedback of it
+    (Loop.closed)."""
+    from admitsim.stability.model import forward_poly
+
+    s = setting(**kw)
+    z = np.exp(1j * np.linspace(0.01, math.pi - 0.01, 25))
+    for axis in range(3):
+        num, den = forward_poly(s, axis)
+        ours = np.polyval(num, z) / np.polyval(den, z)
+        ref = _forward_by_control(s, axis)(z)
+        assert np.max(np.abs(ours - ref)) <= 1e-9 * np.max(np.abs(ref)), axis
+    for lp in loops(s):
+        closed_den = np.asarray(lp.closed.den_array[0, 0], dtype=float)
+        assert np.allclose(lp.characteristic[-len(closed_den):], closed_den, rtol=1e-12,
+                           atol=1e-12 * np.abs(closed_den).max())
+
+
+def test_the_check_before_a_trial_imports_no_python_control():
+    """stability_check runs before every trial: it imports neither python-control nor
+    scipy.signal nor matplotlib (0.7 s of imports a run, before it was computed in NumPy)."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from admitsim.cli import compose, stability_verdict\n"
+            "from admitsim.config import validate\n"
+            "assert stability_verdict(validate(compose(['exp=3', 'stability_check=warn']))) "
+            "is None\n"
+            "print(sorted(m for m in ('control', 'scipy.signal', 'matplotlib.pyplot') "
+            "if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert out.stdout.strip() == "[]", out
+
+
 @pytest.mark.parametrize("zeta", [0.3, 1.0])
 def test_massless_tool_leaves_the_rules_exact_zoh_poles(zeta):
     """With no mass on the sensor nothing is fed back: the loop is the rule alone, whose poles
@@ -421,9 +484,8 @@ def test_command_rejects_an_unknown_flag_in_one_line(capsys):
 def test_command_prints_poles_margin_and_remark1(capsys):
     """The command on experiment 3: the loops with their poles, the margin and its verdict,
     Remark 1 as printed and where it and the discrete model disagree."""
-    from admitsim.commands.stability import main
-
     from admitsim.cli import compose
+    from admitsim.commands.stability import main
     from admitsim.config import validate
     from admitsim.stability.model import LoopSetting
     from admitsim.stability.predict import predict_setting

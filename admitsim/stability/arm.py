@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
-from scipy.optimize import minimize_scalar
-from scipy.signal import lfilter
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = [
     "IDENTIFIED",
@@ -79,6 +80,8 @@ class ArmModel:
 
     def discrete(self, dt: float) -> control.TransferFunction:
         """R(z) at the control period ``dt`` (s): ZOH of the lag, times ``z^-d``."""
+        import control  # here: the check before a trial needs none (model.forward_poly)
+
         if self.lag_s > 0:
             lag = control.c2d(control.tf([self.gain], [self.lag_s, 1.0]), dt, method="zoh")
         else:  # the limit of the ZOH as lag -> 0: one tick, the read after the command
@@ -88,6 +91,8 @@ class ArmModel:
 
     def continuous(self, pade_order: int = 4) -> control.TransferFunction:
         """R(s), its delay as a Padé approximant of ``pade_order`` (for Remark 1's roots)."""
+        import control
+
         lag = control.tf([self.gain], [self.lag_s, 1.0]) if self.lag_s > 0 else control.tf(
             [self.gain], [1.0])
         if self.delay_s <= 0:
@@ -144,6 +149,8 @@ class Fit:
 
 def _simulate(u: np.ndarray, a: float, d: int) -> np.ndarray:
     """Unit-gain response ``x[k] = a x[k-1] + (1 - a) u[k-1-d]``."""
+    from scipy.signal import lfilter
+
     shifted = np.concatenate([np.zeros(d + 1), u[: len(u) - d - 1]])
     return lfilter([1.0 - a], [1.0, -a], shifted)
 
@@ -169,6 +176,8 @@ def fit_lag_delay(u, y, dt: float, max_delay_ticks: int = 25, source: str = "fit
         For every delay the gain is linear (closed form) and the pole is found by a bounded
         scalar search after a coarse grid; the delay with the smallest error wins.
     """
+    from scipy.optimize import minimize_scalar
+
     u = np.asarray(u, dtype=float)
     y = np.asarray(y, dtype=float)
     if u.shape != y.shape or u.ndim != 1 or len(u) < 10:

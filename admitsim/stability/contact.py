@@ -9,7 +9,7 @@ about a steady press, the gripper empty (its inertia ``m_g`` on the sensor, no `
     f[k]  = -m_g p''[k] - k_e (p[k] - p_s)        the sensor: the gripper's inertia and the
                                                    surface's reaction
     u[k]  = MA_w(f)[k]                             the force filter (the force window)
-    v     = H(z) u                                 forward_path: the rule, the command and
+    v     = H(z) u                                 forward_poly: the rule, the command and
                                                    its tracking term, the arm's R
     p''   = (1 - z^-1) / dt v,  p = dt z / (z - 1) v
 
@@ -38,7 +38,7 @@ import math
 import numpy as np
 
 from admitsim.core.admittance import critical_damping
-from admitsim.stability.model import LoopSetting, forward_path, outermost_root
+from admitsim.stability.model import LoopSetting, forward_poly, outermost_root
 
 __all__ = ["contact_characteristic", "contact_margin", "contact_setting",
            "contact_stiffness_limit"]
@@ -71,9 +71,7 @@ def contact_characteristic(setting: LoopSetting, k_env: float, axis: int = 2,
         raise ValueError(f"k_env must be > 0, got {k_env}")
     dt, w = setting.dt, int(setting.force_window)
     m_g = setting.gripper_mass if gripper_mass is None else float(gripper_mass)
-    h = forward_path(setting, axis)
-    num_h = np.asarray(h.num_array[0, 0], dtype=float)
-    den_h = np.asarray(h.den_array[0, 0], dtype=float)
+    num_h, den_h = forward_poly(setting, axis)
     # MA_w(z) = (z^(w-1) + ... + 1) / (w z^(w-1)); the bracket over one denominator:
     # [m_g (z - 1)^2 + k_e dt^2 z^2] / (dt z (z - 1)).
     ma_num = np.full(w, 1.0 / w)

@@ -38,12 +38,16 @@ compliance, coupling between axes (orientation held, no Coriolis), the reference
 (an input, not part of the loop) and, with ``tracking_gain = 0``, the position itself (it then
 feeds nothing back: its drift is a pole at z = 1 outside the loop).
 
-python-control does the algebra: ``c2d`` for the rule and the arm, series and ``feedback``
-of transfer functions for the path from the rule's input to the velocity
-(:func:`forward_path`) and for the closed loop (:attr:`Loop.closed`), and the poles from the
-same loop built of state-space blocks (:func:`closed_loop_ss`, :meth:`Loop.poles`). The
-closed loop's denominator is exactly the characteristic polynomial (``control.feedback`` forms
-``den1 den2 - num1 num2`` and cancels nothing), and :func:`spectral_radius` finds its largest
+The path from the rule's input to the velocity is a ratio of polynomials formed with NumPy
+(:func:`forward_poly`: the rule's ZOH is the controller's own, ``AdmittanceRule``'s, the
+arm's lag a first-order ZOH, series and feedback as polynomial products), so that the check
+before each trial imports no python-control (0.7 s of imports: scipy.signal, matplotlib).
+python-control builds the same loop independently for everything else, and the tests hold
+the two equal: :func:`forward_path` and :attr:`Loop.closed` as its transfer functions, the
+poles from the loop built of state-space blocks (:func:`closed_loop_ss`,
+:meth:`Loop.poles`). The closed loop's denominator is exactly the characteristic polynomial
+(``control.feedback`` forms ``den1 den2 - num1 num2`` and cancels nothing), and
+:func:`spectral_radius` finds its largest
 root by counting roots inside circles (the argument principle) instead of computing all ~N
 poles: an eigen-decomposition is O(N^3), 15 ms at N = 100 on this machine, and a 500-tick
 window would take seconds.
@@ -55,13 +59,18 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
+from admitsim.core.admittance import _zoh
 from admitsim.stability.arm import ArmModel, arm_for_backend
 
-__all__ = ["Loop", "LoopSetting", "closed_loop", "closed_loop_ss", "forward_path", "loop_taps",
+if TYPE_CHECKING:
+    import control
+
+__all__ = ["Loop", "LoopSetting", "closed_loop", "closed_loop_ss", "forward_path",
+           "forward_poly", "loop_taps",
            "loop_weights", "loops", "outermost_root", "spectral_radius"]
 
 
@@ -186,8 +195,9 @@ class Loop:
     weights : tuple of (int, float)
         The same feedback as (window, weight) pairs: ``u = sum weight MA_window(p'')``, kg
         (for the loop's continuous-time counterpart).
-    forward : control.TransferFunction
-        :func:`forward_path` of the axis.
+    forward_poly : (num, den) of arrays
+        :func:`forward_poly` of the axis (highest power first); :attr:`forward` is the same as
+        a python-control transfer function.
     """
 
     labels: tuple[str, ...]
@@ -195,11 +205,18 @@ class Loop:
     axis: int
     taps: np.ndarray
     weights: tuple[tuple[int, float], ...]
-    forward: control.TransferFunction
+    forward_poly: tuple[np.ndarray, np.ndarray]
 
     @property
     def label(self) -> str:
         return "; ".join(self.labels)
+
+    @property
+    def forward(self) -> control.TransferFunction:
+        """:func:`forward_path` of the axis (python-control's, from :attr:`forward_poly`)."""
+        import control
+
+        return control.tf(*self.forward_poly, self.setting.dt)
 
     @property
     def closed(self) -> control.TransferFunction:
@@ -213,8 +230,7 @@ class Loop:
         ``control.feedback(forward, fir, sign=1)`` forms, ``den_f den_fir - num_f num_fir``,
         formed here from the coefficients directly (building a TransferFunction of ~100
         coefficients costs more than the arithmetic; a test checks the two are equal)."""
-        num_f = np.asarray(self.forward.num_array[0, 0], dtype=float)
-        den_f = np.asarray(self.forward.den_array[0, 0], dtype=float)
+        num_f, den_f = self.forward_poly
         num_fir, den_fir = _fir_on_velocity(self.taps, self.setting.dt)
         return np.polysub(np.polymul(den_f, den_fir), np.polymul(num_f, num_fir))
 
@@ -244,17 +260,16 @@ class Loop:
         return abs(math.atan2(pole.imag, pole.real)) / (2.0 * math.pi * self.setting.dt)
 
 
-def _z(dt: float) -> control.TransferFunction:
-    return control.tf([1.0, 0.0], [1.0], dt)
-
-
-def _delay(n: int, dt: float) -> control.TransferFunction:
-    """``z^-n``."""
-    return control.tf([1.0], [1.0] + [0.0] * n, dt)
-
-
 def forward_path(s: LoopSetting, axis: int) -> control.TransferFunction:
-    """From the rule's force input ``u`` to the measured velocity ``v`` of one axis.
+    """:func:`forward_poly` as a python-control transfer function."""
+    import control
+
+    return control.tf(*forward_poly(s, axis), s.dt)
+
+
+def forward_poly(s: LoopSetting, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """From the rule's force input ``u`` to the measured velocity ``v`` of one axis, as
+    ``(num, den)``, highest power first.
 
     The rule's output at tick k is its state *after* the step, ``x[k+1] = Phi x[k] +
     Gamma u[k]`` (the command of tick k uses it), hence the ``C = r Phi, D = r Gamma``.
@@ -266,25 +281,36 @@ def forward_path(s: LoopSetting, axis: int) -> control.TransferFunction:
 
 @functools.lru_cache(maxsize=256)
 def _forward(dt: float, m: float, k: float, b: float, tracking_gain: float, latency: int,
-             arm_model: ArmModel) -> control.TransferFunction:
-    rule = control.c2d(control.ss([[0.0, 1.0], [-k / m, -b / m]], [[0.0], [1.0 / m]],
-                                  np.eye(2), np.zeros((2, 1))), dt, method="zoh")
-    row = np.array([[tracking_gain, 1.0]])  # w = e' + k_track e
-    h_w = control.tf(control.ss(rule.A, rule.B, row @ rule.A, row @ rule.B, dt))
-    arm = arm_model.discrete(dt)
-    if latency:
-        arm = arm * _delay(latency, dt)
+             arm_model: ArmModel) -> tuple[np.ndarray, np.ndarray]:
+    # The rule, x[k+1] = Phi x[k] + Gamma u[k], read as w = r x[k+1], r = (k_track, 1):
+    # H_w(z) = r Phi (zI - Phi)^-1 Gamma + r Gamma, the 2x2 inverse by its adjugate.
+    phi, gamma = _zoh(m, b, k, dt)
+    (p11, p12), (p21, p22) = phi.tolist()
+    g1, g2 = gamma.tolist()
+    c1, c2 = tracking_gain * p11 + p21, tracking_gain * p12 + p22  # r Phi
+    d = tracking_gain * g1 + g2  # r Gamma
+    den_h = np.array([1.0, -(p11 + p22), p11 * p22 - p12 * p21])
+    num_h = d * den_h + np.array([0.0, c1 * g1 + c2 * g2,
+                                  c1 * (p12 * g2 - p22 * g1) + c2 * (p21 * g1 - p11 * g2)])
+    # The arm: its lag's ZOH (the limit as lag -> 0: one tick, the read after the command),
+    # its delay and the latency as powers of z in the denominator.
+    a = arm_model.pole(dt)
+    num_a = np.array([arm_model.gain * (1.0 - a)])
+    den_a = np.concatenate([[1.0, -a], np.zeros(arm_model.delay_ticks(dt) + latency)])
     if tracking_gain > 0:
-        # k_track times the position, p[k] = p[k-1] + dt v[k] (one tf: a scalar times a tf
-        # costs python-control a conversion).
-        tcp_feedback = control.tf([tracking_gain * dt, 0.0], [1.0, -1.0], dt)
-        arm = control.feedback(arm, tcp_feedback)
-    return h_w * arm
+        # Negative feedback of k_track times the position, p[k] = p[k-1] + dt v[k]:
+        # arm / (1 + arm k_track dt z / (z - 1)).
+        num_t, den_t = np.array([tracking_gain * dt, 0.0]), np.array([1.0, -1.0])
+        num_a, den_a = (np.polymul(num_a, den_t),
+                        np.polyadd(np.polymul(den_a, den_t), np.polymul(num_a, num_t)))
+    return np.polymul(num_h, num_a), np.polymul(den_h, den_a)
 
 
 def closed_loop(forward: control.TransferFunction, taps: np.ndarray,
                 dt: float) -> control.TransferFunction:
     """Close the loop ``u = FIR(taps) D(z) v`` (positive feedback: the taps carry the sign)."""
+    import control
+
     return control.feedback(forward, control.tf(*_fir_on_velocity(taps, dt), dt), sign=1)
 
 
@@ -300,6 +326,8 @@ def _fir_on_velocity(taps: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
 
 def _shift_register(n: int, out: np.ndarray, dt: float) -> control.StateSpace:
     """``y[k] = sum_{i=0..n} out[i] x[k-i]`` as a state space of ``n`` delay states."""
+    import control
+
     a = np.eye(n, k=-1)
     b = np.zeros((n, 1))
     b[0, 0] = 1.0
@@ -309,8 +337,11 @@ def _shift_register(n: int, out: np.ndarray, dt: float) -> control.StateSpace:
 
 def closed_loop_ss(s: LoopSetting, axis: int, taps: np.ndarray) -> control.StateSpace:
     """The loop of :func:`forward_path` and :func:`closed_loop` built from state-space blocks
-    (python-control's ``series`` and ``feedback`` of ``StateSpace``): every state of the
-    implementation, from a force added to ``u`` to the measured velocity."""
+    (python-control's ``c2d``, ``series`` and ``feedback`` of ``StateSpace``, independently
+    of :func:`forward_poly`): every state of the implementation, from a force added to ``u``
+    to the measured velocity."""
+    import control
+
     dt, m, k, b = s.dt, s.m, s.k[axis], s.damping(axis)
     rule = control.c2d(control.ss([[0.0, 1.0], [-k / m, -b / m]], [[0.0], [1.0 / m]],
                                   np.eye(2), np.zeros((2, 1))), dt, method="zoh")
@@ -372,13 +403,13 @@ def loops(s: LoopSetting) -> list[Loop]:
             key = (s.k[axis], tuple(np.round(taps, 12)))
             found.setdefault(key, ([], taps, loop_weights(*args), axis))[0].append(
                 f"{name}, {segment}")
-    forwards: dict[float, control.TransferFunction] = {}
+    forwards: dict[float, tuple[np.ndarray, np.ndarray]] = {}
     out = []
     for (k, _), (labels, taps, weights, axis) in found.items():
         if k not in forwards:
-            forwards[k] = forward_path(s, axis)
+            forwards[k] = forward_poly(s, axis)
         out.append(Loop(labels=tuple(labels), setting=s, axis=axis, taps=taps,
-                        weights=weights, forward=forwards[k]))
+                        weights=weights, forward_poly=forwards[k]))
     return out
 
 

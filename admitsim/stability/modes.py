@@ -29,10 +29,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-
-import control
+from typing import TYPE_CHECKING
 
 from admitsim.frames import G
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["MODES", "Estimate", "Excitation", "ModeModel", "OperatingPoint", "excitation",
            "moving_average_s", "register_mode", "segments"]
@@ -132,6 +134,8 @@ def register_mode(name: str, model: ModeModel) -> None:
 def moving_average_s(window_s: float, pade_order: int = 6) -> control.TransferFunction:
     """Continuous-time moving average over ``window_s``: ``(1 - exp(-T s)) / (T s)``, its
     delay as a Padé approximant (the ``s`` in the denominator cancels exactly)."""
+    import control
+
     if window_s <= 0:
         return control.tf([1.0], [1.0])
     num, den = control.pade(window_s, pade_order)
@@ -169,6 +173,8 @@ def _moving_average_of_force(force_window_s: float, accel_window_s: float):
 
 
 def _held(force_window_s: float, accel_window_s: float):
+    import control
+
     return control.tf([1.0], [1.0])
 
 

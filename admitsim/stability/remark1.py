@@ -33,12 +33,15 @@ acceleration) is the cause.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from admitsim.stability.model import Loop, LoopSetting
 from admitsim.stability.modes import MODES, moving_average_s
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["Remark1", "continuous_loop_poles", "remark1"]
 
@@ -75,6 +78,8 @@ def _num_den(sys: control.TransferFunction) -> tuple[np.ndarray, np.ndarray]:
 
 def remark1(s: LoopSetting) -> Remark1:
     """Remark 1's polynomial (as printed) for setting ``s``, on the z axis while carrying."""
+    import control
+
     m_u, axis = s.payload_mass, 2
     z_poly = np.array([s.m, s.damping(axis), s.k[axis]])
     if not s.compensation:
@@ -106,6 +111,8 @@ def continuous_loop_poles(loop: Loop) -> np.ndarray:
     """Poles of the continuous-time counterpart of a discrete ``loop``: the same blocks (rule,
     tracking feedback, latency, R, the moving averages as Padé approximants, ``p'' = s v``),
     without the sampling. Sorted by decreasing real part."""
+    import control
+
     s = loop.setting
     axis = loop.axis
     h_w = control.tf([1.0, s.tracking_gain], [s.m, s.damping(axis), s.k[axis]])
