@@ -127,6 +127,12 @@ BAD = [
     # Pushes need a backend that applies them: refused before the trial, not in it.
     (["backend=rtde", "backend.host=192.168.1.10", "push.force_N=[0,0,5]"],
      "push.force_N=[0.0, 0.0, 5.0]", "pushed by a person"),
+    # The dry run's command log never replaces a file (it replaced another run's
+    # metrics.json) nor fails mid-trial on a folder.
+    (["backend=rtde", "backend.host=127.0.0.2", "backend.dry_run=true",
+      f"backend.dry_run_log={ROOT / 'README.md'}"], "backend.dry_run_log=", "expected a new file"),
+    (["backend=rtde", "backend.host=127.0.0.2", "backend.dry_run=true",
+      f"backend.dry_run_log={ROOT}"], "backend.dry_run_log=", "not a folder"),
     # A group the defaults list does not hold needs its +.
     (["scenario=push"], "invalid override 'scenario=push'", "add it with +scenario=push"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),

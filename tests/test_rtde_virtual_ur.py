@@ -232,6 +232,29 @@ def test_robot_not_in_remote_control(vur_factory):
     assert v.status()["scripts"] == [], "no script may be uploaded to a robot in local mode"
 
 
+def test_a_robot_another_session_drives_is_refused_before_anything_is_sent(vur_factory):
+    """Two sessions on one robot (two terminals, or a sweep and a single run: the sweep's
+    one-robot check cannot see it): the second refuses in its read-only checks, in one line,
+    while the first's control script runs; it uploads no script of its own (the first keeps
+    the arm), and once the first has closed a new session is accepted. A dry run, which
+    sends nothing, may watch the busy robot."""
+    from admitsim.backends.rtde_backend import from_trial_conf
+
+    v = vur_factory()
+    first = from_trial_conf(_conf(v.host))
+    try:
+        first.reset(0)
+        scripts = len(v.status()["scripts"])
+        with pytest.raises(BackendError, match="a program is playing on the robot") as err:
+            from_trial_conf(_conf(v.host))
+        assert "\n" not in str(err.value) and "runtime state 2" in str(err.value)
+        assert len(v.status()["scripts"]) == scripts, "the second session uploaded a script"
+        from_trial_conf(_conf(v.host, "backend.dry_run=true")).close()
+    finally:
+        first.close()
+    from_trial_conf(_conf(v.host)).close()
+
+
 def test_accelerometer_that_does_not_read_up_is_refused_at_reset(vur_factory):
     """At rest the tool accelerometer, rotated into the base frame, reads +g up. One that reads
     -g (a flipped sign, a TCP offset rotated 180 degrees) would turn Eq. 10's estimate negative

@@ -34,7 +34,8 @@ So the controller (:mod:`admitsim.controller`) adds it back or removes it once, 
 
 Set-up, in this order, so that a failed check sends nothing: the read-only checks in the
 constructor (every port reachable, remote control with the dashboard's exact answer
-``true``, the receive interface, robot mode running and a normal or reduced safety mode, the
+``true``, the receive interface, robot mode running and a normal or reduced safety mode, no
+program running (another session's or the pendant's: refused, a dry run excepted), the
 gripper's socket, a live FT reading, the accelerometer at rest reading +g, the TCP at
 waypoint 1); then, at the first :meth:`RtdeBackend.reset`, what takes the controller over:
 the control script's upload, ``getTCPOffset`` (a query), ``setPayload``, ``zeroFtSensor``
@@ -95,6 +96,7 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
+import os
 import queue
 import socket
 import threading
@@ -326,6 +328,8 @@ class RtdeConf(BackendConf):
             raise ParamError("backend.safety", self.safety,
                              f"the safety envelope stays on for a real robot at {self.host} "
                              "(off only against the virtual UR, 127.x.x.x)")
+        if self.dry_run_log:
+            _check_new_file("backend.dry_run_log", self.dry_run_log)
         if trial.faults.active() and not is_loopback(self.host):
             raise ParamError("faults", "active", "injected faults are for simulation and the "
                              f"virtual UR (127.x.x.x), not a real robot at {self.host}")
@@ -402,6 +406,9 @@ RECEIVE_VARIABLES = [
 PORT_RTDE, PORT_DASHBOARD, PORT_SCRIPT = 30004, 29999, 30003
 #: RTDE robot_mode of an arm powered on with its brakes released.
 ROBOT_MODE_RUNNING = 7
+#: RTDE guide, runtime_state: a program that holds the controller (0 stopping and 1 stopped
+#: do not).
+RUNTIME_BUSY = {2: "playing", 3: "pausing", 4: "paused", 5: "resuming"}
 #: s of samples the at-rest checks average (accelerometer, the zeroed FT reading).
 REST_WINDOW_S = 0.1
 #: s the arm is left after setPayload before zeroFtSensor (the controller applies the payload
@@ -663,6 +670,15 @@ class RtdeBackend(Backend):
         if mode != ROBOT_MODE_RUNNING:
             raise BackendError(f"robot mode is {mode}, not {ROBOT_MODE_RUNNING} (running): power "
                                "the arm on and release its brakes on the pendant")
+        state = int(self.rtde_r.getRuntimeState())
+        if state in RUNTIME_BUSY and not self._dry:
+            # Uploading the control script would take the arm from it, mid-motion perhaps:
+            # another session on this robot (the one-robot check sees a sweep's only), or a
+            # program started on the pendant. A dry run sends nothing and may watch it.
+            raise BackendError(
+                f"a program is {RUNTIME_BUSY[state]} on the robot at {c.host} (runtime state "
+                f"{state}): another session or a pendant program has the arm; stop it on the "
+                "pendant (or end the other session) first")
         if c.gripper:
             try:
                 self._gripper = _GripperPoller(c.host, c.gripper_port, dry=self._dry,
@@ -1143,6 +1159,23 @@ class RtdeBackend(Backend):
                           "tick_period_p99_ms": float(np.percentile(p, 99)),
                           "tick_period_max_ms": float(p.max())})
         return stats
+
+
+def _check_new_file(key: str, value: str) -> None:
+    """``value`` names a file that can be made: not a folder, not a file already there (it
+    would be replaced: another run's data), under a folder this user can write."""
+    path = Path(str(value)).absolute()
+    if path.is_dir():
+        raise ParamError(key, value, "expected a file path, not a folder")
+    if path.exists():
+        raise ParamError(key, value, "expected a new file: it exists, and the log would replace "
+                         "it (leave the key out: the run folder's dry_run_commands.jsonl)")
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise ParamError(key, value, f"expected a file under a folder that can be written "
+                         f"({parent})")
 
 
 def _following_monitor(conf: RtdeConf) -> FollowingMonitor:
