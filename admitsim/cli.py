@@ -451,6 +451,26 @@ def check_output_dir(key: str, value) -> None:
                           f"expected a folder that can be written ({why})") from None
     if not os.access(parent, os.W_OK):
         raise ConfigError(key, str(value), f"expected a folder that can be written ({parent})")
+    if path.is_dir():
+        _check_no_run_in(key, str(value), path)
+
+
+def _check_no_run_in(key: str, value: str, path: Path) -> None:
+    """A run folder that holds a run, or a sweep folder that holds a sweep's jobs, is not
+    written into: the new trial would replace the old one's files (and a killed run's chunks
+    would be joined into the new time series). The default folders are new for each run."""
+    from admitsim.recorder import run_data_in
+
+    found = run_data_in(path)
+    if found is None and key == "hydra.sweep.dir":
+        found = "multirun.yaml" if (path / "multirun.yaml").exists() else next(
+            (f"{child.name}/{run_data_in(child)}" for child in sorted(path.iterdir())
+             if child.is_dir() and run_data_in(child) is not None), None)
+    if found is not None:
+        what = "a sweep" if key == "hydra.sweep.dir" else "a run"
+        raise ConfigError(key, value, f"expected a new folder: it holds {what} already "
+                          f"({found}), which this one would overwrite; choose another, or "
+                          "leave the key out (each run gets a new one)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -788,6 +808,12 @@ def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
     except Refusal as r:
         print(r.line, file=sys.stderr)
         raise SystemExit(2) from None
+    except KeyboardInterrupt:
+        # A trial catches its own (it ends "interrupted", its folder written): this is
+        # Ctrl-C before a single run's trial started, or a sweep's launcher stopped.
+        print("admitsim: interrupted (a trial that had started kept its run folder)",
+              file=sys.stderr)
+        raise SystemExit(130) from None
     except Exception as err:  # noqa: BLE001 - sorted into mistakes and failures below
         line = None if user_wants_traceback else one_line(err, argv)
         if line is None:

@@ -23,11 +23,22 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["CHUNKS_DIR", "TIMESERIES", "Recorder", "read_columns", "read_timeseries",
+__all__ = ["CHUNKS_DIR", "RUN_DATA", "TIMESERIES", "Recorder", "run_data_in", "read_columns", "read_timeseries",
            "write_json_atomic"]
 
 TIMESERIES = "timeseries.parquet"
 CHUNKS_DIR = "timeseries.chunks"
+
+
+#: What a trial leaves in its run folder: a folder holding any of them holds a run.
+RUN_DATA = ("metrics.json", TIMESERIES, CHUNKS_DIR, TIMESERIES + ".tmp")
+
+
+def run_data_in(folder: Path | str) -> str | None:
+    """The first of :data:`RUN_DATA` that ``folder`` holds (a run was written there), or
+    None (no folder, or one without a run: a trial may write into it)."""
+    folder = Path(folder)
+    return next((name for name in RUN_DATA if (folder / name).exists()), None)
 
 
 def write_json_atomic(path: Path, data: Any) -> None:

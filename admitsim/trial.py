@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -31,7 +32,7 @@ from admitsim.backends import make_backend
 from admitsim.backends.base import Backend, BackendError, SafetyStop
 from admitsim.config import TrialConf
 from admitsim.controller import MassAdaptiveController
-from admitsim.recorder import Recorder, _json_default, write_json_atomic
+from admitsim.recorder import RUN_DATA, Recorder, _json_default, run_data_in, write_json_atomic
 from admitsim.summary import METRICS, run_metrics, summary_line
 
 log = logging.getLogger(__name__)
@@ -149,6 +150,7 @@ def run_trial(
     out_dir: Path | str,
     backend_factory: Callable[[TrialConf], Backend] | None = None,
     quiet: bool = False,
+    overwrite: bool = False,
 ) -> dict:
     """Run one trial and write its run folder.
 
@@ -164,13 +166,33 @@ def run_trial(
         folder.
     quiet : bool
         Do not print the summary line.
+    overwrite : bool
+        Replace the run a folder already holds (its metrics.json and time series). Without
+        it such a folder is refused before anything is written: a new trial in it would mix
+        its data with the old (a killed run's chunks joined into the new time series).
 
     Returns
     -------
     dict
         The metrics, as written to ``metrics.json``.
+
+    Raises
+    ------
+    FileExistsError
+        ``out_dir`` holds a run and ``overwrite`` is False.
     """
     out = Path(out_dir)
+    found = run_data_in(out)
+    if found is not None:
+        if not overwrite:
+            raise FileExistsError(f"{out} holds a run already ({found}): pass overwrite=True "
+                                  "to replace it, or give a new folder")
+        for name in RUN_DATA:
+            old = out / name
+            if old.is_dir():
+                shutil.rmtree(old)
+            elif old.exists():
+                old.unlink()
     if backend_factory is None:
         backend_factory = functools.partial(make_backend, run_dir=out)
     interrupt = _Interrupt()
@@ -222,11 +244,13 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.perf_counter()
     run = _Outcome()
-    recorder = Recorder(out, COLUMNS, INT_COLUMNS, BOOL_COLUMNS)
+    recorder: Recorder | None = None
     bar = None
     backend: Backend | None = None
     gc_was_enabled = gc.isenabled()
     try:
+        # Inside the try: a signal while it imports pyarrow still ends in metrics.json.
+        recorder = Recorder(out, COLUMNS, INT_COLUMNS, BOOL_COLUMNS)
         _write_config(conf, out)
         backend = backend_factory(conf)
         run.extra["backend"] = backend.info()
@@ -323,9 +347,9 @@ def _record_error(err: BaseException, run: _Outcome, out: Path) -> None:
         (out / "error.txt").write_text(traceback.format_exc())
 
 
-def _shut_down(backend: Backend | None, recorder: Recorder, run: _Outcome) -> None:
+def _shut_down(backend: Backend | None, recorder: Recorder | None, run: _Outcome) -> None:
     """Stop the robot, keep the data, close everything; whatever fails here is recorded and
-    the rest still runs."""
+    the rest still runs (``recorder`` None: interrupted before it was made, no rows)."""
     if backend is not None:
         with contextlib.suppress(Exception):
             backend.stop()
@@ -336,7 +360,8 @@ def _shut_down(backend: Backend | None, recorder: Recorder, run: _Outcome) -> No
     # before the fault. Joining the chunks waits until after the close, so that no armed
     # watchdog sees the pause.
     try:
-        recorder.flush()
+        if recorder is not None:
+            recorder.flush()
     except Exception as err:  # noqa: BLE001 - disk full, folder gone: the close goes on
         run.failure = run.failure or f"error:{type(err).__name__}"
         run.extra.setdefault("error", f"writing the time series: {err}")
@@ -347,7 +372,8 @@ def _shut_down(backend: Backend | None, recorder: Recorder, run: _Outcome) -> No
             log.error("backend close failed: %s", err)
             run.extra.setdefault("error", f"close: {err}")
     try:
-        recorder.close()
+        if recorder is not None:
+            recorder.close()
     except Exception as err:  # noqa: BLE001 - say so in metrics.json if it can be
         run.failure = run.failure or f"error:{type(err).__name__}"
         run.extra.setdefault("error", f"writing the time series: {err}")

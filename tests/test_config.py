@@ -510,3 +510,27 @@ def test_a_backend_that_applies_no_pushes_is_refused_a_push_when_validated():
                                          "does not apply them"):
         Kinematic().check(tc)
     Kinematic().check(validate(compose([])))  # no push: nothing to refuse
+
+
+def test_a_folder_that_holds_a_run_is_not_written_into_again(tmp_path):
+    """A run folder holding a run (metrics.json, the time series, a killed run's chunks), or
+    a sweep folder holding a sweep, is refused in one line before anything is written: the
+    new trial would have replaced the old one's files, and joined its chunks into the new
+    time series. The old run is left as it was."""
+    run = tmp_path / "run"
+    (run / "timeseries.chunks").mkdir(parents=True)
+    (run / "timeseries.chunks" / "part-00000.parquet").write_bytes(b"old")
+    line = refusal(["exp=3", f"hydra.run.dir={run}"])
+    assert "holds a run already (timeseries.chunks)" in line, line
+    sweep = tmp_path / "sweep"
+    (sweep / "3").mkdir(parents=True)
+    (sweep / "3" / "metrics.json").write_text("{}")
+    line = refusal(["-m", "exp=3,4", f"hydra.sweep.dir={sweep}"])
+    assert "holds a sweep already (3/metrics.json)" in line, line
+    assert sorted(p.name for p in run.rglob("*")) == ["part-00000.parquet", "timeseries.chunks"]
+    assert (sweep / "3" / "metrics.json").read_text() == "{}"
+    # A folder without a run (made by hand, or holding other files) is taken.
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("mine")
+    assert not isinstance(check(["exp=3", f"hydra.run.dir={empty}"]), str)

@@ -187,3 +187,50 @@ def test_a_folder_hydra_did_not_make_gets_hydras_config_file(tmp_path, overrides
     _write_config(rerun, tmp_path / "api")  # a rerun into the API's folder: its own config
     again = yaml.safe_load((tmp_path / "api" / ".hydra" / "config.yaml").read_text())
     assert again["exp"] == 1 and again["k"] == 1800.0 and again["seed"] == 3
+
+
+def test_run_trial_refuses_a_folder_holding_a_run_unless_told_to_replace_it(tmp_path):
+    """The Python API's guard: a folder with a run's data (here a killed run's chunk) is
+    refused before anything is written; overwrite=True removes the old run's data first, so
+    that none of it is joined into the new time series."""
+    from admitsim.trial import run_trial
+
+    conf = validate(compose(["exp=3", "max_duration_s=0.1"]))
+    chunks = tmp_path / "timeseries.chunks"
+    chunks.mkdir()
+    (chunks / "part-00000.parquet").write_bytes(b"not a chunk of this run")
+    with pytest.raises(FileExistsError, match="holds a run already"):
+        run_trial(conf, tmp_path, quiet=True)
+    assert (chunks / "part-00000.parquet").read_bytes() == b"not a chunk of this run"
+    m = run_trial(conf, tmp_path, quiet=True, overwrite=True)
+    # 0.1 s at 2 ms: the ticks of t = 0 .. 0.1 s, each one row, none of the old file's.
+    assert m["ticks"] == 51 and not chunks.exists()
+    assert len(pd.read_parquet(tmp_path / "timeseries.parquet")) == m["ticks"]
+
+
+def test_a_signal_while_the_recorder_is_made_still_leaves_metrics_json(tmp_path, monkeypatch):
+    """Ctrl-C in the first moments of a trial (the recorder imports pyarrow) ends the trial
+    "interrupted" with its metrics.json, as a signal later does, not with a traceback and a
+    folder holding nothing."""
+    import admitsim.trial as trial
+
+    def interrupted(*args, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trial, "Recorder", interrupted)
+    m = run_trial(validate(compose(["exp=3"])), tmp_path, quiet=True)
+    assert m["failure_reason"] == "interrupted" and m["ticks"] == 0
+    assert json.loads((tmp_path / "metrics.json").read_text())["failure_reason"] == "interrupted"
+
+
+def test_ctrl_c_before_the_trial_is_one_line_and_exit_130(capsys):
+    from admitsim.cli import run_hydra_app
+
+    def app():
+        raise KeyboardInterrupt
+
+    with pytest.raises(SystemExit) as exit_:
+        run_hydra_app(app, ["exp=3"])
+    assert exit_.value.code == 130
+    err = capsys.readouterr().err
+    assert err.startswith("admitsim: interrupted") and err.count("\n") == 1

@@ -7,8 +7,10 @@
 
 Exit codes: 0 for any outcome of the task itself (a failed grasp is a result), 2 for a user's
 mistake (one line on stderr, nothing written), 1 when a single trial could not run (a robot that
-cannot be reached, a crash). A sweep's outcome is its run folders: one failed job does not fail
-it.
+cannot be reached, a crash), 130 when Ctrl-C came before a single run's trial started or
+stopped a sweep's launcher (one line; a trial interrupted once it runs ends ``interrupted``,
+its folder written, exit 0). A sweep's outcome is its run folders: one failed job does not
+fail it.
 """
 
 from __future__ import annotations
