@@ -125,9 +125,21 @@ def stability_verdict(tc: TrialConf) -> str | None:
     """
     if tc.stability_check == "off":
         return None
+    import numpy as np
+
     from admitsim.stability import predict
 
-    p = predict(tc)
+    try:
+        p = predict(tc)
+    except (ArithmeticError, ValueError, KeyError, np.linalg.LinAlgError) as err:
+        # The model cannot say (extreme numbers: b=1e308, a mode without a model): not a
+        # verdict of stable. refuse stays refuse; warn says so and runs.
+        why = f"the loop's stability could not be predicted ({type(err).__name__}: " \
+              f"{str(err).splitlines()[0][:120] if str(err) else 'no message'})"
+        if tc.stability_check == "refuse":
+            raise ConfigError("stability_check", "refuse",
+                              f"{why}; stability_check=warn runs it anyway") from None
+        return f"admitsim: warning: {why} (stability_check=off silences this)"
     if p.stable:
         return None
     if tc.stability_check == "refuse":

@@ -499,3 +499,41 @@ def test_command_prints_poles_margin_and_remark1(capsys):
     assert f"stability margin (largest pole magnitude): {pred.margin:.6f} -> STABLE" in out
     assert "x, carrying 1.5 kg" in out and f"|z| {pred.margin:.5f}" in out
     assert "Remark 1 as printed" in out and "DISAGREE" in out
+
+
+def test_a_window_of_ten_thousand_ticks_is_solved_without_all_its_roots():
+    """A 20 s force window makes a ring of ~10,000 roots denser than the search's first
+    bracket: it is searched again with a finer one (0.2 s here; numpy.roots took 3 min), and
+    the root found is the outermost: the argument principle counts every root inside a circle
+    1e-6 outside it and not all inside a circle 1e-6 inside it."""
+    from admitsim.cli import compose
+    from admitsim.config import validate
+    from admitsim.stability.model import _roots_inside
+
+    s = LoopSetting.from_conf(validate(compose(["exp=3", "estimator.force_window=10000"])))
+    lp = max(loops(s), key=lambda lp: lp.margin())
+    c = np.trim_zeros(lp.characteristic, "f")
+    q = c[::-1] / c[0]
+    q = q[int(np.argmax(q != 0.0)):]
+    deg, r = len(q) - 1, lp.margin()
+    points = 1 << math.ceil(math.log2(64 * deg))
+    assert _roots_inside(q, r * (1 + 1e-6), points) == deg
+    assert _roots_inside(q, r * (1 - 1e-6), points) < deg
+    assert 0.999 < r < 1.0
+
+
+def test_a_loop_the_model_cannot_solve_is_no_verdict_of_stable(monkeypatch):
+    """An error inside the prediction is not taken for "stable": warn says the loop could
+    not be predicted, refuse refuses, in one line each."""
+    import admitsim.stability as stability
+    from admitsim.cli import compose, stability_verdict
+    from admitsim.config import ConfigError, validate
+
+    def fails(tc):
+        raise ArithmeticError("no root found")
+
+    monkeypatch.setattr(stability, "predict", fails)
+    line = stability_verdict(validate(compose(["exp=3", "stability_check=warn"])))
+    assert "could not be predicted (ArithmeticError: no root found)" in line
+    with pytest.raises(ConfigError, match="could not be predicted"):
+        stability_verdict(validate(compose(["exp=3", "stability_check=refuse"])))

@@ -446,14 +446,21 @@ def spectral_radius(den: Sequence[float], tol: float = 1e-9) -> float:
     return abs(outermost_root(den, tol))
 
 
+#: Degree above which all roots are not computed as a last resort (numpy.roots is O(n^3):
+#: minutes at 10,000, a window of 20 s); the search then raises instead.
+ALL_ROOTS_MAX_DEGREE = 3000
+
+
 def outermost_root(den: Sequence[float], tol: float = 1e-9) -> complex:
     """A root of largest magnitude of the polynomial ``den`` (highest power first).
 
     Bisection on the radius of a circle, counting the roots inside it by the argument
     principle (:func:`_roots_inside`), to a bracket of 1e-3; then Newton's method from the
     deepest minima of ``|P|`` on the circle just outside, which converge to the roots nearest
-    it, the outermost among them. Two last counts check that no root lies outside the result;
-    if that fails, or the polynomial is small, all roots are computed instead.
+    it, the outermost among them. Two last counts check that no root lies outside the result.
+    If that fails (a ring of thousands of roots, denser than the bracket), the search is made
+    again with a bracket and checks 100 times finer; if that fails too, or the polynomial is
+    small, all roots are computed instead, up to :data:`ALL_ROOTS_MAX_DEGREE`.
 
     Parameters
     ----------
@@ -462,6 +469,11 @@ def outermost_root(den: Sequence[float], tol: float = 1e-9) -> complex:
     tol : float
         Relative step at which Newton's method has converged (the round-off of evaluating
         P near its root sets the floor, about 1e-11).
+
+    Raises
+    ------
+    ArithmeticError
+        Neither search found the root and the degree is above ``ALL_ROOTS_MAX_DEGREE``.
     """
     c = np.trim_zeros(np.asarray(den, dtype=float), "f")
     if len(c) <= 25:
@@ -470,14 +482,29 @@ def outermost_root(den: Sequence[float], tol: float = 1e-9) -> complex:
     q = q[int(np.argmax(q != 0.0)):]  # trailing zeros are roots at 0: they never set it
     deg = len(q) - 1
     points = 1 << max(11, math.ceil(math.log2(16 * deg)))
+    for bracket in (1e-3, 1e-5):
+        root = _search(q, deg, points, bracket, tol)
+        if root is not None:
+            return root
+    if deg > ALL_ROOTS_MAX_DEGREE:
+        raise ArithmeticError(f"the largest root of a polynomial of degree {deg} was not found "
+                              "by the circle search, and computing all its roots would take "
+                              "minutes")
+    return _largest(np.roots(c))
+
+
+def _search(q: np.ndarray, deg: int, points: int, bracket: float, tol: float) -> complex | None:
+    """:func:`outermost_root`'s search with a bisection bracket of ``bracket`` (relative) and
+    its final counts at ``0.3 bracket`` and ``bracket`` outside the root: the root, or None
+    when it cannot vouch for one."""
     hi = 1.0 + 1e-3
     while _roots_inside(q, hi, points) < deg:
         hi *= 1.5
         if hi > 1e3:
-            return _largest(np.roots(c))
+            return None
     # The geometric mean of the root magnitudes is a lower bound of the largest.
     lo = min(abs(q[0]) ** (1.0 / deg), hi) * (1.0 - 1e-9)
-    while hi - lo > 1e-3 * hi:
+    while hi - lo > bracket * hi:
         mid = 0.5 * (lo + hi)
         if _roots_inside(q, mid, points) < deg:
             lo = mid
@@ -500,8 +527,9 @@ def outermost_root(den: Sequence[float], tol: float = 1e-9) -> complex:
         if done.all():
             break
     if not done.any():
-        return _largest(np.roots(c))
+        return None
     root = _largest(z[done])
-    if all(_roots_inside(q, abs(root) * (1.0 + f), points) == deg for f in (3e-4, 1e-3)):
+    if all(_roots_inside(q, abs(root) * (1.0 + f), points) == deg
+           for f in (0.3 * bracket, bracket)):
         return root
-    return _largest(np.roots(c))
+    return None
