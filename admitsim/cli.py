@@ -110,7 +110,8 @@ def check_job(cfg: DictConfig, dir_key: str = "hydra.run.dir") -> TrialConf:
         With the one line to show the user.
     """
     if "hydra" in cfg:
-        check_output_dir(dir_key, _output_dir(cfg, dir_key))
+        check_output_dir(dir_key, _output_dir(cfg, dir_key),
+                         overwrite=cfg.get("overwrite") is True)
     return validate(cfg)
 
 
@@ -208,7 +209,8 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
 
     from admitsim.params import check_key
 
-    check_output_dir("hydra.sweep.dir", _output_dir(master, "hydra.sweep.dir"))
+    check_output_dir("hydra.sweep.dir", _output_dir(master, "hydra.sweep.dir"),
+                     overwrite=master.get("overwrite") is True, n_jobs=len(jobs))
     choices = set(OmegaConf.to_container(master.hydra.runtime.choices).keys())
     referenced = _interpolated_keys(master)
     parser = OverridesParser.create()
@@ -440,9 +442,11 @@ def _output_dir(cfg: DictConfig, key: str):
             from None
 
 
-def check_output_dir(key: str, value) -> None:
-    """The run folder can be made: not empty (Hydra would write into the current folder), and
-    its nearest existing parent is a folder this user can create files in."""
+def check_output_dir(key: str, value, *, overwrite: bool = False,
+                     n_jobs: int | None = None) -> None:
+    """The run folder can be made: not empty (Hydra would write into the current folder), its
+    nearest existing parent is a folder this user can create files in, and it holds no run
+    unless ``overwrite`` (a sweep's folder then holds no job folder past its ``n_jobs``)."""
     if value is None:
         return  # an interpolation only Hydra's runtime resolves: Hydra checks it
     if not str(value).strip():
@@ -464,15 +468,28 @@ def check_output_dir(key: str, value) -> None:
     if not os.access(parent, os.W_OK):
         raise ConfigError(key, str(value), f"expected a folder that can be written ({parent})")
     if path.is_dir():
-        _check_no_run_in(key, str(value), path)
+        _check_no_run_in(key, str(value), path, overwrite, n_jobs)
 
 
-def _check_no_run_in(key: str, value: str, path: Path) -> None:
+def _check_no_run_in(key: str, value: str, path: Path, overwrite: bool,
+                     n_jobs: int | None) -> None:
     """A run folder that holds a run, or a sweep folder that holds a sweep's jobs, is not
     written into: the new trial would replace the old one's files (and a killed run's chunks
-    would be joined into the new time series). The default folders are new for each run."""
+    would be joined into the new time series). The default folders are new for each run.
+    With ``overwrite`` each job replaces its own folder's run; a sweep's folder must then hold
+    no job this sweep would not write (it would stay, and be read with the new ones)."""
     from admitsim.recorder import run_data_in
 
+    if overwrite:
+        if key != "hydra.sweep.dir" or n_jobs is None:
+            return
+        stale = sorted((int(c.name) for c in path.iterdir() if c.is_dir() and c.name.isdigit()
+                        and int(c.name) >= n_jobs and run_data_in(c) is not None))
+        if stale:
+            raise ConfigError(key, value, f"expected the runs of this sweep's {n_jobs} jobs "
+                              f"only: job {stale[0]} of an earlier sweep would stay beside "
+                              "them and be read with them; remove it or choose a new folder")
+        return
     found = run_data_in(path)
     if found is None and key == "hydra.sweep.dir":
         found = "multirun.yaml" if (path / "multirun.yaml").exists() else next(
@@ -481,8 +498,8 @@ def _check_no_run_in(key: str, value: str, path: Path) -> None:
     if found is not None:
         what = "a sweep" if key == "hydra.sweep.dir" else "a run"
         raise ConfigError(key, value, f"expected a new folder: it holds {what} already "
-                          f"({found}), which this one would overwrite; choose another, or "
-                          "leave the key out (each run gets a new one)")
+                          f"({found}), which this one would overwrite; choose another, leave "
+                          "the key out (each run gets a new one), or give overwrite=true")
 
 
 # --------------------------------------------------------------------------------------------

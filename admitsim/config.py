@@ -155,6 +155,8 @@ class TrialConf:
         "warn", choices=("off", "warn", "refuse"),
         help="predict the loop's stability before a trial (admitsim.stability): off, warn "
         "(one line, the trial runs), or refuse (exit 2)")
+    overwrite: Any = flag(False, help="replace the run (a sweep: the jobs' runs) the output "
+                          "folder already holds; otherwise such a folder is refused")
     max_duration_s: float = param(60.0, unit="s", gt=0,
                                   help="simulated time before a trial is stopped")
     settle_s: float = param(3.0, unit="s", gt=0,

@@ -534,3 +534,21 @@ def test_a_folder_that_holds_a_run_is_not_written_into_again(tmp_path):
     empty.mkdir()
     (empty / "notes.txt").write_text("mine")
     assert not isinstance(check(["exp=3", f"hydra.run.dir={empty}"]), str)
+
+
+def test_overwrite_lets_a_run_replace_its_folder_and_a_sweep_only_its_own_jobs(tmp_path):
+    """overwrite=true takes a folder that holds a run (the trial then replaces its data); a
+    sweep's folder is taken only if it holds no job past this sweep's (an earlier sweep's job
+    3 would stay beside a new 2-job sweep and be read with it)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.json").write_text("{}")
+    assert not isinstance(check(["exp=3", f"hydra.run.dir={run}", "overwrite=true"]), str)
+    sweep = tmp_path / "sweep"
+    for job in ("0", "3"):
+        (sweep / job).mkdir(parents=True)
+        (sweep / job / "metrics.json").write_text("{}")
+    line = refusal(["-m", "exp=3,4", f"hydra.sweep.dir={sweep}", "overwrite=true"])
+    assert "job 3 of an earlier sweep would stay" in line, line
+    check_, _ = _sweep_check(["exp=3,4,1,2", f"hydra.sweep.dir={sweep}", "overwrite=true"])
+    assert len(check_.jobs) == 4

@@ -49,7 +49,9 @@ def app(cfg: DictConfig) -> dict:
         warning = stability_verdict(trial_conf)
         if warning:
             print(warning, file=sys.stderr, flush=True)
-    metrics = run_trial(trial_conf, out_dir=hc.runtime.output_dir)
+    # The folder was checked before the run (it held no run, or overwrite=true).
+    metrics = run_trial(trial_conf, out_dir=hc.runtime.output_dir,
+                        overwrite=bool(trial_conf.overwrite))
     if hc.mode == RunMode.RUN:
         _last["metrics"] = metrics
     return metrics

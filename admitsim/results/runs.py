@@ -25,8 +25,9 @@ from admitsim.results.paper import match_paper
 __all__ = ["NUMERIC_METRICS", "Collection", "Run", "Skipped", "collect", "find_run_dirs",
            "read_run", "runs_frame"]
 
-#: Overrides that define a paper setting (or name a seed) and so never make a variant.
-_SETTING_KEYS = {"exp", "k", "compensation", "payload.mass", "seed", "backend"}
+#: Overrides that define a paper setting (or name a seed), or change nothing a trial does
+#: (overwrite: where it may write), and so never make a variant.
+_SETTING_KEYS = {"exp", "k", "compensation", "payload.mass", "seed", "backend", "overwrite"}
 #: Files or folders whose presence makes a folder a run folder.
 _RUN_MARKERS = ("metrics.json", ".hydra", TIMESERIES, CHUNKS_DIR)
 #: Names the tables command writes; a folder with only these is not a run.
