@@ -303,9 +303,12 @@ def _representative(coll: Collection) -> dict[int, Run]:
     best: dict[int, Run] = {}
     for r in coll.runs:
         e = r.paper_exp
-        if e is None:
+        if e is None or not r.series_readable:
             continue
-        key = (bool(r.variant), r.partial, r.metrics.get("seed") or 0, str(r.path))
+        seed = r.metrics.get("seed")
+        seed_key = (0, seed, "") if isinstance(seed, int) and not isinstance(seed, bool) \
+            else (1, 0, str(seed))  # a foreign metrics.json's seed ("zero") sorts last
+        key = (bool(r.variant), r.partial, seed_key, str(r.path))
         if e not in best or key < best[e][0]:
             best[e] = (key, r)  # type: ignore[assignment]
     return {e: v[1] for e, v in sorted(best.items())}  # type: ignore[index]
@@ -341,6 +344,9 @@ def write_figures(coll: Collection, out_dir: Path | str, each: bool = False,
     for run in per_run:
         stem = (f"fig45_exp{run.paper_exp}" if not each and run.paper_exp
                 else f"fig45_{_slug(run, coll.roots)}")
+        if not run.series_readable:
+            messages.append(f"{run.path}: no Fig. 4/5 (its time series cannot be read)")
+            continue
         try:
             fig = fig_mass_and_z(run)
         except (ValueError, KeyError) as err:
@@ -350,7 +356,8 @@ def write_figures(coll: Collection, out_dir: Path | str, each: bool = False,
     if reps:
         written += save(fig_z_error(reps), out, "fig6_z_error", formats, dpi)
     else:
-        messages.append("no run matches a paper experiment: no Fig. 6")
+        messages.append("no run with a readable time series matches a paper experiment: "
+                        "no Fig. 6")
     frame = runs_frame(coll.runs)
     if not frame.empty and frame["k"].nunique() > 1:
         written += save(fig_sweep(frame), out, "sweep_sag_rmse", formats, dpi)

@@ -84,3 +84,33 @@ def test_a_second_ctrl_c_does_not_cut_the_cleanup_short(tmp_path):
     df, partial = read_timeseries(run_dir)
     assert not partial and len(df) == m["ticks"] and m["ticks"] > 5000
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("launcher", [["hydra/launcher=basic"], ["hydra.launcher.n_jobs=2"]],
+                         ids=["basic", "joblib"])
+def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, launcher):
+    """Ctrl-C in the terminal (SIGINT to the sweep's whole process group, workers included):
+    the trials running end 'interrupted' with their data (joblib's workers are not killed
+    mid-write), the jobs not started are not run, and the sweep exits 130 with one line."""
+    sweep = tmp_path / "sweep"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "run.py"), "-m", "exp=4", "task.timeout_s=500",
+         "max_duration_s=600", "seed=0,1,2,3", f"hydra.sweep.dir={sweep}", *launcher],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
+    running = ["0"] if launcher[0].startswith("hydra/launcher=basic") else ["0", "1"]
+    for job in running:
+        wait_for_chunk(sweep / job, proc)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 130, err
+    assert "admitsim: interrupted" in err and "Traceback" not in err, err
+    for job in running:
+        m = json.loads((sweep / job / "metrics.json").read_text())
+        assert m["failure_reason"] == "interrupted", (job, m["failure_reason"])
+        df, partial = read_timeseries(sweep / job)
+        assert not partial and len(df) == m["ticks"] > 5000
+    for job in ("2", "3"):
+        assert not (sweep / job / "metrics.json").exists(), job

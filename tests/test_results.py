@@ -232,6 +232,20 @@ def test_partial_runs_are_read_as_partial(sweep_copy):
     assert "(2 partial)" in report and "recomputed from time-series chunks" in report
 
 
+def test_a_run_stopped_between_its_time_series_and_its_metrics_is_read(sweep_copy):
+    """A sweep's worker stopped by its launcher after joining the time series but before
+    metrics.json: the run is read as partial, its metrics recomputed from the joined file,
+    equal to what the trial would have written, not skipped as 'no metrics.json'."""
+    run = sweep_copy / "4"
+    written = json.loads((run / "metrics.json").read_text())
+    (run / "metrics.json").unlink()
+    r = {r.path.name: r for r in collect([sweep_copy]).runs}["4"]
+    assert r.partial and r.metrics["completed"] is False
+    assert any("recomputed from its time series" in n for n in r.notes)
+    for key in ("sag_mm", "rmse_z_mm", "mass_estimate_kg", "t_lift_s", "ticks"):
+        assert r.metrics[key] == written[key], key
+
+
 def test_files_are_written_in_markdown_latex_and_csv(sweep_copy):
     """tables.md, and .md/.tex/.csv per table, land in the folder; LaTeX is booktabs; every
     caption states its run count; the CSV holds the numbers."""
@@ -553,3 +567,25 @@ def test_the_sweep_table_shows_an_exp_key_only_where_it_is_what_ran(tmp_path):
     at300 = dict(zip(shown.loc["300", "M comp."], shown.loc["300", "exp"]))
     assert at300 == {"Yes": "3", "No": "—"}, at300
     assert any("overridden" in n for n in t.notes)
+
+
+def test_a_damaged_time_series_or_a_foreign_seed_costs_its_figure_only(sweep_copy, tmp_path):
+    """A truncated timeseries.parquet: the tables use its metrics.json and say the series is
+    unreadable; the figures skip it (another seed draws its Figs. 4-6) instead of stopping
+    on pyarrow's error; a metrics.json whose seed is text sorts after the others."""
+    from admitsim import plots
+
+    damaged = sweep_copy / "0" / "timeseries.parquet"
+    damaged.write_bytes(damaged.read_bytes()[:1000])
+    m = json.loads((sweep_copy / "4" / "metrics.json").read_text())
+    m["seed"] = "zero"
+    (sweep_copy / "4" / "metrics.json").write_text(json.dumps(m))
+    coll = collect([sweep_copy])
+    run0 = {r.path.name: r for r in coll.runs}["0"]
+    assert not run0.series_readable and any("unreadable" in n for n in run0.notes)
+    files, _ = plots.write_figures(coll, tmp_path, formats=("png",), dpi=30)
+    names = {f.name for f in files}
+    assert "fig6_z_error.png" in names and run0.paper_exp is not None
+    assert f"fig45_exp{run0.paper_exp}.png" in names  # drawn from another seed of it
+    report, _ = write_tables(coll, sweep_copy)
+    assert "time series unreadable" in report

@@ -42,6 +42,10 @@ def app(cfg: DictConfig) -> dict:
 
     hc = HydraConfig.get()
     trial_conf = validate(cfg)  # checked before the run started; cheap, and keeps jobs safe
+    if hc.mode == RunMode.MULTIRUN and SweepInterrupt.marked(hc.sweep.dir):
+        print(f"admitsim: job {hc.job.num} not run: the sweep was interrupted", file=sys.stderr,
+              flush=True)
+        return {}
     if hc.mode == RunMode.MULTIRUN:
         # A sweep's jobs are refused before it starts; each warns for itself here.
         from admitsim.cli import stability_verdict
@@ -54,7 +58,88 @@ def app(cfg: DictConfig) -> dict:
                         overwrite=bool(trial_conf.overwrite))
     if hc.mode == RunMode.RUN:
         _last["metrics"] = metrics
+    elif metrics.get("failure_reason") == "interrupted":
+        SweepInterrupt.mark(hc.sweep.dir)  # Ctrl-C reached this job: the sweep stops too
     return metrics
+
+
+class SweepInterrupt:
+    """Ctrl-C (or SIGTERM) on a sweep ends it without losing data: the trials already
+    running end ``interrupted`` and write their folders (each has its own handler, in its
+    process; the launcher is not interrupted, so it does not kill its workers mid-write),
+    the jobs not started are not run, and the sweep then exits 130 with one line. A second
+    Ctrl-C stops the launcher at once.
+
+    The sweep's folder holds the mark (:data:`MARK`) that the jobs read when they start; it
+    is made by the sweeper's handler or by a job whose trial the signal ended (the basic
+    launcher runs jobs in the sweeper's process, where the trial's handler takes the signal),
+    and removed when a sweep starts.
+    """
+
+    MARK = ".interrupted"
+
+    def __init__(self, sweep_dir) -> None:
+        from pathlib import Path
+
+        self.dir = Path(str(sweep_dir))
+        self.interrupted = False
+        self._old: dict = {}
+
+    @classmethod
+    def marked(cls, sweep_dir) -> bool:
+        from pathlib import Path
+
+        return (Path(str(sweep_dir)) / cls.MARK).exists()
+
+    @classmethod
+    def mark(cls, sweep_dir) -> None:
+        from pathlib import Path
+
+        path = Path(str(sweep_dir))
+        path.mkdir(parents=True, exist_ok=True)
+        (path / cls.MARK).touch()
+
+    def __enter__(self) -> "SweepInterrupt":
+        import signal
+
+        (self.dir / self.MARK).unlink(missing_ok=True)  # an earlier sweep's, in this folder
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, signum, _frame) -> None:
+        import signal
+
+        if self.interrupted and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: stop the launcher now
+        if not self.interrupted:
+            self.interrupted = True
+            self.mark(self.dir)
+            print("admitsim: interrupting the sweep: running trials end and keep their data, "
+                  "jobs not started are not run (Ctrl-C again to stop at once)",
+                  file=sys.stderr, flush=True)
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        if signal.SIGINT in self._old:
+            # Every job has ended: a Ctrl-C while the launcher's threads are joined at exit
+            # has nothing left to stop (it printed a traceback from loky's atexit); a second
+            # one leaves at once.
+            signal.signal(signal.SIGINT, _after_the_sweep)
+        self.interrupted = self.interrupted or self.marked(self.dir)
+
+
+def _after_the_sweep(signum, _frame) -> None:
+    import os
+    import signal
+
+    signal.signal(signal.SIGINT, lambda *_: os._exit(130))
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -71,6 +71,11 @@ class Run:
         return str(backend.get("name", "pybullet")) if isinstance(backend, dict) else "pybullet"
 
     @property
+    def series_readable(self) -> bool:
+        """Its time series can be read (no "time series unreadable" note)."""
+        return not any(n.startswith("time series unreadable") for n in self.notes)
+
+    @property
     def variant(self) -> str:
         """Overrides other than the setting and the seed (e.g. ``max_duration_s=4``)."""
         return " ".join(f"{k}={v}" for k, v in sorted(self.swept.items())
@@ -182,10 +187,12 @@ def read_run(path: Path | str) -> Run | Skipped:
     has_chunks = chunks.is_dir() and any(chunks.glob("part-*.parquet"))
     mfile = path / "metrics.json"
     if not mfile.exists():
-        if has_chunks and config is not None:
+        # Killed while it ran (chunks) or between joining its time series and writing its
+        # metrics (a sweep's worker stopped by its launcher): recomputed from what it wrote.
+        if (has_chunks or has_final) and config is not None:
             return _run_from_chunks(path, swept, config, notes)
-        return Skipped(path, "no metrics.json" + (" (time-series chunks but no .hydra/config.yaml)"
-                                                   if has_chunks else ""))
+        return Skipped(path, "no metrics.json" + (" (a time series but no .hydra/config.yaml)"
+                                                   if has_chunks or has_final else ""))
     try:
         metrics = json.loads(mfile.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -212,13 +219,31 @@ def read_run(path: Path | str) -> Run | Skipped:
         notes.append("partial: time series incomplete")
     if not has_final and not has_chunks:
         notes.append("no time series")
+    if has_final:
+        why = _unreadable(path / TIMESERIES)
+        if why is not None:
+            notes.append(f"time series unreadable ({why}): its metrics.json is used, no figure")
     return Run(path, metrics, swept, config, partial, notes)
+
+
+def _unreadable(path: Path) -> str | None:
+    """Why a Parquet file cannot be read (its footer and schema: a truncated or foreign file),
+    or None."""
+    import pyarrow.parquet as pq
+
+    try:
+        pq.read_metadata(path)
+    except Exception as err:  # noqa: BLE001 - any reason is the file's, said in one line
+        first = str(err).splitlines()[0][:100] if str(err) else ""
+        return f"{type(err).__name__}: {first}".rstrip(": ")
+    return None
 
 
 def _run_from_chunks(path: Path, swept: dict, config: dict, notes: list[str]) -> Run | Skipped:
     """A run killed before it wrote metrics.json (or still running): its metrics computed
-    from the chunks it finished by the function the trial uses (:func:`admitsim.summary.
-    run_metrics`), with its validated config. Marked partial, not completed."""
+    from the chunks it finished, or from its joined time series, by the function the trial
+    uses (:func:`admitsim.summary.run_metrics`), with its validated config. Marked partial,
+    not completed."""
     from omegaconf import OmegaConf
 
     from admitsim.config import ConfigError, validate
@@ -240,8 +265,9 @@ def _run_from_chunks(path: Path, swept: dict, config: dict, notes: list[str]) ->
                               sim_time_s=float(t[-1] - t[0]), wall_time_s=None)
     except (KeyError, TypeError, ValueError) as err:  # a column missing from older data
         return Skipped(path, f"no metrics.json and chunks unusable ({type(err).__name__})")
+    source = "time-series chunks" if (path / CHUNKS_DIR).is_dir() else "its time series"
     return Run(path, metrics, swept, config, True,
-               notes + ["partial: no metrics.json, metrics recomputed from time-series chunks"])
+               notes + [f"partial: no metrics.json, metrics recomputed from {source}"])
 
 
 def collect(roots: Sequence[Path | str]) -> Collection:

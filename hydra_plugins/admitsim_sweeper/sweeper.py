@@ -63,7 +63,13 @@ class AdmitsimSweeper(BasicSweeper):
                             lambda job: loader.load_sweep_config(self.config, job))
         log.debug(f"checked {len(check.jobs)} jobs with {check.compositions} compositions in "
                   f"{time.perf_counter() - tic:.2f} s")
-        return super().sweep(arguments)
+        from admitsim.commands.run import SweepInterrupt
+
+        with SweepInterrupt(self.config.hydra.sweep.dir) as stop:
+            returns = super().sweep(arguments)
+        if stop.interrupted:
+            raise KeyboardInterrupt  # the one line and exit 130 (admitsim.cli.run_hydra_app)
+        return returns
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         """Every job was checked by :meth:`sweep`: nothing to compose again."""
