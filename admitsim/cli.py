@@ -527,6 +527,9 @@ def one_line(err: BaseException, argv: Sequence[str] = ()) -> str | None:
 
     if isinstance(err, (ConfigError, UsageError)):
         return f"admitsim: {err}"
+    bad_file = _config_file_error(err)
+    if bad_file is not None:
+        return f"admitsim: {bad_file}"
     if isinstance(err, OverrideParseException):
         return f"admitsim: invalid override {err.override!r}: expected key=value " \
                "(a sweep a,b,c needs -m)"
@@ -598,6 +601,30 @@ def _unlisted_group(argv: Sequence[str]) -> str | None:
         key = a.split("=", 1)[0]
         if key in groups and key not in _DEFAULT_GROUPS and not key.startswith("hydra"):
             return a
+    return None
+
+
+def _config_file_error(err: BaseException) -> str | None:
+    """A config file that is not YAML (a bracket left open, a Python tag, bytes that are not
+    UTF-8), wherever it sits in ``err``'s chain: one line naming the file, the line and the
+    problem; None for any other error."""
+    import yaml
+
+    seen = set()
+    e: BaseException | None = err
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, yaml.MarkedYAMLError):
+            mark = e.problem_mark or e.context_mark
+            where = f"{mark.name}, line {mark.line + 1}" if mark is not None else "a config file"
+            what = " ".join(str(p) for p in (e.context, e.problem) if p)
+            return f"invalid config file {where}: {what or type(e).__name__}"
+        if isinstance(e, yaml.YAMLError):
+            return f"invalid config file: {str(e).splitlines()[0]}"
+        if isinstance(e, UnicodeDecodeError):
+            return (f"invalid config file: not UTF-8 text ({e.reason} at byte {e.start}): "
+                    "save it as UTF-8")
+        e = e.__cause__ or e.__context__
     return None
 
 
@@ -817,6 +844,12 @@ def _register_sweeper() -> None:
 def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
     """Run a ``@hydra.main`` app on ``argv``; a user's mistake exits 2 with one line."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    # Hydra's parser takes its flags before the overrides only: "exp=3 -m k=300,1000" was an
+    # argparse usage block. -m (--multirun) takes no value, so it can go first.
+    for flag_ in ("-m", "--multirun"):
+        if flag_ in argv and argv.index(flag_) > 0:
+            argv.remove(flag_)
+            argv.insert(0, flag_)
     if argv == ["--version"]:
         import hydra
 

@@ -133,6 +133,8 @@ BAD = [
       f"backend.dry_run_log={ROOT / 'README.md'}"], "backend.dry_run_log=", "expected a new file"),
     (["backend=rtde", "backend.host=127.0.0.2", "backend.dry_run=true",
       f"backend.dry_run_log={ROOT}"], "backend.dry_run_log=", "not a folder"),
+    # -m after the overrides is taken as before them (it was an argparse usage block).
+    (["exp=3", "-m", "k=-1,300"], "k=-1", "0 < k"),
     # A group the defaults list does not hold needs its +.
     (["scenario=push"], "invalid override 'scenario=push'", "add it with +scenario=push"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),
@@ -552,3 +554,21 @@ def test_overwrite_lets_a_run_replace_its_folder_and_a_sweep_only_its_own_jobs(t
     assert "job 3 of an earlier sweep would stay" in line, line
     check_, _ = _sweep_check(["exp=3,4,1,2", f"hydra.sweep.dir={sweep}", "overwrite=true"])
     assert len(check_.jobs) == 4
+
+
+@pytest.mark.parametrize("text, shown", [
+    (b"k: [800\n", "bad.yaml, line 2: while parsing a flow sequence"),
+    (b"k: !!python/object:os.system x\n", "bad.yaml, line 1: could not determine a constructor"),
+    (b"k: \xff\xfe800\n", "not UTF-8 text"),
+])
+def test_a_config_file_that_is_not_yaml_is_one_line(tmp_path, text, shown):
+    """A user's preset with a bracket left open, a Python tag or bytes that are not UTF-8:
+    one line naming the file (where the error says it) and the problem, not a traceback."""
+    (tmp_path / "preset").mkdir()
+    (tmp_path / "preset" / "bad.yaml").write_bytes(text)
+    argv = ["+preset=bad"]
+    with pytest.raises(Exception) as err:
+        compose(argv, config_dir=tmp_path)
+    line = one_line(err.value, argv)
+    assert line is not None and line.startswith("admitsim: invalid config file"), line
+    assert shown in line and "\n" not in line
