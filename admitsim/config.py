@@ -92,9 +92,9 @@ class PayloadConf:
 
     mass: float = param(1.5, unit="kg", ge=0.01, le=5.0,
                         help="true payload mass (UR5e rated payload 5 kg)")
-    size: list[float] = param([0.05, 0.05, 0.05], unit="m", length=3, ge=0.005,
+    size: list[float] = param([0.05, 0.05, 0.05], unit="m", length=3, ge=0.005, le=0.3,
                               help="box size x, y, z (a bar: its grasped end, y and z its "
-                              "cross-section)")
+                              "cross-section); y, across the fingers, within their stroke")
     friction: float = param(1.0, gt=0, help="friction coefficient of the payload")
     shape: str = param("cube", choices=("cube", "bar"),
                        help="cube (the paper's box; com_offset_m shifts its centre of mass "
@@ -105,8 +105,14 @@ class PayloadConf:
         help="centre of mass relative to the TCP (grasp centre), gripper (tool) frame")
 
     def check(self) -> None:
-        """The offset fits the shape (after the per-field bounds): inside the cube's box, or
-        along the bar's axis (tool x)."""
+        """The payload fits between the open fingers, and the offset fits the shape (after
+        the per-field bounds): inside the cube's box, or along the bar's axis (tool x)."""
+        from admitsim.robots.ur5e import GRIPPER
+
+        if float(self.size[1]) >= GRIPPER.stroke:
+            raise ConfigError("payload.size[1]", float(self.size[1]),
+                              f"expected < {GRIPPER.stroke:g} m: the width across the fingers, "
+                              "which open that far (2F-140)")
         r = [float(v) for v in self.com_offset_m]
         if self.shape == "cube":
             half = [float(s) / 2 for s in self.size]

@@ -198,7 +198,9 @@ def summary_line(m: dict, out: Path | str) -> str:
     """
 
     def mm(v):
-        return "n/a" if v is None else f"{v:.1f} mm"
+        # One decimal, or three significant digits beyond a kilometre (k=1e-300 made a
+        # 300-digit m g/K).
+        return "n/a" if v is None else (f"{v:.1f} mm" if abs(v) < 1e6 else f"{v:.3g} mm")
 
     label, setting = m["label"], m["setting"]
     head = label if label == setting else f"{label} ({setting})"
@@ -212,6 +214,6 @@ def summary_line(m: dict, out: Path | str) -> str:
             else f"{m['mass_estimate_kg']:.3f}±{m['mass_estimate_std_kg']:.3f} kg")
     wall = "n/a" if m.get("wall_time_s") is None else f"{m['wall_time_s']:.1f} s"
     return (f"{head}: {status}, {m['waypoints_reached']}/{m['waypoints_total']} waypoints, "
-            f"sag {mm(m.get('sag_mm'))} (m g/K {m['sag_theory_mm']:.1f} mm), "
+            f"sag {mm(m.get('sag_mm'))} (m g/K {mm(m['sag_theory_mm'])}), "
             f"RMSE z {mm(m.get('rmse_z_mm'))}, mass {mass}, "
             f"{m['sim_time_s']:.1f} s sim in {wall} -> {out}")

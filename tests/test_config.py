@@ -135,6 +135,17 @@ BAD = [
       f"backend.dry_run_log={ROOT}"], "backend.dry_run_log=", "not a folder"),
     # -m after the overrides is taken as before them (it was an argparse usage block).
     (["exp=3", "-m", "k=-1,300"], "k=-1", "0 < k"),
+    # Implausible scenes and payloads, accepted before (and run with the default numbers).
+    (["payload.size=[10,10,10]"], "payload.size[0]=10.0", "<= 0.3 m"),
+    (["payload.size=[0.05,0.2,0.05]"], "payload.size[1]=0.2", "< 0.14 m"),
+    (["backend.scene.bin_center=[5,5]"], "backend.scene.bin_center=[5.0, 5.0]",
+     "outside the bin"),
+    (["backend.scene.board_top_z=5"], "task.waypoints[5]", "crossbar's underside"),
+    # A host that is no address and no name (it was a run folder and exit 1 later).
+    (["backend=rtde", "backend.host=300.1.1.1"], "backend.host='300.1.1.1'", "IP address"),
+    (["backend=rtde", "backend.host=127.0.0.02"], "backend.host='127.0.0.02'",
+     "without leading zeros"),
+    (["backend=rtde", "backend.host=my_robot"], "backend.host='my_robot'", "host name"),
     # A group the defaults list does not hold needs its +.
     (["scenario=push"], "invalid override 'scenario=push'", "add it with +scenario=push"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),

@@ -319,7 +319,7 @@ def test_a_hung_kick_of_the_watchdog_is_bounded(vur_factory):
 
 @pytest.mark.parametrize("args, overrides, match", [
     (("--fault", "ft_frozen@boot"), (), "ft_frozen"),
-    ((), ("backend.gripper_port=63353",), "unreachable on port 63353"),
+    ((), ("backend.gripper_port=63353",), r"URCap at 127(\.\d+){3}:63353 \(backend\.gripper_port\)"),
     ((), ("task.waypoints=[[0.40,-0.15,0.20],[0.40,-0.15,0.12],[0.40,-0.15,0.025],"
           "[0.40,-0.15,0.22],[0.58,-0.15,0.22],[0.72,-0.15,0.22]]",), "from waypoint 1"),
     (("--local-control",), (), "not in remote control"),

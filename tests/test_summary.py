@@ -74,3 +74,11 @@ def test_summary_line_names_the_run_by_what_it_ran(tmp_path):
     assert summary_line(m, tmp_path / "b").startswith("k1000 comp-on m1.5kg: FAIL")
     # the spring's sag m g / K, 14.7 mm for 1.5 kg at K = 1000 N/m
     assert m["sag_theory_mm"] == pytest.approx(14.7, abs=0.05)
+
+
+def test_an_extreme_number_stays_a_number_in_the_summary_line(tmp_path):
+    """k = 1e-300 N/m makes m g / K 1.5e304 mm: three significant digits, not 300 of them."""
+    m = run_trial(conf("k=1e-300", "max_duration_s=0.1"), tmp_path, backend_factory=FakeBackend,
+                  quiet=True)
+    line = summary_line(m, tmp_path)
+    assert "(m g/K 1.47e+304 mm)" in line and len(line) < 300, line

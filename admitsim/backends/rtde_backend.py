@@ -151,6 +151,25 @@ __all__ = ["RAW_WRENCH_FRAME", "SCHEMA", "UR_RTDE_VERSION", "RtdeBackend", "Rtde
            "from_trial_conf", "move_torque", "wrenches"]
 
 
+def _host_syntax(host: str) -> str | None:
+    """Why ``host`` is neither an IP address nor a host name (RFC 1123), or None. A dotted
+    quad that is no IPv4 address (300.1.1.1, 127.0.0.02: glibc would read the last as octal)
+    is refused, not looked up as a name."""
+    try:
+        ipaddress.ip_address(host)
+        return None
+    except ValueError:
+        pass
+    labels = host[:-1].split(".") if host.endswith(".") else host.split(".")
+    if all(label.isdigit() for label in labels):
+        return "expected an IP address: four numbers 0..255 without leading zeros"
+    ok = len(host) <= 253 and all(
+        0 < len(label) <= 63 and label[0] != "-" and label[-1] != "-"
+        and all(ch.isalnum() or ch == "-" for ch in label) and label.isascii()
+        for label in labels)
+    return None if ok else "expected an IP address or a host name (letters, digits, '-', '.')"
+
+
 def is_loopback(host: str) -> bool:
     """True for 127.x.x.x, ::1 and localhost (the virtual UR binds only these)."""
     if host == "localhost":
@@ -263,6 +282,9 @@ class RtdeConf(BackendConf):
         check_reachable(trial)
         if not self.host or not isinstance(self.host, str):
             raise ParamError("backend.host", self.host, "required: the robot's IP address")
+        why = _host_syntax(self.host)
+        if why is not None:
+            raise ParamError("backend.host", self.host, why)
         if any(a >= c for a, c in zip(self.workspace_min, self.workspace_max)):
             raise ParamError("backend.workspace_max", self.workspace_max,
                              "expected every coordinate > workspace_min's")
@@ -513,10 +535,11 @@ def _dashboard_query(host: str, line: str, timeout_s: float) -> str:
         return f.readline().decode(errors="replace").strip()
 
 
-def preflight(host: str, timeout_s: float, ports: tuple[int, ...] = (PORT_DASHBOARD, PORT_RTDE)
-              ) -> None:
-    """Read-only: every port reachable, and the robot in remote control (the dashboard's
-    exact answer ``true``). Fails with one line; sends nothing that acts."""
+def preflight(host: str, timeout_s: float, ports: tuple[int, ...] = (PORT_DASHBOARD, PORT_RTDE),
+              gripper_port: int | None = None) -> None:
+    """Read-only: every port reachable (and the gripper's URCap, ``gripper_port``), and the
+    robot in remote control (the dashboard's exact answer ``true``). Fails with one line;
+    sends nothing that acts."""
     for port in ports:
         try:
             socket.create_connection((host, port), timeout=timeout_s).close()
@@ -525,6 +548,15 @@ def preflight(host: str, timeout_s: float, ports: tuple[int, ...] = (PORT_DASHBO
                 f"robot at {host} unreachable on port {port} within {timeout_s:g} s "
                 f"({err.strerror or type(err).__name__}): check the cable, the IP and that "
                 f"the controller is on") from None
+    if gripper_port is not None:
+        try:
+            socket.create_connection((host, gripper_port), timeout=timeout_s).close()
+        except OSError as err:
+            raise BackendError(
+                f"the gripper's URCap at {host}:{gripper_port} (backend.gripper_port) did not "
+                f"answer within {timeout_s:g} s ({err.strerror or type(err).__name__}): is "
+                "the Robotiq URCap installed and the port right? (backend.gripper=false for "
+                "no gripper)") from None
     try:
         remote = _dashboard_query(host, "is in remote control", timeout_s)
     except OSError as err:
@@ -654,8 +686,8 @@ class RtdeBackend(Backend):
 
         c = self.conf
         ports = [PORT_DASHBOARD, PORT_RTDE] + ([] if self._dry else [PORT_SCRIPT])
-        preflight(c.host, c.connect_timeout_s, tuple(ports + ([c.gripper_port] if c.gripper
-                                                                else [])))
+        preflight(c.host, c.connect_timeout_s, tuple(ports),
+                  c.gripper_port if c.gripper else None)
         if not self._dry:
             # Its start (an interpreter and ur_rtde's import) overlaps the checks below; it
             # sends nothing to the robot until the take-over.

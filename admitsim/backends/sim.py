@@ -220,20 +220,25 @@ def _payload_at_rest(payload, task) -> dict:
 
 
 def check_payload_in_bin(trial: "TrialConf", conf: SimConf) -> None:
-    """A bar longer than the bin cannot rest in it: its footprint at rest lies inside the
-    bin's walls (the cube under the grasp waypoint is the paper's and is left as it is)."""
-    if trial.payload.shape != "bar":
-        return
+    """The payload at rest (under the grasp waypoint) lies inside the bin's walls: a bar
+    longer than the bin cannot rest in it, and a bin moved away from the grasp (or a grasp
+    away from the bin) would leave the scene's bin out of the task."""
     box = _payload_at_rest(trial.payload, trial.task)["payload"]
     sc = conf.scene
     for axis, name in ((0, "x"), (1, "y")):
         lo, hi = box.center[axis] - box.half[axis], box.center[axis] + box.half[axis]
         c, half = float(sc.bin_center[axis]), float(sc.bin_size[axis]) / 2
         if lo < c - half or hi > c + half:
-            raise ParamError("payload.com_offset_m", list(trial.payload.com_offset_m),
-                             f"the bar spans {name} = {lo:.3f}..{hi:.3f} m at rest, outside the "
-                             f"bin ({c - half:.3f}..{c + half:.3f} m): move backend.scene."
-                             "bin_center or widen bin_size (conf/scenario/offcentre.yaml)")
+            if trial.payload.shape == "bar":
+                raise ParamError("payload.com_offset_m", list(trial.payload.com_offset_m),
+                                 f"the bar spans {name} = {lo:.3f}..{hi:.3f} m at rest, outside "
+                                 f"the bin ({c - half:.3f}..{c + half:.3f} m): move backend."
+                                 "scene.bin_center or widen bin_size "
+                                 "(conf/scenario/offcentre.yaml)")
+            raise ParamError("backend.scene.bin_center", [float(v) for v in sc.bin_center],
+                             f"the payload rests at {name} = {lo:.3f}..{hi:.3f} m under the "
+                             f"grasp waypoint, outside the bin ({c - half:.3f}..{c + half:.3f} "
+                             "m): put the bin under it")
 
 
 def crossbar_underside_z(conf: SimConf, payload, task) -> float:
