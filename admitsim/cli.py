@@ -471,6 +471,36 @@ def check_output_dir(key: str, value, *, overwrite: bool = False,
         _check_no_run_in(key, str(value), path, overwrite, n_jobs)
 
 
+def folder_problem(value) -> str | None:
+    """Why ``value`` cannot be a folder to write into (a file is there, or its nearest
+    existing parent is a file or cannot be written: ``--out`` of the helper commands), or
+    None. Checked before the work, so that a long command does not fail at its end."""
+    try:
+        path = Path(str(value)).absolute()
+        if path.exists() and not path.is_dir():
+            return f"{value} is a file, not a folder"
+        parent = path
+        while not parent.exists():
+            parent = parent.parent
+        if not parent.is_dir():
+            return f"{parent} is a file, not a folder"
+        if not os.access(parent, os.W_OK):
+            return f"{parent} cannot be written"
+        tempfile.TemporaryDirectory(dir=parent).cleanup()  # /proc: "writable", yet not
+    except (OSError, ValueError) as err:
+        return getattr(err, "strerror", None) or str(err).splitlines()[0] or type(err).__name__
+    return None
+
+
+def file_problem(value) -> str | None:
+    """Why ``value`` cannot be a file to write (a folder is there, or the folder it would go
+    in cannot be made or written), or None."""
+    path = Path(str(value))
+    if path.is_dir():
+        return f"{value} is a folder, not a file"
+    return folder_problem(path.absolute().parent)
+
+
 def _check_no_run_in(key: str, value: str, path: Path, overwrite: bool,
                      n_jobs: int | None) -> None:
     """A run folder that holds a run, or a sweep folder that holds a sweep's jobs, is not

@@ -33,7 +33,6 @@ working); its numbers mean nothing.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -536,11 +535,19 @@ def _fmt(v) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m runners.bench", description=__doc__.split("\n")[0])
+    from admitsim.commands.tables import OneLineParser  # its errors: one line, exit 2
+
+    ap = OneLineParser(prog="python -m runners.bench", description=__doc__.split("\n")[0])
     ap.add_argument("--smoke", action="store_true", help="tiny sizes (keeps the command working)")
     ap.add_argument("--only", nargs="+", choices=list(BENCHES), help="run only these")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
+    if args.json is not None:
+        from admitsim.cli import file_problem
+
+        why = file_problem(args.json)
+        if why is not None:  # before the benchmarks, not after minutes of them
+            ap.error(f"--json {args.json}: {why}")
     print(f"machine: {machine()}")
     results = {}
     for name in args.only or list(BENCHES):

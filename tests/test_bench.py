@@ -38,3 +38,11 @@ def test_bench_smoke_runs_every_benchmark(tmp_path, capsys):
         assert all(math.isfinite(v) for v in trial.values()), trial
     assert "skipped" not in data["trial"]["pybullet"]
     assert data["memory"]["one_trial_peak_mb"] > 0
+
+
+def test_a_json_path_that_cannot_be_written_is_refused_before_the_benchmarks(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--smoke", "--json", str(tmp_path)])
+    assert exit_.value.code == 2
+    captured = capsys.readouterr()
+    assert "is a folder, not a file" in captured.err and "machine:" not in captured.out

@@ -589,3 +589,22 @@ def test_a_damaged_time_series_or_a_foreign_seed_costs_its_figure_only(sweep_cop
     assert f"fig45_exp{run0.paper_exp}.png" in names  # drawn from another seed of it
     report, _ = write_tables(coll, sweep_copy)
     assert "time series unreadable" in report
+
+
+@pytest.mark.parametrize("command, args, shown", [
+    ("tables", ["--out", "{file}"], "is a file, not a folder"),
+    ("figures", ["--out", "{file}/sub"], "is a file, not a folder"),
+])
+def test_an_out_folder_that_cannot_be_made_is_one_line_before_any_work(sweep_dir, tmp_path,
+                                                                       capsys, command, args,
+                                                                       shown):
+    import importlib
+
+    main = importlib.import_module(f"admitsim.commands.{command}").main
+    a_file = tmp_path / "a_file"
+    a_file.write_text("mine")
+    with pytest.raises(SystemExit) as exit_:
+        main([str(sweep_dir), *[a.format(file=a_file) for a in args]])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert shown in err and err.count("\n") == 1 and a_file.read_text() == "mine"

@@ -537,3 +537,20 @@ def test_a_loop_the_model_cannot_solve_is_no_verdict_of_stable(monkeypatch):
     assert "could not be predicted (ArithmeticError: no root found)" in line
     with pytest.raises(ConfigError, match="could not be predicted"):
         stability_verdict(validate(compose(["exp=3", "stability_check=refuse"])))
+
+
+@pytest.mark.parametrize("args, shown", [
+    (["--map", "k,m", "--out", "{dir}"], "is a folder, not a file"),
+    (["--map", "k,m", "--out", "{file}/x.png"], "is a file, not a folder"),
+    (["--check", "--write", "{dir}/nowhere/x.md"], "in a folder that exists"),
+])
+def test_the_stability_commands_paths_are_checked_before_any_work(tmp_path, capsys, args,
+                                                                  shown):
+    from admitsim.commands.stability import main
+
+    a_file = tmp_path / "a_file"
+    a_file.write_text("mine")
+    code = main([a.format(dir=tmp_path, file=a_file) for a in args])
+    err = capsys.readouterr().err
+    assert code == 2 and shown in err and err.count("\n") == 1, err
+    assert not (tmp_path / "nowhere").exists()

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from admitsim.commands.tables import OneLineParser, load_runs, prog_name
+from admitsim.commands.tables import OneLineParser, check_out, load_runs, prog_name
 
 __all__ = ["FORMATS", "main"]
 
@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     if bad or not formats:
         p.error(f"unknown format {','.join(bad) or args.format!r} "
                 f"(expected {', '.join(FORMATS)})")
+    check_out(p, args.out)
     coll = load_runs(args.dirs, prog)
     from admitsim.plots import write_figures
 

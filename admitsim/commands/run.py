@@ -99,7 +99,7 @@ class SweepInterrupt:
         path.mkdir(parents=True, exist_ok=True)
         (path / cls.MARK).touch()
 
-    def __enter__(self) -> "SweepInterrupt":
+    def __enter__(self) -> SweepInterrupt:
         import signal
 
         (self.dir / self.MARK).unlink(missing_ok=True)  # an earlier sweep's, in this folder

@@ -369,6 +369,8 @@ def _check(args, prog: str) -> int:
     from admitsim.stability.check import CASES, report, run_check, write_figure
 
     out = args.out or Path("outputs/stability_check")
+    if args.reuse and not any(Path(out).glob("*/metrics.json")):
+        print(f"note: --reuse: no earlier trials in {out}: running them all", flush=True)
     verb = "reading or running" if args.reuse else "running"
     print(f"{verb} {len(CASES)} trials in {out}, one after another", flush=True)
     results = run_check(out, arm=_arm(args.arm), progress=lambda line: print(line, flush=True),
@@ -410,9 +412,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise ValueError(f"--grid: expected 2..400 points, got {args.grid}")
         elif args.range is not None:
             raise ValueError("--range needs --map")
+        from admitsim.cli import file_problem, folder_problem
+
+        if args.map is not None and args.out is not None and file_problem(args.out):
+            raise ValueError(f"--out {args.out}: {file_problem(args.out)}")
         if args.check:
             if args.overrides:
                 raise ValueError("--check runs its own settings: no overrides")
+            if args.out is not None and folder_problem(args.out):
+                raise ValueError(f"--out {args.out}: {folder_problem(args.out)}")
+            if args.write is not None and (args.write.is_dir()
+                                           or not args.write.absolute().parent.is_dir()):
+                raise ValueError(f"--write {args.write}: expected a Markdown file in a folder "
+                                 "that exists (its table section is replaced or added)")
             return _check(args, prog)
         if args.reuse or args.write is not None:
             raise ValueError("--reuse and --write need --check")

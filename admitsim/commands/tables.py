@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # pandas and the results load only once the arguments are good
     from admitsim.results import Collection
 
-__all__ = ["OneLineParser", "load_runs", "main", "parser", "prog_name"]
+__all__ = ["OneLineParser", "check_out", "load_runs", "main", "parser", "prog_name"]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -54,6 +54,15 @@ def parser(prog: str) -> argparse.ArgumentParser:
     return p
 
 
+def check_out(p: argparse.ArgumentParser, out: Path | None, option: str = "--out") -> None:
+    """``out`` can be a folder to write into, or one line and exit 2."""
+    from admitsim.cli import folder_problem
+
+    why = None if out is None else folder_problem(out)
+    if why is not None:
+        p.error(f"{option} {out}: {why}")
+
+
 def load_runs(dirs: Sequence[Path], prog: str) -> Collection:
     """Collect the runs under ``dirs``, or exit 2 with one line when there are none."""
     from admitsim.results import collect
@@ -79,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     """Write the tables (and with ``--figures`` the figures); 0 on success, exit 2 on bad
     input."""
     prog = prog_name("python -m runners.tables")
-    args = parser(prog).parse_args(argv)
+    p = parser(prog)
+    args = p.parse_args(argv)
+    check_out(p, args.out)
     coll = load_runs(args.dirs, prog)
     from admitsim.results import write_tables
 
