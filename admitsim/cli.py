@@ -25,6 +25,7 @@ import contextlib
 import functools
 import ipaddress
 import os
+import re
 import socket
 import sys
 import tempfile
@@ -412,7 +413,8 @@ def _assign(tc: TrialConf, key: str, value: Any) -> None:
     for i, part in enumerate(parts):
         names = [f.name for f in dc_fields(obj)] if is_dataclass(obj) else []
         if part not in names:
-            raise ConfigError(key, value, "unknown key; --help lists every key")
+            raise ConfigError(key, value,
+                              f"unknown key{_did_you_mean(key)}; --help lists every key")
         if i < len(parts) - 1:
             obj = getattr(obj, part)
     node = _typed_node(type(obj))
@@ -754,9 +756,47 @@ def _omegaconf_line(err, argv: Sequence[str] = ()) -> str:
 
     expected = expected_for(err)
     if isinstance(err, (ConfigAttributeError, ConfigKeyError)):
+        if "." not in key and key not in _every_key():
+            # A key inside a list of tables (a push of disturbance.pushes): OmegaConf names it
+            # alone; the override that gave it says where it is.
+            where = next((a.lstrip("+~").partition("=")[0] for a in argv
+                          if "=" in a and re.search(rf"[{{,\s]{re.escape(key)}\s*:", a)), None)
+            if where:
+                key = f"{where}[].{key}"
         return str(ConfigError(key, value if value is not None else "?",
-                               "unknown key; --help lists every key"))
+                               f"unknown key{_did_you_mean(key)}; --help lists every key"))
     return str(ConfigError(key, value, expected))
+
+
+@functools.lru_cache(maxsize=1)
+def _every_key() -> tuple[str, ...]:
+    """Every key of the trial's schema, every backend's included (as ``--help`` lists them)."""
+    from admitsim.backends import backend_schemas
+    from admitsim.params import describe_params
+
+    keys = {d.key for d in describe_params(TrialConf)}
+    for schema in backend_schemas().values():
+        keys |= {d.key for d in describe_params(schema, "backend.")}
+    # The entries of disturbance.pushes are pushes: their keys are push's.
+    keys |= {f"disturbance.pushes[].{k.split('.', 1)[1]}" for k in list(keys)
+             if k.startswith("push.")}
+    # The nested tables' own names (push, disturbance.pushes' entries): a key's parent.
+    keys |= {k.rsplit(".", 1)[0] for k in list(keys) if "." in k}
+    return tuple(sorted(keys))
+
+
+def _did_you_mean(key: str) -> str:
+    """``"; did you mean payload.mass?"`` for ``payload.mas``: the closest key of the same
+    parent (or any, for a top-level one), or ""."""
+    import difflib
+
+    parent, _, leaf = key.rpartition(".")
+    same = [k for k in _every_key() if k.rpartition(".")[0] == parent]
+    close = difflib.get_close_matches(leaf, [k.rpartition(".")[2] for k in same], n=1)
+    if close:
+        return f"; did you mean {parent + '.' if parent else ''}{close[0]}?"
+    close = difflib.get_close_matches(key, _every_key(), n=1)
+    return f"; did you mean {close[0]}?" if close else ""
 
 
 # --------------------------------------------------------------------------------------------

@@ -17,6 +17,8 @@ value given and what is allowed. Nothing runs before :func:`validate` passes.
 
 from __future__ import annotations
 
+import contextlib
+
 import difflib
 from dataclasses import dataclass, fields, is_dataclass
 from typing import Any
@@ -284,6 +286,12 @@ def _typed(cfg: DictConfig) -> TrialConf:
     known = list(cfg.get("experiments", {}).keys())
     if exp is not None and str(exp) not in known:
         raise ConfigError("exp", exp, f"expected one of {', '.join(known)}")
+    if exp is None:
+        for key in ("k", "compensation"):
+            with contextlib.suppress(OmegaConfBaseException):
+                if cfg.get(key) is None:
+                    raise ConfigError(key, None, "a value is required: exp=null picks no "
+                                      "experiment to take it from")
     backend = cfg.get("backend")
     name = backend.get("name") if isinstance(backend, DictConfig) else None
     if name not in BACKENDS:
@@ -299,7 +307,7 @@ def _typed(cfg: DictConfig) -> TrialConf:
         _unknown_keys(OmegaConf.to_container(cfg, resolve=False), TrialConf, "", schema)
         return OmegaConf.to_object(cfg)
     except OmegaConfBaseException as err:
-        raise _omegaconf_error(err) from None
+        raise _omegaconf_error(err, cfg) from None
 
 
 def _unknown_keys(raw: Any, cls: type, prefix: str, backend: type) -> None:
@@ -327,11 +335,25 @@ def _unknown_keys(raw: Any, cls: type, prefix: str, backend: type) -> None:
             _unknown_keys(value, child, f"{prefix}{key}.", backend)
 
 
-def _omegaconf_error(err: OmegaConfBaseException) -> ConfigError:
+def _omegaconf_error(err: OmegaConfBaseException, cfg: DictConfig | None = None) -> ConfigError:
     """OmegaConf's type error as a one-line ConfigError: the key and value it names, and what
-    the schema's type allows (from the type OmegaConf names, in words)."""
+    the schema's type allows (from the type OmegaConf names, in words). An interpolation that
+    cannot be resolved (``k=${oops}``) is named as written, with what it lacks."""
+    from omegaconf.errors import InterpolationResolutionError
+
     key = getattr(err, "full_key", None) or "config"
     value = getattr(err, "value", None)
+    if isinstance(err, InterpolationResolutionError):
+        raw = None
+        if cfg is not None and key != "config":
+            with contextlib.suppress(Exception):
+                node: Any = cfg
+                for part in key.split("."):
+                    node = node._get_node(part)  # noqa: SLF001 - the value as written
+                raw = node._value()  # noqa: SLF001
+        why = (str(getattr(err, "msg", "") or err).splitlines() or [""])[0]
+        return ConfigError(key, raw if raw is not None else value,
+                           f"an interpolation that cannot be resolved: {why[:120]}")
     return ConfigError(key, value, expected_for(err))
 
 

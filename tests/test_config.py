@@ -146,6 +146,13 @@ BAD = [
     (["backend=rtde", "backend.host=127.0.0.02"], "backend.host='127.0.0.02'",
      "without leading zeros"),
     (["backend=rtde", "backend.host=my_robot"], "backend.host='my_robot'", "host name"),
+    # Unknown keys say which key was meant; an interpolation is shown as written.
+    (["kk=1"], "kk='1'", "did you mean k?"),
+    (["payload.mas=2"], "payload.mas='2'", "did you mean payload.mass?"),
+    (["+disturbance.pushes=[{force_N:[0,0,5],forc_N:1}]"], "disturbance.pushes[].forc_N",
+     "did you mean disturbance.pushes[].force_N?"),
+    (["k=${oops}"], "k='${oops}'", "interpolation that cannot be resolved"),
+    (["exp=null"], "k=None", "exp=null picks no experiment"),
     # A group the defaults list does not hold needs its +.
     (["scenario=push"], "invalid override 'scenario=push'", "add it with +scenario=push"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),

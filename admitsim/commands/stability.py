@@ -126,12 +126,15 @@ def _fail(prog: str, message: str) -> int:
 
 def _conf(overrides: Sequence[str]):
     """Compose and validate a trial's config (raise ValueError with one line)."""
-    from admitsim.cli import compose
+    from admitsim.cli import compose, one_line
     from admitsim.config import validate
 
     try:
         return validate(compose(list(overrides)))
     except Exception as err:  # noqa: BLE001 - Hydra's and the schema's errors alike: one line
+        line = one_line(err, list(overrides))  # the run command's line for the same mistake
+        if line is not None:
+            raise ValueError(line.removeprefix("admitsim: ")) from None
         lines = [ln for ln in str(err).splitlines() if ln.strip()]
         raise ValueError(lines[0] if lines else type(err).__name__) from None
 
