@@ -213,70 +213,72 @@ def _engine_io(conf, engine: str, n: int) -> tuple[float, float, float]:
     and the motor command, as the backend's ``command`` and ``_update_state`` make them (for
     PyBullet its contact query every ``CONTACT_PERIOD`` ticks), timed in a tight loop at the
     state after the reset, so with warm caches: a lower bound of what they cost in the trial,
-    where each follows a physics step; and the µs per tick that the same loop adds when it
-    also does the least a tick compiled as one kernel would leave in Python (the readings
-    into one float64 array, a row of the preallocated table written from it in one
-    assignment, six velocities back as a list, the tick's clock)."""
+    where each follows a physics step; and the µs per tick of the least a tick compiled as one
+    kernel would still do in Python around those calls (their readings into one float64
+    array, a row of the preallocated table written from it in one assignment, six velocities
+    back as a list, the tick's clock), timed alone on the readings of one real tick (a
+    difference of two loops' times was lost in the noise of a loaded machine)."""
     from admitsim.backends import make_backend
 
     clock = time.perf_counter
+    rows = np.zeros((n, 64))
     with make_backend(conf) as b:
         b.reset(conf.seed)
         settle = b.run_stats()["physics_wall_s"]
-        rows = np.zeros((n, 64))
         if engine == "pybullet":
             import pybullet as p
 
             from admitsim.backends import pybullet_backend as pbb
 
-            cid, rob, qd0 = b.client_id, b.body_ids["robot"], [0.0] * 6
+            cid, rob, qd = b.client_id, b.body_ids["robot"], [0.0] * 6
             arm, joints, ft, period = pbb._ARM, pbb._ALL_JOINTS, pbb._FT, pbb.CONTACT_PERIOD
+            t0 = clock()
+            for i in range(n):
+                js = p.getJointStates(rob, joints, physicsClientId=cid)
+                ls = p.getLinkState(rob, ft, computeLinkVelocity=1, computeForwardKinematics=1,
+                                    physicsClientId=cid)
+                rot = p.getMatrixFromQuaternion(ls[5])
+                p.setJointMotorControlArray(rob, arm, p.VELOCITY_CONTROL, targetVelocities=qd,
+                                            forces=b._torque_limits, physicsClientId=cid)
+                if i % period == 0:
+                    p.getContactPoints(physicsClientId=cid)
+            io = clock() - t0
 
-            def loop(glue: bool) -> float:
-                qd = qd0
-                t0 = prev = clock()
-                for i in range(n):
-                    js = p.getJointStates(rob, joints, physicsClientId=cid)
-                    ls = p.getLinkState(rob, ft, computeLinkVelocity=1,
-                                        computeForwardKinematics=1, physicsClientId=cid)
-                    rot = p.getMatrixFromQuaternion(ls[5])
-                    if glue:
-                        s0, s1, s2, s3, s4, s5 = js[:6]
-                        x = np.array([s0[0], s1[0], s2[0], s3[0], s4[0], s5[0], *ls[0],
-                                      *ls[4], *ls[5], *ls[6], *ls[7], *rot, *js[ft][2]])
-                        rows[i, :x.size] = x
-                        qd = x[:6].tolist()
-                        now = clock()
-                        rows[i, -1], prev = now - prev, now
-                    p.setJointMotorControlArray(rob, arm, p.VELOCITY_CONTROL,
-                                                targetVelocities=qd, forces=b._torque_limits,
-                                                physicsClientId=cid)
-                    if i % period == 0:
-                        p.getContactPoints(physicsClientId=cid)
-                return clock() - t0
+            def glue(i: int, prev: float) -> float:
+                s0, s1, s2, s3, s4, s5 = js[:6]
+                x = np.array([s0[0], s1[0], s2[0], s3[0], s4[0], s5[0], *ls[0], *ls[4],
+                              *ls[5], *ls[6], *ls[7], *rot, *js[ft][2]])
+                rows[i, :x.size] = x
+                x[:6].tolist()
+                now = clock()
+                rows[i, -1] = now - prev
+                return now
         else:
             import mujoco
 
-            m, d, qd0 = b.model, b.data, [0.0] * 6
+            m, d, qd = b.model, b.data, [0.0] * 6
+            t0 = clock()
+            for _ in range(n):
+                mujoco.mj_jacSite(m, d, b._jacp, b._jacr, b._tcp_site)
+                jac = b._jac_arm_t.ravel().tolist()
+                d.ctrl[:6] = qd
+                sensed = d.sensordata.tolist()
+            io = clock() - t0
 
-            def loop(glue: bool) -> float:
-                qd = qd0
-                t0 = prev = clock()
-                for i in range(n):
-                    mujoco.mj_jacSite(m, d, b._jacp, b._jacr, b._tcp_site)
-                    jac = b._jac_arm_t.ravel().tolist()
-                    d.ctrl[:6] = qd
-                    sensed = d.sensordata.tolist()
-                    if glue:
-                        x = np.array(sensed + jac)
-                        rows[i, :min(x.size, 63)] = x[:63]
-                        qd = x[:6].tolist()
-                        now = clock()
-                        rows[i, -1], prev = now - prev, now
-                return clock() - t0
-        io = min(loop(False) for _ in range(2))
-        with_glue = min(loop(True) for _ in range(2))
-        return settle, 1e6 * io / n, 1e6 * max(0.0, with_glue - io) / n
+            def glue(i: int, prev: float) -> float:
+                x = np.array(sensed + jac)
+                rows[i, :min(x.size, 63)] = x[:63]
+                x[:6].tolist()
+                now = clock()
+                rows[i, -1] = now - prev
+                return now
+        best = math.inf
+        for _ in range(3):  # the fastest of three: the machine's noise only adds
+            t0 = prev = clock()
+            for i in range(n):
+                prev = glue(i, prev)
+            best = min(best, clock() - t0)
+        return settle, 1e6 * io / n, 1e6 * best / n
 
 
 # --------------------------------------------------------------------------- 3, 4 and 6 sweeps
