@@ -501,25 +501,47 @@ def test_command_prints_poles_margin_and_remark1(capsys):
     assert "Remark 1 as printed" in out and "DISAGREE" in out
 
 
-def test_a_window_of_ten_thousand_ticks_is_solved_without_all_its_roots():
-    """A 20 s force window makes a ring of ~10,000 roots denser than the search's first
-    bracket: it is searched again with a finer one (0.2 s here; numpy.roots took 3 min), and
-    the root found is the outermost: the argument principle counts every root inside a circle
-    1e-6 outside it and not all inside a circle 1e-6 inside it."""
+@pytest.mark.parametrize("windows", [("10000", "100"), ("10000", "10000")])
+def test_a_window_of_ten_thousand_ticks_is_solved_without_all_its_roots(windows):
+    """A 20 s window makes a ring of ~10,000 roots denser than the search's first bracket:
+    the root returned for every loop is the outermost (numpy.roots took 3 min there): the
+    argument principle, on a circle of 2^22 points (it resolves 1e-7), counts every root
+    inside a circle 1e-6 outside it and not all inside a circle 1e-6 inside it; a loop of
+    low degree (the z loop's feedback cancels the long window) is checked against
+    numpy.roots itself."""
     from admitsim.cli import compose
     from admitsim.config import validate
     from admitsim.stability.model import _roots_inside
 
-    s = LoopSetting.from_conf(validate(compose(["exp=3", "estimator.force_window=10000"])))
-    lp = max(loops(s), key=lambda lp: lp.margin())
-    c = np.trim_zeros(lp.characteristic, "f")
-    q = c[::-1] / c[0]
-    q = q[int(np.argmax(q != 0.0)):]
-    deg, r = len(q) - 1, lp.margin()
-    points = 1 << math.ceil(math.log2(64 * deg))
-    assert _roots_inside(q, r * (1 + 1e-6), points) == deg
-    assert _roots_inside(q, r * (1 - 1e-6), points) < deg
-    assert 0.999 < r < 1.0
+    force, accel = windows
+    s = LoopSetting.from_conf(validate(compose(
+        ["exp=3", f"estimator.force_window={force}", f"estimator.accel_window={accel}"])))
+    for lp in loops(s):
+        c = np.trim_zeros(lp.characteristic, "f")
+        q = c[::-1] / c[0]
+        q = q[int(np.argmax(q != 0.0)):]
+        deg, r = len(q) - 1, lp.margin()
+        if deg <= 2000:
+            assert r == pytest.approx(np.max(np.abs(np.roots(c))), rel=1e-9), lp.label
+            continue
+        assert _roots_inside(q, r * (1 + 1e-6), 1 << 22) == deg, lp.label
+        assert _roots_inside(q, r * (1 - 1e-6), 1 << 22) < deg, lp.label
+        assert 0.999 < r < 1.0
+
+
+@pytest.mark.slow
+def test_a_ring_of_three_thousand_roots_gives_numpys_outermost_root():
+    """At 3,000-tick windows (degree 3,003) the search's root is numpy.roots' largest, for
+    every loop, to 1e-9 (the eight deepest minima it started from once missed it by 1e-6,
+    and the bracket's counts let a root 1e-4 inside it through)."""
+    from admitsim.cli import compose
+    from admitsim.config import validate
+
+    s = LoopSetting.from_conf(validate(compose(
+        ["exp=3", "estimator.force_window=3000", "estimator.accel_window=3000"])))
+    for lp in loops(s):
+        c = np.trim_zeros(lp.characteristic, "f")
+        assert lp.margin() == pytest.approx(np.max(np.abs(np.roots(c))), rel=1e-9), lp.label
 
 
 def test_a_loop_the_model_cannot_solve_is_no_verdict_of_stable(monkeypatch):

@@ -457,10 +457,11 @@ def outermost_root(den: Sequence[float], tol: float = 1e-9) -> complex:
     Bisection on the radius of a circle, counting the roots inside it by the argument
     principle (:func:`_roots_inside`), to a bracket of 1e-3; then Newton's method from the
     deepest minima of ``|P|`` on the circle just outside, which converge to the roots nearest
-    it, the outermost among them. Two last counts check that no root lies outside the result.
-    If that fails (a ring of thousands of roots, denser than the bracket), the search is made
-    again with a bracket and checks 100 times finer; if that fails too, or the polynomial is
-    small, all roots are computed instead, up to :data:`ALL_ROOTS_MAX_DEGREE`.
+    it, the outermost among them. Three last counts check that no root lies outside the
+    result, the closest as close as the count resolves. If that fails (a ring of thousands of
+    roots, denser than the bracket), the search is made again with a bracket 100 times finer;
+    if that fails too, or the polynomial is small, all roots are computed instead, up to
+    :data:`ALL_ROOTS_MAX_DEGREE`.
 
     Parameters
     ----------
@@ -512,7 +513,10 @@ def _search(q: np.ndarray, deg: int, points: int, bracket: float, tol: float) ->
             hi = mid
     mags = np.abs(_circle_values(q, hi, points))
     minima = np.flatnonzero((mags <= np.roll(mags, 1)) & (mags <= np.roll(mags, -1)))
-    starts = minima[np.argsort(mags[minima])[:8]]
+    # The deepest minima of |P| just outside the ring: eight for the usual windows (degree
+    # ~100); a ring of thousands needs more (the depth also carries the other roots' factors,
+    # so the eight deepest at degree 3,000 missed the outermost root by 1e-6).
+    starts = minima[np.argsort(mags[minima])[:max(8, deg // 64)]]
     z = hi * np.exp(2j * math.pi * starts / points)
     # Complex coefficients: a complex-by-real matrix product takes numpy's slow path (100x).
     qc = q.astype(complex)
@@ -529,7 +533,12 @@ def _search(q: np.ndarray, deg: int, points: int, bracket: float, tol: float) ->
     if not done.any():
         return None
     root = _largest(z[done])
+    # No root outside: counted just outside the root, at the bracket's scale and at the
+    # finest distance the count resolves (four times a twentieth of the circle's sampling
+    # step), which a ring of thousands of roots needs: at degree 3,000 a root 1e-4 inside the
+    # outermost passed the bracket's counts.
+    finest = 4.0 * 2.0 * math.pi / (20.0 * points)
     if all(_roots_inside(q, abs(root) * (1.0 + f), points) == deg
-           for f in (0.3 * bracket, bracket)):
+           for f in (0.3 * bracket, bracket, finest)):
         return root
     return None
