@@ -38,6 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from admitsim import CONF_DIR, __version__
 from admitsim.config import ConfigError, TrialConf, register_configs, validate
+from admitsim.recorder import file_problem, folder_problem  # noqa: F401 - the commands' import
 
 __all__ = ["CheckConfig", "Refusal", "SweepCheck", "UsageError", "check_job", "check_sweep",
            "compose", "key_table", "one_line", "run_hydra_app"]
@@ -267,6 +268,7 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
         except ConfigError as err:
             raise _in_job(err, job) from None
     _check_one_job_per_robot(master, checked)
+    _check_one_log_per_job(checked)
     return SweepCheck(jobs=checked, compositions=len(composed) + whole)
 
 
@@ -307,6 +309,20 @@ def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> N
     raise ConfigError("hydra/launcher", target.rsplit(".", 1)[-1],
                       f"{n} jobs drive the robot at {names} (backend=rtde): "
                       "run them one at a time (the joblib launcher with hydra.launcher.n_jobs=1)")
+
+
+def _check_one_log_per_job(jobs: Sequence[TrialConf]) -> None:
+    """A dry run's command log given by path (``backend.dry_run_log``) that several jobs of
+    a sweep share: the second job would refuse the file the first made (or, side by side,
+    both write it at once). Each job's default is its own run folder's."""
+    logs = [getattr(tc.backend, "dry_run_log", None) for tc in jobs]
+    named = [str(p) for p in logs if p]
+    shared = next((p for i, p in enumerate(named) if p in named[:i]), None)
+    if shared is not None:
+        raise ConfigError("backend.dry_run_log", shared,
+                          f"expected one file per job: {named.count(shared)} jobs of this sweep "
+                          "would write it; leave the key out (each run folder gets its own "
+                          "dry_run_commands.jsonl)")
 
 
 def _robot_addresses(host) -> frozenset:
@@ -471,36 +487,6 @@ def check_output_dir(key: str, value, *, overwrite: bool = False,
         raise ConfigError(key, str(value), f"expected a folder that can be written ({parent})")
     if path.is_dir():
         _check_no_run_in(key, str(value), path, overwrite, n_jobs)
-
-
-def folder_problem(value) -> str | None:
-    """Why ``value`` cannot be a folder to write into (a file is there, or its nearest
-    existing parent is a file or cannot be written: ``--out`` of the helper commands), or
-    None. Checked before the work, so that a long command does not fail at its end."""
-    try:
-        path = Path(str(value)).absolute()
-        if path.exists() and not path.is_dir():
-            return f"{value} is a file, not a folder"
-        parent = path
-        while not parent.exists():
-            parent = parent.parent
-        if not parent.is_dir():
-            return f"{parent} is a file, not a folder"
-        if not os.access(parent, os.W_OK):
-            return f"{parent} cannot be written"
-        tempfile.TemporaryDirectory(dir=parent).cleanup()  # /proc: "writable", yet not
-    except (OSError, ValueError) as err:
-        return getattr(err, "strerror", None) or str(err).splitlines()[0] or type(err).__name__
-    return None
-
-
-def file_problem(value) -> str | None:
-    """Why ``value`` cannot be a file to write (a folder is there, or the folder it would go
-    in cannot be made or written), or None."""
-    path = Path(str(value))
-    if path.is_dir():
-        return f"{value} is a folder, not a file"
-    return folder_problem(path.absolute().parent)
 
 
 def _check_no_run_in(key: str, value: str, path: Path, overwrite: bool,

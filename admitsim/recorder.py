@@ -17,21 +17,23 @@ import functools
 import json
 import os
 import shutil
+import tempfile
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["CHUNKS_DIR", "RUN_DATA", "TIMESERIES", "Recorder", "run_data_in", "read_columns", "read_timeseries",
-           "write_json_atomic"]
+__all__ = ["CHUNKS_DIR", "RUN_DATA", "TIMESERIES", "Recorder", "file_problem", "folder_problem",
+           "read_columns", "read_timeseries", "run_data_in", "write_json_atomic"]
 
 TIMESERIES = "timeseries.parquet"
 CHUNKS_DIR = "timeseries.chunks"
 
 
 #: What a trial leaves in its run folder: a folder holding any of them holds a run.
-RUN_DATA = ("metrics.json", TIMESERIES, CHUNKS_DIR, TIMESERIES + ".tmp")
+RUN_DATA = ("metrics.json", TIMESERIES, CHUNKS_DIR, TIMESERIES + ".tmp", "error.txt",
+            "dry_run_commands.jsonl")
 
 
 def run_data_in(folder: Path | str) -> str | None:
@@ -39,6 +41,36 @@ def run_data_in(folder: Path | str) -> str | None:
     None (no folder, or one without a run: a trial may write into it)."""
     folder = Path(folder)
     return next((name for name in RUN_DATA if (folder / name).exists()), None)
+
+
+def folder_problem(value) -> str | None:
+    """Why ``value`` cannot be a folder to write into (a file is there, or its nearest
+    existing parent is a file or cannot be written: ``--out`` of the helper commands), or
+    None. Checked before the work, so that a long command does not fail at its end."""
+    try:
+        path = Path(str(value)).absolute()
+        if path.exists() and not path.is_dir():
+            return f"{value} is a file, not a folder"
+        parent = path
+        while not parent.exists():
+            parent = parent.parent
+        if not parent.is_dir():
+            return f"{parent} is a file, not a folder"
+        if not os.access(parent, os.W_OK):
+            return f"{parent} cannot be written"
+        tempfile.TemporaryDirectory(dir=parent).cleanup()  # /proc: "writable", yet not
+    except (OSError, ValueError) as err:
+        return getattr(err, "strerror", None) or str(err).splitlines()[0] or type(err).__name__
+    return None
+
+
+def file_problem(value) -> str | None:
+    """Why ``value`` cannot be a file to write (a folder is there, or the folder it would go
+    in cannot be made or written), or None."""
+    path = Path(str(value))
+    if path.is_dir():
+        return f"{value} is a folder, not a file"
+    return folder_problem(path.absolute().parent)
 
 
 def write_json_atomic(path: Path, data: Any) -> None:

@@ -150,7 +150,7 @@ def run_trial(
     out_dir: Path | str,
     backend_factory: Callable[[TrialConf], Backend] | None = None,
     quiet: bool = False,
-    overwrite: bool = False,
+    overwrite: bool | None = None,
 ) -> dict:
     """Run one trial and write its run folder.
 
@@ -166,10 +166,12 @@ def run_trial(
         folder.
     quiet : bool
         Do not print the summary line.
-    overwrite : bool
-        Replace the run a folder already holds (its metrics.json and time series). Without
-        it such a folder is refused before anything is written: a new trial in it would mix
-        its data with the old (a killed run's chunks joined into the new time series).
+    overwrite : bool, optional
+        Replace the run a folder already holds (its metrics.json, time series, error.txt,
+        dry-run log and, outside a Hydra job, its ``.hydra`` folder: the settings of the old
+        run). Without it such a folder is refused before anything is written: a new trial in
+        it would mix its data with the old (a killed run's chunks joined into the new time
+        series). Default: the config's ``overwrite``.
 
     Returns
     -------
@@ -182,12 +184,17 @@ def run_trial(
         ``out_dir`` holds a run and ``overwrite`` is False.
     """
     out = Path(out_dir)
+    if overwrite is None:
+        overwrite = conf.overwrite is True
     found = run_data_in(out)
     if found is not None:
         if not overwrite:
             raise FileExistsError(f"{out} holds a run already ({found}): pass overwrite=True "
                                   "to replace it, or give a new folder")
-        for name in RUN_DATA:
+        # Outside a Hydra job the old run's .hydra (Hydra's config and overrides) would be
+        # read as this run's settings; in one, Hydra has just written this run's.
+        names = RUN_DATA if _in_hydra_job() else (*RUN_DATA, ".hydra")
+        for name in names:
             old = out / name
             if old.is_dir():
                 shutil.rmtree(old)
@@ -201,6 +208,15 @@ def run_trial(
         return _run_trial(conf, out, backend_factory, quiet, interrupt)
     finally:
         interrupt.restore()
+
+
+def _in_hydra_job() -> bool:
+    """A Hydra job is running in this process (the command line), not the Python API."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+    except ImportError:  # pragma: no cover - hydra is a dependency
+        return False
+    return HydraConfig.initialized()
 
 
 @dataclass

@@ -132,7 +132,7 @@ BAD = [
     (["backend=rtde", "backend.host=127.0.0.2", "backend.dry_run=true",
       f"backend.dry_run_log={ROOT / 'README.md'}"], "backend.dry_run_log=", "expected a new file"),
     (["backend=rtde", "backend.host=127.0.0.2", "backend.dry_run=true",
-      f"backend.dry_run_log={ROOT}"], "backend.dry_run_log=", "not a folder"),
+      f"backend.dry_run_log={ROOT}"], "backend.dry_run_log=", "is a folder, not a file"),
     # -m after the overrides is taken as before them (it was an argparse usage block).
     (["exp=3", "-m", "k=-1,300"], "k=-1", "0 < k"),
     # Implausible scenes and payloads, accepted before (and run with the default numbers).
@@ -153,6 +153,10 @@ BAD = [
      "did you mean disturbance.pushes[].force_N?"),
     (["k=${oops}"], "k='${oops}'", "interpolation that cannot be resolved"),
     (["exp=null"], "k=None", "exp=null picks no experiment"),
+    # Nor may two jobs of a sweep share it (the second refused the file the first made).
+    (["-m", "seed=0,1", "backend=rtde", "backend.host=127.0.0.2", "backend.dry_run=true",
+      f"backend.dry_run_log={ROOT / 'no-such-folder' / 'log.jsonl'}"], "backend.dry_run_log=",
+     "one file per job"),
     # A group the defaults list does not hold needs its +.
     (["scenario=push"], "invalid override 'scenario=push'", "add it with +scenario=push"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),

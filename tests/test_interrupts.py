@@ -86,12 +86,14 @@ def test_a_second_ctrl_c_does_not_cut_the_cleanup_short(tmp_path):
     assert "Traceback" not in err
 
 
-@pytest.mark.parametrize("launcher", [["hydra/launcher=basic"], ["hydra.launcher.n_jobs=2"]],
-                         ids=["basic", "joblib"])
-def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, launcher):
-    """Ctrl-C in the terminal (SIGINT to the sweep's whole process group, workers included):
-    the trials running end 'interrupted' with their data (joblib's workers are not killed
-    mid-write), the jobs not started are not run, and the sweep exits 130 with one line."""
+@pytest.mark.parametrize("launcher, how", [
+    (["hydra/launcher=basic"], "ctrl-c"), (["hydra.launcher.n_jobs=2"], "ctrl-c"),
+    (["hydra.launcher.n_jobs=2"], "sigterm")], ids=["basic", "joblib", "joblib-sigterm"])
+def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, launcher, how):
+    """Ctrl-C in the terminal (SIGINT to the sweep's whole process group, workers included),
+    or SIGTERM to the sweep's process alone (passed on to its workers): the trials running
+    end 'interrupted' with their data (joblib's workers are not killed mid-write), the jobs
+    not started are not run, and the sweep exits 130 with one line."""
     sweep = tmp_path / "sweep"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
@@ -103,7 +105,10 @@ def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, l
     running = ["0"] if launcher[0].startswith("hydra/launcher=basic") else ["0", "1"]
     for job in running:
         wait_for_chunk(sweep / job, proc)
-    os.killpg(proc.pid, signal.SIGINT)
+    if how == "sigterm":
+        proc.send_signal(signal.SIGTERM)
+    else:
+        os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=90)
     assert proc.returncode == 130, err
     assert "admitsim: interrupted" in err and "Traceback" not in err, err

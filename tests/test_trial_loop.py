@@ -208,6 +208,29 @@ def test_run_trial_refuses_a_folder_holding_a_run_unless_told_to_replace_it(tmp_
     assert len(pd.read_parquet(tmp_path / "timeseries.parquet")) == m["ticks"]
 
 
+def test_overwrite_leaves_nothing_of_the_old_run(tmp_path):
+    """A failed run's error.txt, a dry run's log and Hydra's settings of the old run (exp 3,
+    made by the command line) do not stay beside the new one (exp 1, the Python API): the
+    folder's settings are the new run's, as the tables read them."""
+    from admitsim.results import read_run
+
+    (tmp_path / "error.txt").write_text("Traceback of the old run")
+    (tmp_path / "dry_run_commands.jsonl").write_text("{}")
+    (tmp_path / ".hydra").mkdir()
+    (tmp_path / ".hydra" / "config.yaml").write_text("exp: 3\nk: 300.0\n")
+    (tmp_path / ".hydra" / "overrides.yaml").write_text("- exp=3\n")
+    conf = validate(compose(["exp=1", "max_duration_s=0.1"]))
+    with pytest.raises(FileExistsError, match="error.txt"):
+        run_trial(conf, tmp_path, quiet=True)
+    conf.overwrite = True  # the config's own key, as overwrite=true on the command line
+    run_trial(conf, tmp_path, quiet=True)
+    assert not (tmp_path / "error.txt").exists()
+    assert not (tmp_path / "dry_run_commands.jsonl").exists()
+    assert not (tmp_path / ".hydra" / "overrides.yaml").exists()
+    run = read_run(tmp_path)
+    assert run.metrics["k"] == 1800.0 and run.config["k"] == 1800.0 and run.swept == {}
+
+
 def test_a_signal_while_the_recorder_is_made_still_leaves_metrics_json(tmp_path, monkeypatch):
     """Ctrl-C in the first moments of a trial (the recorder imports pyarrow) ends the trial
     "interrupted" with its metrics.json, as a signal later does, not with a traceback and a

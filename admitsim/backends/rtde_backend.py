@@ -1196,18 +1196,14 @@ class RtdeBackend(Backend):
 def _check_new_file(key: str, value: str) -> None:
     """``value`` names a file that can be made: not a folder, not a file already there (it
     would be replaced: another run's data), under a folder this user can write."""
-    path = Path(str(value)).absolute()
-    if path.is_dir():
-        raise ParamError(key, value, "expected a file path, not a folder")
-    if path.exists():
+    from admitsim.recorder import file_problem
+
+    if Path(str(value)).is_file():
         raise ParamError(key, value, "expected a new file: it exists, and the log would replace "
                          "it (leave the key out: the run folder's dry_run_commands.jsonl)")
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise ParamError(key, value, f"expected a file under a folder that can be written "
-                         f"({parent})")
+    why = file_problem(value)
+    if why is not None:
+        raise ParamError(key, value, f"expected a file that can be written ({why})")
 
 
 def _following_monitor(conf: RtdeConf) -> FollowingMonitor:

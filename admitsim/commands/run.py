@@ -58,8 +58,11 @@ def app(cfg: DictConfig) -> dict:
                         overwrite=bool(trial_conf.overwrite))
     if hc.mode == RunMode.RUN:
         _last["metrics"] = metrics
-    elif metrics.get("failure_reason") == "interrupted":
-        SweepInterrupt.mark(hc.sweep.dir)  # Ctrl-C reached this job: the sweep stops too
+    elif metrics.get("failure_reason") == "interrupted" and SweepInterrupt.active is not None:
+        # The basic launcher runs the jobs in the sweeper's process, where the trial's own
+        # handler took the Ctrl-C: the sweep stops too. (A job elsewhere, say a preempted
+        # Slurm job, stops only itself.)
+        SweepInterrupt.mark(hc.sweep.dir)
     return metrics
 
 
@@ -68,7 +71,9 @@ class SweepInterrupt:
     running end ``interrupted`` and write their folders (each has its own handler, in its
     process; the launcher is not interrupted, so it does not kill its workers mid-write),
     the jobs not started are not run, and the sweep then exits 130 with one line. A second
-    Ctrl-C stops the launcher at once.
+    Ctrl-C stops the launcher at once. A SIGTERM to the sweeper's process alone is passed on
+    to its workers (this process's children) as a Ctrl-C; jobs that run elsewhere (Ray,
+    Slurm) finish their trials, and those not started are not run.
 
     The sweep's folder holds the mark (:data:`MARK`) that the jobs read when they start; it
     is made by the sweeper's handler or by a job whose trial the signal ended (the basic
@@ -77,6 +82,8 @@ class SweepInterrupt:
     """
 
     MARK = ".interrupted"
+    #: The one running in this process (the sweeper's), or None (a job in a worker).
+    active: "SweepInterrupt | None" = None
 
     def __init__(self, sweep_dir) -> None:
         from pathlib import Path
@@ -103,6 +110,7 @@ class SweepInterrupt:
         import signal
 
         (self.dir / self.MARK).unlink(missing_ok=True)  # an earlier sweep's, in this folder
+        SweepInterrupt.active = self
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
                 self._old[sig] = signal.signal(sig, self._handle)
@@ -118,6 +126,10 @@ class SweepInterrupt:
         if not self.interrupted:
             self.interrupted = True
             self.mark(self.dir)
+            if signum == signal.SIGTERM:
+                # A terminal's Ctrl-C reaches the workers too; a SIGTERM to this process only
+                # does not: they are told as Ctrl-C would (a trial on a robot must not run on).
+                _signal_children(signal.SIGINT)
             print("admitsim: interrupting the sweep: running trials end and keep their data, "
                   "jobs not started are not run (Ctrl-C again to stop at once)",
                   file=sys.stderr, flush=True)
@@ -125,6 +137,7 @@ class SweepInterrupt:
     def __exit__(self, *exc) -> None:
         import signal
 
+        SweepInterrupt.active = None
         for sig, old in self._old.items():
             signal.signal(sig, old)
         if signal.SIGINT in self._old:
@@ -133,6 +146,23 @@ class SweepInterrupt:
             # one leaves at once.
             signal.signal(signal.SIGINT, _after_the_sweep)
         self.interrupted = self.interrupted or self.marked(self.dir)
+
+
+def _signal_children(sig) -> None:
+    """Send ``sig`` to this process's children (the launcher's workers; from /proc: Linux
+    only, elsewhere nothing). A launcher whose jobs run elsewhere (Ray, Slurm) has none here."""
+    import os
+    from pathlib import Path
+
+    me = os.getpid()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+            ppid = int(text.rsplit(")", 1)[1].split()[1])  # the field after the state
+            if ppid == me:
+                os.kill(int(stat.parent.name), sig)
+        except (OSError, ValueError, IndexError):
+            continue
 
 
 def _after_the_sweep(signum, _frame) -> None:
