@@ -501,8 +501,8 @@ def _check_no_run_in(key: str, value: str, path: Path, overwrite: bool,
     if overwrite:
         if key != "hydra.sweep.dir" or n_jobs is None:
             return
-        stale = sorted((int(c.name) for c in path.iterdir() if c.is_dir() and c.name.isdigit()
-                        and int(c.name) >= n_jobs and run_data_in(c) is not None))
+        stale = sorted(int(c.name) for c in path.iterdir() if c.is_dir() and c.name.isdigit()
+                        and int(c.name) >= n_jobs and run_data_in(c) is not None)
         if stale:
             raise ConfigError(key, value, f"expected the runs of this sweep's {n_jobs} jobs "
                               f"only: job {stale[0]} of an earlier sweep would stay beside "

@@ -83,7 +83,7 @@ class SweepInterrupt:
 
     MARK = ".interrupted"
     #: The one running in this process (the sweeper's), or None (a job in a worker).
-    active: "SweepInterrupt | None" = None
+    active: SweepInterrupt | None = None
 
     def __init__(self, sweep_dir) -> None:
         from pathlib import Path
