@@ -193,7 +193,7 @@ def run_trial(
                                   "to replace it, or give a new folder")
         # Outside a Hydra job the old run's .hydra (Hydra's config and overrides) would be
         # read as this run's settings; in one, Hydra has just written this run's.
-        names = RUN_DATA if _in_hydra_job() else (*RUN_DATA, ".hydra")
+        names = RUN_DATA if _hydra_made(out) else (*RUN_DATA, ".hydra")
         for name in names:
             old = out / name
             if old.is_dir():
@@ -210,13 +210,18 @@ def run_trial(
         interrupt.restore()
 
 
-def _in_hydra_job() -> bool:
-    """A Hydra job is running in this process (the command line), not the Python API."""
+def _hydra_made(out: Path) -> bool:
+    """``out`` is the output folder of the Hydra job running in this process (the command
+    line: Hydra has just written its ``.hydra``), not a folder of the Python API's. (Hydra's
+    config stays set after a job, so its being set says nothing.)"""
     try:
         from hydra.core.hydra_config import HydraConfig
-    except ImportError:  # pragma: no cover - hydra is a dependency
+
+        if not HydraConfig.initialized():
+            return False
+        return Path(HydraConfig.get().runtime.output_dir).resolve() == out.resolve()
+    except Exception:  # noqa: BLE001 - no job, or one without an output folder
         return False
-    return HydraConfig.initialized()
 
 
 @dataclass
