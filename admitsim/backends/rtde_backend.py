@@ -96,7 +96,6 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
-import os
 import queue
 import socket
 import threading
