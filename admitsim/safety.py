@@ -327,18 +327,24 @@ class FollowingMonitor:
     def __init__(self, acceleration: float, bound_mps: float, grace_s: float,
                  bound_radps: float | None = None) -> None:
         self.acceleration = float(acceleration)
-        self.bound = float(bound_mps)
-        self.bound_rot = None if bound_radps is None else float(bound_radps)
         self.grace_s = float(grace_s)
-        # Plain floats: this runs on every 2 ms sample (NumPy costs 30 us here, floats 3 us).
-        self.expected = (0.0, 0.0, 0.0)
-        self.expected_rot = (0.0, 0.0, 0.0)
+        self._linear = _Following(float(bound_mps), "moves", "m/s")
+        self._angular = None if bound_radps is None else _Following(float(bound_radps),
+                                                                     "turns", "rad/s")
         self._command = (0.0,) * 6
         self._t: float | None = None
-        self._since: float | None = None
-        self._since_rot: float | None = None
-        self.worst_mps = 0.0
-        self.worst_radps = 0.0
+
+    @property
+    def bound(self) -> float:
+        return self._linear.bound
+
+    @property
+    def worst_mps(self) -> float:
+        return self._linear.worst
+
+    @property
+    def worst_radps(self) -> float:
+        return 0.0 if self._angular is None else self._angular.worst
 
     def commanded(self, twist) -> None:
         """The twist ``(6,)`` array just sent."""
@@ -346,42 +352,47 @@ class FollowingMonitor:
 
     def check(self, t: float, measured_twist) -> Violation | None:
         """Feed the measured twist ``(6,)`` array of robot time ``t`` (s)."""
-        vx, vy, vz, wx, wy, wz = measured_twist[:6].tolist()
+        v = measured_twist[:6].tolist()
         if self._t is None:  # the ramps start where the arm is
-            self._t, self.expected, self.expected_rot = t, (vx, vy, vz), (wx, wy, wz)
+            self._t = t
+            self._linear.expected = tuple(v[:3])
+            if self._angular is not None:
+                self._angular.expected = tuple(v[3:])
             return None
-        dt, self._t = max(0.0, t - self._t), t
-        step = self.acceleration * dt
+        step, self._t = self.acceleration * max(0.0, t - self._t), t
         c = self._command
-        self.expected = ex = _ramp(self.expected, c[0], c[1], c[2], step)
-        err = math.sqrt((vx - ex[0]) ** 2 + (vy - ex[1]) ** 2 + (vz - ex[2]) ** 2)
-        self.worst_mps = max(self.worst_mps, err)
+        hit = self._linear.check(t, v[:3], c[:3], step, self.grace_s)
+        if hit is None and self._angular is not None:
+            hit = self._angular.check(t, v[3:], c[3:], step, self.grace_s)
+        return hit
+
+
+class _Following:
+    """One part (linear or angular) of :class:`FollowingMonitor`: the expected velocity on
+    speedL's ramp, since when the error has been over the bound, the worst error seen."""
+
+    def __init__(self, bound: float, verb: str, unit: str) -> None:
+        self.bound, self.verb, self.unit = bound, verb, unit
+        self.expected = (0.0, 0.0, 0.0)
+        self.since: float | None = None
+        self.worst = 0.0
+
+    def check(self, t: float, v, command, step: float, grace_s: float) -> Violation | None:
+        self.expected = e = _ramp(self.expected, command[0], command[1], command[2], step)
+        err = math.sqrt((v[0] - e[0]) ** 2 + (v[1] - e[1]) ** 2 + (v[2] - e[2]) ** 2)
+        self.worst = max(self.worst, err)
         if err <= self.bound:
-            self._since = None
-        else:
-            if self._since is None:
-                self._since = t
-            if t - self._since > self.grace_s:
-                return Violation("not_following", (
-                    f"the TCP moves at {math.sqrt(vx * vx + vy * vy + vz * vz):.3f} m/s where "
-                    f"{math.hypot(*ex):.3f} m/s is commanded: |error| "
-                    f"{err:.3f} m/s > {self.bound:g} m/s for {(t - self._since) * 1000:.0f} ms"))
-        if self.bound_rot is None:
+            self.since = None
             return None
-        self.expected_rot = ew = _ramp(self.expected_rot, c[3], c[4], c[5], step)
-        err = math.sqrt((wx - ew[0]) ** 2 + (wy - ew[1]) ** 2 + (wz - ew[2]) ** 2)
-        self.worst_radps = max(self.worst_radps, err)
-        if err <= self.bound_rot:
-            self._since_rot = None
+        if self.since is None:
+            self.since = t
+        if t - self.since <= grace_s:
             return None
-        if self._since_rot is None:
-            self._since_rot = t
-        if t - self._since_rot > self.grace_s:
-            return Violation("not_following", (
-                f"the TCP turns at {math.sqrt(wx * wx + wy * wy + wz * wz):.3f} rad/s where "
-                f"{math.hypot(*ew):.3f} rad/s is commanded: |error| {err:.3f} rad/s > "
-                f"{self.bound_rot:g} rad/s for {(t - self._since_rot) * 1000:.0f} ms"))
-        return None
+        u = self.unit
+        return Violation("not_following", (
+            f"the TCP {self.verb} at {math.hypot(*v):.3f} {u} where {math.hypot(*e):.3f} {u} "
+            f"is commanded: |error| {err:.3f} {u} > {self.bound:g} {u} for "
+            f"{(t - self.since) * 1000:.0f} ms"))
 
 
 def _ramp(v, cx: float, cy: float, cz: float, step: float) -> tuple[float, float, float]:

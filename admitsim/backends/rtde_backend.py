@@ -534,28 +534,32 @@ def _dashboard_query(host: str, line: str, timeout_s: float) -> str:
         return f.readline().decode(errors="replace").strip()
 
 
+def _unreachable(host: str, port: int, timeout_s: float) -> str | None:
+    """Why a TCP connection to ``host:port`` failed within ``timeout_s``, or None."""
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as err:
+        return err.strerror or type(err).__name__
+    return None
+
+
 def preflight(host: str, timeout_s: float, ports: tuple[int, ...] = (PORT_DASHBOARD, PORT_RTDE),
               gripper_port: int | None = None) -> None:
     """Read-only: every port reachable (and the gripper's URCap, ``gripper_port``), and the
     robot in remote control (the dashboard's exact answer ``true``). Fails with one line;
     sends nothing that acts."""
     for port in ports:
-        try:
-            socket.create_connection((host, port), timeout=timeout_s).close()
-        except OSError as err:
-            raise BackendError(
-                f"robot at {host} unreachable on port {port} within {timeout_s:g} s "
-                f"({err.strerror or type(err).__name__}): check the cable, the IP and that "
-                f"the controller is on") from None
-    if gripper_port is not None:
-        try:
-            socket.create_connection((host, gripper_port), timeout=timeout_s).close()
-        except OSError as err:
-            raise BackendError(
-                f"the gripper's URCap at {host}:{gripper_port} (backend.gripper_port) did not "
-                f"answer within {timeout_s:g} s ({err.strerror or type(err).__name__}): is "
-                "the Robotiq URCap installed and the port right? (backend.gripper=false for "
-                "no gripper)") from None
+        why = _unreachable(host, port, timeout_s)
+        if why is not None:
+            raise BackendError(f"robot at {host} unreachable on port {port} within "
+                               f"{timeout_s:g} s ({why}): check the cable, the IP and that the "
+                               "controller is on")
+    why = None if gripper_port is None else _unreachable(host, gripper_port, timeout_s)
+    if why is not None:
+        raise BackendError(f"the gripper's URCap at {host}:{gripper_port} (backend.gripper_port) "
+                           f"did not answer within {timeout_s:g} s ({why}): is the Robotiq "
+                           "URCap installed and the port right? (backend.gripper=false for no "
+                           "gripper)")
     try:
         remote = _dashboard_query(host, "is in remote control", timeout_s)
     except OSError as err:
