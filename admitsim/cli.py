@@ -316,7 +316,7 @@ def _check_one_log_per_job(jobs: Sequence[TrialConf]) -> None:
     a sweep share: the second job would refuse the file the first made (or, side by side,
     both write it at once). Each job's default is its own run folder's."""
     logs = [getattr(tc.backend, "dry_run_log", None) for tc in jobs]
-    named = [str(p) for p in logs if p]
+    named = [os.path.abspath(str(p)) for p in logs if p]  # a.jsonl and ./a.jsonl: one file
     shared = next((p for i, p in enumerate(named) if p in named[:i]), None)
     if shared is not None:
         raise ConfigError("backend.dry_run_log", shared,

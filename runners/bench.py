@@ -232,17 +232,20 @@ def _engine_io(conf, engine: str, n: int) -> tuple[float, float, float]:
 
             cid, rob, qd = b.client_id, b.body_ids["robot"], [0.0] * 6
             arm, joints, ft, period = pbb._ARM, pbb._ALL_JOINTS, pbb._FT, pbb.CONTACT_PERIOD
-            t0 = clock()
-            for i in range(n):
-                js = p.getJointStates(rob, joints, physicsClientId=cid)
-                ls = p.getLinkState(rob, ft, computeLinkVelocity=1, computeForwardKinematics=1,
-                                    physicsClientId=cid)
-                rot = p.getMatrixFromQuaternion(ls[5])
-                p.setJointMotorControlArray(rob, arm, p.VELOCITY_CONTROL, targetVelocities=qd,
-                                            forces=b._torque_limits, physicsClientId=cid)
-                if i % period == 0:
-                    p.getContactPoints(physicsClientId=cid)
-            io = clock() - t0
+            io = math.inf
+            for _ in range(2):  # the faster of two
+                t0 = clock()
+                for i in range(n):
+                    js = p.getJointStates(rob, joints, physicsClientId=cid)
+                    ls = p.getLinkState(rob, ft, computeLinkVelocity=1,
+                                        computeForwardKinematics=1, physicsClientId=cid)
+                    rot = p.getMatrixFromQuaternion(ls[5])
+                    p.setJointMotorControlArray(rob, arm, p.VELOCITY_CONTROL,
+                                                targetVelocities=qd, forces=b._torque_limits,
+                                                physicsClientId=cid)
+                    if i % period == 0:
+                        p.getContactPoints(physicsClientId=cid)
+                io = min(io, clock() - t0)
 
             def glue(i: int, prev: float) -> float:
                 s0, s1, s2, s3, s4, s5 = js[:6]
@@ -257,13 +260,15 @@ def _engine_io(conf, engine: str, n: int) -> tuple[float, float, float]:
             import mujoco
 
             m, d, qd = b.model, b.data, [0.0] * 6
-            t0 = clock()
-            for _ in range(n):
-                mujoco.mj_jacSite(m, d, b._jacp, b._jacr, b._tcp_site)
-                jac = b._jac_arm_t.ravel().tolist()
-                d.ctrl[:6] = qd
-                sensed = d.sensordata.tolist()
-            io = clock() - t0
+            io = math.inf
+            for _ in range(2):  # the faster of two
+                t0 = clock()
+                for _ in range(n):
+                    mujoco.mj_jacSite(m, d, b._jacp, b._jacr, b._tcp_site)
+                    jac = b._jac_arm_t.ravel().tolist()
+                    d.ctrl[:6] = qd
+                    sensed = d.sensordata.tolist()
+                io = min(io, clock() - t0)
 
             def glue(i: int, prev: float) -> float:
                 x = np.array(sensed + jac)

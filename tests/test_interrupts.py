@@ -119,3 +119,17 @@ def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, l
         assert not partial and len(df) == m["ticks"] > 5000
     for job in ("2", "3"):
         assert not (sweep / job / "metrics.json").exists(), job
+
+
+def test_only_joblibs_workers_are_passed_a_sigterm():
+    """The sweeper passes a SIGTERM on to its loky workers, never to another child (a
+    virtual UR its caller started) nor to loky's resource tracker."""
+    from admitsim.commands.run import _is_loky_worker
+
+    worker = (b"/usr/bin/python\0-m\0joblib.externals.loky.backend.popen_loky_posix\0"
+              b"--process-name\0LokyProcess-1\0--pipe\0" b"17\0")
+    tracker = (b"/usr/bin/python\0-c\0from joblib.externals.loky.backend.resource_tracker "
+               b"import main; main(5, False)\0")
+    vur = b"/usr/bin/python\0-m\0admitsim.virtual_ur\0--host\0127.0.0.2\0"
+    assert _is_loky_worker(worker)
+    assert not _is_loky_worker(tracker) and not _is_loky_worker(vur)

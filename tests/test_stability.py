@@ -576,3 +576,26 @@ def test_the_stability_commands_paths_are_checked_before_any_work(tmp_path, caps
     err = capsys.readouterr().err
     assert code == 2 and shown in err and err.count("\n") == 1, err
     assert not (tmp_path / "nowhere").exists()
+
+
+def test_the_verdict_is_the_count_not_the_search_alone(monkeypatch):
+    """A search that returns a root inside the circle while one lies outside (it happened,
+    by 1e-4, for rings of thousands of roots) is no verdict of stable: the argument
+    principle's count on the unit circle decides."""
+    from admitsim.stability import model
+
+    s = setting(k=(300.0,) * 3, m=4.0, damping_ratio=1.0)
+    assert predict_setting(s).stable
+    monkeypatch.setattr(model.Loop, "all_inside", lambda self, radius: False)
+    p = predict_setting(s)
+    assert not p.stable and "pole outside the unit circle" in p.summary
+
+
+@pytest.mark.parametrize("radius, inside", [(0.5, False), (0.97, False), (0.99, True), (1.0, True)])
+def test_all_roots_inside_counts_a_known_ring(radius, inside):
+    """z^200 - 0.98^200: 200 roots on |z| = 0.98."""
+    from admitsim.stability.model import all_roots_inside
+
+    den = np.zeros(201)
+    den[0], den[-1] = 1.0, -(0.98 ** 200)
+    assert all_roots_inside(den, radius) is inside

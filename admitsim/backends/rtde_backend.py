@@ -1201,7 +1201,8 @@ def _check_new_file(key: str, value: str) -> None:
     would be replaced: another run's data), under a folder this user can write."""
     from admitsim.recorder import file_problem
 
-    if Path(str(value)).is_file():
+    if Path(str(value)).exists() and not Path(str(value)).is_dir():
+        # A file, or a FIFO or device that would block or swallow the log.
         raise ParamError(key, value, "expected a new file: it exists, and the log would replace "
                          "it (leave the key out: the run folder's dry_run_commands.jsonl)")
     why = file_problem(value)

@@ -149,8 +149,9 @@ class SweepInterrupt:
 
 
 def _signal_children(sig) -> None:
-    """Send ``sig`` to this process's children (the launcher's workers; from /proc: Linux
-    only, elsewhere nothing). A launcher whose jobs run elsewhere (Ray, Slurm) has none here."""
+    """Send ``sig`` to this process's joblib (loky) workers, and to no other child (a virtual
+    UR the caller started, say): from /proc, Linux only, elsewhere nothing. A launcher whose
+    jobs run elsewhere (Ray, Slurm) has none here."""
     import os
     from pathlib import Path
 
@@ -159,10 +160,20 @@ def _signal_children(sig) -> None:
         try:
             text = stat.read_text()
             ppid = int(text.rsplit(")", 1)[1].split()[1])  # the field after the state
-            if ppid == me:
+            if ppid != me:
+                continue
+            if _is_loky_worker((stat.parent / "cmdline").read_bytes()):
                 os.kill(int(stat.parent.name), sig)
         except (OSError, ValueError, IndexError):
             continue
+
+
+def _is_loky_worker(cmdline: bytes) -> bool:
+    """A /proc cmdline (NUL-separated) is one of joblib's loky workers (not its resource
+    tracker, which ignores the signal anyway, nor any other program)."""
+    words = cmdline.split(b"\0")
+    return any(b"joblib.externals.loky.backend.popen_loky" in w for w in words) \
+        and not any(b"resource_tracker" in w for w in words)
 
 
 def _after_the_sweep(signum, _frame) -> None:

@@ -69,7 +69,7 @@ from admitsim.stability.arm import ArmModel, arm_for_backend
 if TYPE_CHECKING:
     import control
 
-__all__ = ["Loop", "LoopSetting", "closed_loop", "closed_loop_ss", "forward_path",
+__all__ = ["Loop", "LoopSetting", "all_roots_inside", "closed_loop", "closed_loop_ss", "forward_path",
            "forward_poly", "loop_taps",
            "loop_weights", "loops", "outermost_root", "spectral_radius"]
 
@@ -253,6 +253,12 @@ class Loop:
     def dominant_pole(self) -> complex:
         """A pole of largest magnitude (fast: :func:`outermost_root`)."""
         return outermost_root(self.characteristic)
+
+    def all_inside(self, radius: float) -> bool:
+        """Every pole lies inside ``|z| < radius``: the argument principle's count on that
+        circle (exact but for a pole within its resolution of it), independent of the
+        search for the largest pole. The stability verdict rests on it."""
+        return all_roots_inside(self.characteristic, radius)
 
     def frequency_hz(self, pole: complex | None = None) -> float:
         """The oscillation frequency of a pole (default: the dominant one), Hz."""
@@ -438,6 +444,20 @@ def _roots_inside(q: np.ndarray, r: float, n_points: int) -> int:
     """
     vals = _circle_values(q, r, n_points)
     return round(float(np.sum(np.angle(np.roll(vals, -1) / vals))) / (2.0 * math.pi))
+
+
+def all_roots_inside(den: Sequence[float], radius: float) -> bool:
+    """Every root of the polynomial ``den`` (highest power first) lies inside ``|z| <
+    radius``, by the argument principle on that circle, sampled at least 64 times per root
+    (a root nearer the circle than about 1/(400 degree) of its radius may be miscounted);
+    small polynomials by their roots."""
+    c = np.trim_zeros(np.asarray(den, dtype=float), "f")
+    if len(c) <= 25:
+        return bool(len(c) <= 1 or np.max(np.abs(np.roots(c))) < radius)
+    q = c[::-1] / c[0]
+    q = q[int(np.argmax(q != 0.0)):]
+    deg = len(q) - 1
+    return _roots_inside(q, radius, 1 << max(12, math.ceil(math.log2(64 * deg)))) == deg
 
 
 def spectral_radius(den: Sequence[float], tol: float = 1e-9) -> float:

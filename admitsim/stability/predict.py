@@ -46,11 +46,23 @@ class Prediction:
 
 def predict_setting(setting: LoopSetting) -> Prediction:
     """:func:`predict` for a :class:`~admitsim.stability.model.LoopSetting`."""
-    found = [(lp.label, lp.margin()) for lp in loops(setting)]
+    found, outside = [], []
+    for lp in loops(setting):
+        found.append((lp.label, lp.margin()))
+        if not lp.all_inside(STABLE_BELOW):
+            outside.append(lp.label)
     worst, margin = max(found, key=lambda item: item[1])
     rate = math.log(margin) / setting.dt if margin > 0 else -math.inf
-    stable = margin < STABLE_BELOW
-    if stable:
+    # The verdict is the count's (every pole inside the circle), not the search's largest
+    # pole alone, which can miss a root of a ring of thousands by 1e-4.
+    stable = margin < STABLE_BELOW and not outside
+    missed = margin < STABLE_BELOW and bool(outside)  # a pole the search missed is outside
+    if missed:
+        worst, margin, rate = outside[0], 1.0, 0.0
+    if missed:
+        verdict = (f"predicted UNSTABLE: a pole outside the unit circle ({worst}; counted by "
+                   "the argument principle, the search for the largest missed it)")
+    elif stable:
         verdict = (f"predicted stable: largest pole |z| = {margin:.5f} ({worst}), slowest "
                    f"mode decays at {-rate:.2g}/s")
     else:
