@@ -187,8 +187,6 @@ def run_trial(
     if overwrite is None:
         overwrite = conf.overwrite is True
     found = run_data_in(out)
-    if found is None and (out / ".hydra" / "overrides.yaml").exists() and not _hydra_made(out):
-        found = ".hydra"  # a command-line run's settings, killed before any data: not ours
     if found is not None:
         if not overwrite:
             raise FileExistsError(f"{out} holds a run already ({found}): pass overwrite=True "

@@ -257,12 +257,3 @@ def test_ctrl_c_before_the_trial_is_one_line_and_exit_130(capsys):
     assert exit_.value.code == 130
     err = capsys.readouterr().err
     assert err.startswith("admitsim: interrupted") and err.count("\n") == 1
-
-
-def test_a_folder_with_a_command_lines_settings_only_is_not_taken_as_new(tmp_path):
-    """A command-line run killed before any data leaves Hydra's .hydra (overrides.yaml):
-    the Python API refuses the folder too (its settings would be read as the new run's)."""
-    (tmp_path / ".hydra").mkdir()
-    (tmp_path / ".hydra" / "overrides.yaml").write_text("- exp=3\n")
-    with pytest.raises(FileExistsError, match=r"\.hydra"):
-        run_trial(validate(compose(["exp=4", "max_duration_s=0.1"])), tmp_path, quiet=True)
