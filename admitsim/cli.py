@@ -28,7 +28,6 @@ import os
 import re
 import socket
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -38,7 +37,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from admitsim import CONF_DIR, __version__
 from admitsim.config import ConfigError, TrialConf, register_configs, validate
-from admitsim.recorder import file_problem, folder_problem  # noqa: F401 - the commands' import
+from admitsim.recorder import folder_problem
 
 __all__ = ["CheckConfig", "Refusal", "SweepCheck", "UsageError", "check_job", "check_sweep",
            "compose", "key_table", "one_line", "run_hydra_app"]
@@ -128,13 +127,11 @@ def stability_verdict(tc: TrialConf) -> str | None:
     """
     if tc.stability_check == "off":
         return None
-    import numpy as np
-
     from admitsim.stability import predict
 
     try:
         p = predict(tc)
-    except (ArithmeticError, ValueError, KeyError, np.linalg.LinAlgError) as err:
+    except (ArithmeticError, ValueError, KeyError) as err:  # numpy's LinAlgError included
         # The model cannot say (extreme numbers: b=1e308, a mode without a model): not a
         # verdict of stable. refuse stays refuse; warn says so and runs.
         why = f"the loop's stability could not be predicted ({type(err).__name__}: " \
@@ -469,22 +466,10 @@ def check_output_dir(key: str, value, *, overwrite: bool = False,
         return  # an interpolation only Hydra's runtime resolves: Hydra checks it
     if not str(value).strip():
         raise ConfigError(key, value, "expected a folder for the run data, not empty")
-    try:
-        path = Path(str(value)).absolute()  # as Hydra takes it: no ~ expansion
-        parent = path
-        while not parent.exists():
-            parent = parent.parent
-        if not parent.is_dir():
-            raise ConfigError(key, str(value), f"expected a folder path, but {parent} is a file")
-        tempfile.TemporaryDirectory(dir=parent).cleanup()
-    except ConfigError:
-        raise
-    except (OSError, ValueError) as err:  # a name too long, no permission, a NUL byte
-        why = getattr(err, "strerror", None) or str(err).splitlines()[0] or type(err).__name__
-        raise ConfigError(key, str(value)[:120],
-                          f"expected a folder that can be written ({why})") from None
-    if not os.access(parent, os.W_OK):
-        raise ConfigError(key, str(value), f"expected a folder that can be written ({parent})")
+    why = folder_problem(value)  # as Hydra takes it: no ~ expansion
+    if why is not None:
+        raise ConfigError(key, str(value)[:120], f"expected a folder that can be written ({why})")
+    path = Path(str(value)).absolute()
     if path.is_dir():
         _check_no_run_in(key, str(value), path, overwrite, n_jobs)
 
@@ -597,16 +582,19 @@ def one_line(err: BaseException, argv: Sequence[str] = ()) -> str | None:
             return (f"admitsim: invalid override {unlisted!r}: the group "
                     f"{unlisted.split('=')[0]} is not in the defaults list: add it with "
                     f"+{unlisted}")
-    if isinstance(err, ConfigCompositionException):
         # Hydra's own composition rules (a `+` on an existing key, a group option that is no
         # group): their text is the only field these exceptions have; keep its first line.
         return f"admitsim: invalid config: {str(err).strip().splitlines()[0]}"
     return None
 
 
-#: The config groups conf/config.yaml's defaults list chooses from (an option of any other
-#: group is added with ``+group=name``).
-_DEFAULT_GROUPS = ("backend", "disturbance")
+@functools.lru_cache(maxsize=1)
+def _default_groups() -> frozenset[str]:
+    """The config groups conf/config.yaml's defaults list chooses from (``backend``,
+    ``disturbance``); an option of any other group is added with ``+group=name``."""
+    defaults = OmegaConf.load(CONF_DIR / "config.yaml").get("defaults", [])
+    return frozenset(k for d in defaults if isinstance(d, (dict, DictConfig))
+                     for k in d if not str(k).startswith("override"))
 
 
 def _unlisted_group(argv: Sequence[str]) -> str | None:
@@ -617,7 +605,7 @@ def _unlisted_group(argv: Sequence[str]) -> str | None:
         if a.startswith(("+", "~", "-")) or "=" not in a:
             continue
         key = a.split("=", 1)[0]
-        if key in groups and key not in _DEFAULT_GROUPS and not key.startswith("hydra"):
+        if key in groups and key not in _default_groups() and not key.startswith("hydra"):
             return a
     return None
 

@@ -18,7 +18,6 @@ value given and what is allowed. Nothing runs before :func:`validate` passes.
 from __future__ import annotations
 
 import contextlib
-
 import difflib
 from dataclasses import dataclass, fields, is_dataclass
 from typing import Any

@@ -24,16 +24,18 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["CHUNKS_DIR", "RUN_DATA", "TIMESERIES", "Recorder", "file_problem", "folder_problem",
+__all__ = ["CHUNKS_DIR", "DRY_RUN_LOG", "RUN_DATA", "TIMESERIES", "Recorder", "file_problem", "folder_problem",
            "read_columns", "read_timeseries", "run_data_in", "write_json_atomic"]
 
 TIMESERIES = "timeseries.parquet"
 CHUNKS_DIR = "timeseries.chunks"
 
 
+#: A dry run's command log in its run folder (the RTDE backend's, by default).
+DRY_RUN_LOG = "dry_run_commands.jsonl"
 #: What a trial leaves in its run folder: a folder holding any of them holds a run.
 RUN_DATA = ("metrics.json", TIMESERIES, CHUNKS_DIR, TIMESERIES + ".tmp", "error.txt",
-            "dry_run_commands.jsonl")
+            DRY_RUN_LOG)
 
 
 def run_data_in(folder: Path | str) -> str | None:

@@ -550,7 +550,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
     if args.json is not None:
-        from admitsim.cli import file_problem
+        from admitsim.recorder import file_problem
 
         why = file_problem(args.json)
         if why is not None:  # before the benchmarks, not after minutes of them

@@ -283,7 +283,8 @@ def test_a_bar_in_a_header_does_not_break_the_markdown_table():
     md = Table("t", "T", pd.DataFrame(), pd.DataFrame({"Peak |F| (N)": ["1 | 2"]}), 1,
                []).markdown().splitlines()
     cells = [[c.strip() for c in re.split(r"(?<!\\)\|", line)[1:-1]] for line in md[2:]]
-    assert cells == [["Peak \\|F\\| (N)"], [cells[1][0]], ["1 \\| 2"]], md  # one column
+    assert cells[0] == ["Peak \\|F\\| (N)"] and cells[2] == ["1 \\| 2"], md  # one column
+    assert len(cells[1]) == 1 and re.fullmatch(r":?-+:?", cells[1][0]), md
 
 
 @pytest.mark.parametrize("args, message", [

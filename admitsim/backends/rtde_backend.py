@@ -52,9 +52,10 @@ first passes the safety envelope (:mod:`admitsim.safety`); every sample is check
 against the robot's state, for a frozen FT reading (``ft_frozen``, bit-identical for longer
 than ``backend.ft_stale_s``) and for an arm that does not follow its commands, in its
 linear or its angular velocity (``not_following``: ``backend.following_error_mps`` and
-``following_error_radps``, the largest errors seen in the run stats); a violation stops the arm and raises
-:class:`~admitsim.backends.base.SafetyStop` with its reason. The controller's RTDE watchdog
-(``setWatchdog``) stops the program if the commands stop coming (a crashed or frozen client).
+``following_error_radps``, the largest errors seen in the run stats); a violation stops the
+arm and raises :class:`~admitsim.backends.base.SafetyStop` with its reason. The controller's
+RTDE watchdog (``setWatchdog``) stops the program if the commands stop coming (a crashed or
+frozen client).
 
 Every call to the robot has a deadline, a key per kind of call (``backend.*_timeout_s``: the
 interfaces' connection, the script's upload, the set-up calls, the loop's commands, the stop
@@ -124,6 +125,7 @@ from admitsim.backends.rtde_control_process import (
 from admitsim.backends.sim import check_reachable
 from admitsim.frames import G, rotvec_to_matrix
 from admitsim.params import ParamError, check_params, flag, param
+from admitsim.recorder import DRY_RUN_LOG, file_problem
 from admitsim.robotiq import GripperError, ObjectStatus, RobotiqGripper, opening_m
 from admitsim.core.sequencer import TaskConf
 from admitsim.safety import (
@@ -844,7 +846,7 @@ class RtdeBackend(Backend):
         if self.conf.dry_run_log:
             path = Path(self.conf.dry_run_log)
         elif run_dir is not None:
-            path = Path(run_dir) / "dry_run_commands.jsonl"
+            path = Path(run_dir) / DRY_RUN_LOG
         else:
             path = None  # no run folder (a backend made outside a trial): the logger only
         if path is not None:
@@ -1199,12 +1201,10 @@ class RtdeBackend(Backend):
 def _check_new_file(key: str, value: str) -> None:
     """``value`` names a file that can be made: not a folder, not a file already there (it
     would be replaced: another run's data), under a folder this user can write."""
-    from admitsim.recorder import file_problem
-
     if Path(str(value)).exists() and not Path(str(value)).is_dir():
         # A file, or a FIFO or device that would block or swallow the log.
         raise ParamError(key, value, "expected a new file: it exists, and the log would replace "
-                         "it (leave the key out: the run folder's dry_run_commands.jsonl)")
+                         f"it (leave the key out: the run folder's {DRY_RUN_LOG})")
     why = file_problem(value)
     if why is not None:
         raise ParamError(key, value, f"expected a file that can be written ({why})")

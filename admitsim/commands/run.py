@@ -15,7 +15,10 @@ fail it.
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
+from pathlib import Path
 from typing import Sequence
 
 import hydra
@@ -86,29 +89,21 @@ class SweepInterrupt:
     active: SweepInterrupt | None = None
 
     def __init__(self, sweep_dir) -> None:
-        from pathlib import Path
-
         self.dir = Path(str(sweep_dir))
         self.interrupted = False
         self._old: dict = {}
 
     @classmethod
     def marked(cls, sweep_dir) -> bool:
-        from pathlib import Path
-
         return (Path(str(sweep_dir)) / cls.MARK).exists()
 
     @classmethod
     def mark(cls, sweep_dir) -> None:
-        from pathlib import Path
-
         path = Path(str(sweep_dir))
         path.mkdir(parents=True, exist_ok=True)
         (path / cls.MARK).touch()
 
     def __enter__(self) -> SweepInterrupt:
-        import signal
-
         (self.dir / self.MARK).unlink(missing_ok=True)  # an earlier sweep's, in this folder
         SweepInterrupt.active = self
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -119,8 +114,6 @@ class SweepInterrupt:
         return self
 
     def _handle(self, signum, _frame) -> None:
-        import signal
-
         if self.interrupted and signum == signal.SIGINT:
             raise KeyboardInterrupt  # a second Ctrl-C: stop the launcher now
         if not self.interrupted:
@@ -135,8 +128,6 @@ class SweepInterrupt:
                   file=sys.stderr, flush=True)
 
     def __exit__(self, *exc) -> None:
-        import signal
-
         SweepInterrupt.active = None
         for sig, old in self._old.items():
             signal.signal(sig, old)
@@ -152,9 +143,6 @@ def _signal_children(sig) -> None:
     """Send ``sig`` to this process's joblib (loky) workers, and to no other child (a virtual
     UR the caller started, say): from /proc, Linux only, elsewhere nothing. A launcher whose
     jobs run elsewhere (Ray, Slurm) has none here."""
-    import os
-    from pathlib import Path
-
     me = os.getpid()
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
@@ -177,9 +165,6 @@ def _is_loky_worker(cmdline: bytes) -> bool:
 
 
 def _after_the_sweep(signum, _frame) -> None:
-    import os
-    import signal
-
     signal.signal(signal.SIGINT, lambda *_: os._exit(130))
 
 

@@ -415,7 +415,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise ValueError(f"--grid: expected 2..400 points, got {args.grid}")
         elif args.range is not None:
             raise ValueError("--range needs --map")
-        from admitsim.cli import file_problem, folder_problem
+        from admitsim.recorder import file_problem, folder_problem
 
         if args.map is not None and args.out is not None and file_problem(args.out):
             raise ValueError(f"--out {args.out}: {file_problem(args.out)}")

@@ -54,13 +54,13 @@ def parser(prog: str) -> argparse.ArgumentParser:
     return p
 
 
-def check_out(p: argparse.ArgumentParser, out: Path | None, option: str = "--out") -> None:
-    """``out`` can be a folder to write into, or one line and exit 2."""
-    from admitsim.cli import folder_problem
+def check_out(p: argparse.ArgumentParser, out: Path | None) -> None:
+    """``--out`` can be a folder to write into, or one line and exit 2."""
+    from admitsim.recorder import folder_problem
 
     why = None if out is None else folder_problem(out)
     if why is not None:
-        p.error(f"{option} {out}: {why}")
+        p.error(f"--out {out}: {why}")
 
 
 def load_runs(dirs: Sequence[Path], prog: str) -> Collection:

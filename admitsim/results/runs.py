@@ -13,8 +13,8 @@ import json
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -48,7 +48,8 @@ class Run:
     recomputed from its time-series chunks), with ``k`` the stiffness along z, N/m (and
     ``k_axes`` the three when it was given per axis); ``swept`` the command-line overrides from
     ``.hydra/overrides.yaml`` (key -> value as typed, Hydra's own keys left out); ``config``
-    the resolved ``.hydra/config.yaml`` (None when there is none).
+    the resolved ``.hydra/config.yaml`` (None when there is none); ``series_error`` why its
+    time series cannot be read (None: it can, or it has none).
     """
 
     path: Path
@@ -57,6 +58,8 @@ class Run:
     config: dict | None = None
     partial: bool = False
     notes: list[str] = field(default_factory=list)
+    #: Why its ``timeseries.parquet`` cannot be read (a truncated or foreign file), or None.
+    series_error: str | None = None
 
     @property
     def paper_exp(self) -> int | None:
@@ -72,8 +75,8 @@ class Run:
 
     @property
     def series_readable(self) -> bool:
-        """Its time series can be read (no "time series unreadable" note)."""
-        return not any(n.startswith("time series unreadable") for n in self.notes)
+        """Its time series can be read (``series_error`` is None)."""
+        return self.series_error is None
 
     @property
     def variant(self) -> str:
@@ -190,7 +193,7 @@ def read_run(path: Path | str) -> Run | Skipped:
         # Killed while it ran (chunks) or between joining its time series and writing its
         # metrics (a sweep's worker stopped by its launcher): recomputed from what it wrote.
         if (has_chunks or has_final) and config is not None:
-            return _run_from_chunks(path, swept, config, notes)
+            return _run_without_metrics(path, swept, config, notes)
         return Skipped(path, "no metrics.json" + (" (a time series but no .hydra/config.yaml)"
                                                    if has_chunks or has_final else ""))
     try:
@@ -219,11 +222,10 @@ def read_run(path: Path | str) -> Run | Skipped:
         notes.append("partial: time series incomplete")
     if not has_final and not has_chunks:
         notes.append("no time series")
-    if has_final:
-        why = _unreadable(path / TIMESERIES)
-        if why is not None:
-            notes.append(f"time series unreadable ({why}): its metrics.json is used, no figure")
-    return Run(path, metrics, swept, config, partial, notes)
+    why = _unreadable(path / TIMESERIES) if has_final else None
+    if why is not None:
+        notes.append(f"time series unreadable ({why}): its metrics.json is used, no figure")
+    return Run(path, metrics, swept, config, partial, notes, series_error=why)
 
 
 def _unreadable(path: Path) -> str | None:
@@ -239,7 +241,8 @@ def _unreadable(path: Path) -> str | None:
     return None
 
 
-def _run_from_chunks(path: Path, swept: dict, config: dict, notes: list[str]) -> Run | Skipped:
+def _run_without_metrics(path: Path, swept: dict, config: dict,
+                         notes: list[str]) -> Run | Skipped:
     """A run killed before it wrote metrics.json (or still running): its metrics computed
     from the chunks it finished, or from its joined time series, by the function the trial
     uses (:func:`admitsim.summary.run_metrics`), with its validated config. Marked partial,

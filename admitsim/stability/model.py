@@ -446,6 +446,14 @@ def _roots_inside(q: np.ndarray, r: float, n_points: int) -> int:
     return round(float(np.sum(np.angle(np.roll(vals, -1) / vals))) / (2.0 * math.pi))
 
 
+def _monic_ascending(c: np.ndarray) -> np.ndarray:
+    """The coefficients ``c`` (highest power first, no leading zero) ascending and monic, its
+    roots at 0 left out (trailing zeros: they never set the largest root, nor leave a
+    circle)."""
+    q = c[::-1] / c[0]
+    return q[int(np.argmax(q != 0.0)):]
+
+
 def all_roots_inside(den: Sequence[float], radius: float) -> bool:
     """Every root of the polynomial ``den`` (highest power first) lies inside ``|z| <
     radius``, by the argument principle on that circle, sampled at least 64 times per root
@@ -454,8 +462,7 @@ def all_roots_inside(den: Sequence[float], radius: float) -> bool:
     c = np.trim_zeros(np.asarray(den, dtype=float), "f")
     if len(c) <= 25:
         return bool(len(c) <= 1 or np.max(np.abs(np.roots(c))) < radius)
-    q = c[::-1] / c[0]
-    q = q[int(np.argmax(q != 0.0)):]
+    q = _monic_ascending(c)
     deg = len(q) - 1
     return _roots_inside(q, radius, 1 << max(12, math.ceil(math.log2(64 * deg)))) == deg
 
@@ -499,8 +506,7 @@ def outermost_root(den: Sequence[float], tol: float = 1e-9) -> complex:
     c = np.trim_zeros(np.asarray(den, dtype=float), "f")
     if len(c) <= 25:
         return _largest(np.roots(c)) if len(c) > 1 else 0j
-    q = c[::-1] / c[0]  # ascending, monic
-    q = q[int(np.argmax(q != 0.0)):]  # trailing zeros are roots at 0: they never set it
+    q = _monic_ascending(c)
     deg = len(q) - 1
     points = 1 << max(11, math.ceil(math.log2(16 * deg)))
     for bracket in (1e-3, 1e-5):
@@ -516,8 +522,8 @@ def outermost_root(den: Sequence[float], tol: float = 1e-9) -> complex:
 
 def _search(q: np.ndarray, deg: int, points: int, bracket: float, tol: float) -> complex | None:
     """:func:`outermost_root`'s search with a bisection bracket of ``bracket`` (relative) and
-    its final counts at ``0.3 bracket`` and ``bracket`` outside the root: the root, or None
-    when it cannot vouch for one."""
+    its final counts at ``0.3 bracket``, ``bracket`` and the count's finest resolution outside
+    the root: the root, or None when it cannot vouch for one."""
     hi = 1.0 + 1e-3
     while _roots_inside(q, hi, points) < deg:
         hi *= 1.5

@@ -59,7 +59,6 @@ def predict_setting(setting: LoopSetting) -> Prediction:
     missed = margin < STABLE_BELOW and bool(outside)  # a pole the search missed is outside
     if missed:
         worst, margin, rate = outside[0], 1.0, 0.0
-    if missed:
         verdict = (f"predicted UNSTABLE: a pole outside the unit circle ({worst}; counted by "
                    "the argument principle, the search for the largest missed it)")
     elif stable:
