@@ -99,12 +99,66 @@ def _json_default(o: Any):
 
 @functools.cache
 def _warm_up() -> None:
-    """Build and write a first table, once per process: it also loads pandas (~0.3 s,
-    holding the GIL), which must happen before a trial runs, not at its first chunk."""
+    """Build and write a first table, once per process: pyarrow's first table and first
+    Parquet write load its modules and set up its writer, which must happen before a trial
+    runs, not at its first chunk."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    pq.write_table(pa.table({"warm_up": np.zeros(1)}), pa.BufferOutputStream())
+    pq.write_table(pa.Table.from_arrays([_to_arrow(np.zeros(1))], names=["warm_up"]),
+                   pa.BufferOutputStream())
+
+
+# A trial's process never needs pandas, but pyarrow imports it (0.13-0.18 s, once per
+# process) the first time it converts to or from NumPy with ``pa.array`` or ``to_numpy``, to
+# ask whether the object is a pandas one. A time series has only the three kinds of column
+# below and no nulls, so their Arrow arrays are built over the NumPy memory, and read back
+# as NumPy views of the Arrow buffers, directly; anything else goes through pyarrow's own
+# conversion.
+_NUMERIC = ("float64", "int32")  # NumPy's names; pyarrow's types of the same names
+
+
+def _to_arrow(values: np.ndarray):
+    """The Arrow array of a 1-D float64, int32 or bool NumPy array (no copy for the numbers:
+    the array keeps the NumPy memory alive)."""
+    import pyarrow as pa
+
+    values = np.ascontiguousarray(values)
+    if values.dtype == np.bool_:
+        bits = np.packbits(values, bitorder="little")
+        return pa.Array.from_buffers(pa.bool_(), len(values), [None, pa.py_buffer(bits)])
+    if values.dtype.name not in _NUMERIC:
+        return pa.array(values)
+    kind = getattr(pa, values.dtype.name)()
+    return pa.Array.from_buffers(kind, len(values), [None, pa.py_buffer(values)])
+
+
+def _to_numpy(column) -> np.ndarray:
+    """The NumPy array of an Arrow column (a ChunkedArray) of float64, int32 or bool without
+    nulls, as ``column.to_numpy()`` gives it (the same values and dtype); other columns go
+    through ``to_numpy``."""
+    import pyarrow as pa
+
+    numeric = {getattr(pa, name)(): np.dtype(name) for name in _NUMERIC}
+    parts = []
+    for chunk in column.chunks:
+        data = chunk.buffers()[1]
+        n, offset = len(chunk), chunk.offset
+        if chunk.null_count:
+            return column.to_numpy()
+        if chunk.type == pa.bool_():
+            bits = np.frombuffer(data, np.uint8) if n else np.zeros(0, np.uint8)
+            parts.append(np.unpackbits(bits, count=offset + n, bitorder="little")[offset:]
+                         .astype(bool))
+        elif chunk.type in numeric:
+            dtype = numeric[chunk.type]
+            parts.append(np.frombuffer(data, dtype, count=n, offset=offset * dtype.itemsize)
+                         if n else np.zeros(0, dtype))
+        else:
+            return column.to_numpy()
+    if not parts:
+        return column.to_numpy()
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 class Recorder:
@@ -173,7 +227,9 @@ class Recorder:
         path = self._chunks / f"part-{self._parts:05d}.parquet"
         # The table is built here (under a millisecond: the float columns are views of the
         # buffer) so that the writer thread only encodes and writes, with the GIL released.
-        table = pa.table({name: self._column(i, name) for i, name in enumerate(self.columns)})
+        table = pa.Table.from_arrays(
+            [_to_arrow(self._column(i, name)) for i, name in enumerate(self.columns)],
+            names=self.columns)
         if not background:
             _write_parquet(table, path)  # raises with the rows still in the buffer
             self._parts += 1
@@ -320,5 +376,5 @@ def read_columns(run_dir: Path | str, columns: Sequence[str]):
     if not tables:
         return None, 0, True
     table = tables[0] if len(tables) == 1 else pa.concat_tables(tables)
-    return {name: table.column(name).to_numpy() for name in table.column_names}, \
+    return {name: _to_numpy(table.column(name)) for name in table.column_names}, \
         table.num_rows, partial

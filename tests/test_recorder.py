@@ -105,3 +105,44 @@ def test_read_columns_gives_the_dataframes_values_and_dtypes(tmp_path, joined):
         assert col.dtype == df[name].to_numpy().dtype
         assert np.array_equal(col, df[name].to_numpy())
     assert read_columns(tmp_path / "none", ["t_s"]) == (None, 0, True)
+
+
+@pytest.mark.parametrize("values", [
+    np.linspace(-1.0, 1.0, 37), np.arange(-5, 32, dtype=np.int32),
+    np.array([1, 0, 1, 1, 0, 0, 0, 1, 1, 0, 1, 0, 0, 1, 1, 1, 0], dtype=bool),
+    np.zeros(0), np.zeros(0, dtype=bool)], ids=["float64", "int32", "bool", "empty", "no_bits"])
+def test_the_recorders_arrow_conversion_is_pyarrows(values):
+    """The recorder builds its Arrow columns over the NumPy memory and reads them back from
+    the Arrow buffers (pyarrow's own conversion imports pandas): the same Arrow array as
+    ``pa.array`` and the same NumPy array as ``to_numpy``, for columns of several chunks
+    that start inside a byte of a bool buffer (a slice's offset of 3)."""
+    import pyarrow as pa
+
+    from admitsim.recorder import _to_arrow, _to_numpy
+
+    arr = _to_arrow(values)
+    assert arr.equals(pa.array(values))
+    column = pa.chunked_array([arr, arr.slice(3), arr.slice(min(5, len(values)), 4)],
+                              type=arr.type)
+    ours, theirs = _to_numpy(column), column.to_numpy()
+    assert ours.dtype == theirs.dtype and np.array_equal(ours, theirs)
+
+
+def test_a_trials_process_imports_no_pandas():
+    """A trial writes and reads its time series without pandas (0.13-0.18 s of every trial
+    process's start, through pyarrow's conversions and the results package); the tables and
+    the figures, which use it, import it themselves."""
+    import subprocess
+    import sys
+
+    code = ("import sys, tempfile\n"
+            "from admitsim.cli import compose\n"
+            "from admitsim.config import validate\n"
+            "from admitsim.trial import run_trial\n"
+            "m = run_trial(validate(compose(['exp=3', 'max_duration_s=0.1'])),\n"
+            "              tempfile.mkdtemp(), quiet=True)\n"
+            "assert m['ticks'] > 0, m\n"
+            "print('pandas' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert out.stdout.strip().splitlines()[-1] == "False", out

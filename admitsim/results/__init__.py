@@ -19,39 +19,37 @@ Three modules, one concern each:
 Everything is importable from here: ``from admitsim.results import collect, write_tables``.
 """
 
-from admitsim.results.paper import (
-    PAPER,
-    PAPER_M_KG,
-    PAPER_PAYLOAD_KG,
-    PaperExperiment,
-    match_paper,
-    paper_experiment,
-)
-from admitsim.results.runs import (
-    Collection,
-    Run,
-    Skipped,
-    collect,
-    find_run_dirs,
-    read_run,
-    runs_frame,
-)
-from admitsim.results.compliance import (
-    fig_contact_force,
-    fig_push_displacement,
-    push_table,
-    table4,
-)
-from admitsim.results.six_axes import fig_orientation_sag, table5
-from admitsim.results.tables import (
-    Table,
-    general_table,
-    report_markdown,
-    table2,
-    table3,
-    tables_for,
-    write_tables,
-)
+# Each name is imported from its module on first use (PEP 562): importing one module of
+# this package (a trial's summary reads admitsim.results.paper) must not import the others,
+# and with them pandas (0.18 s of every trial process's start).
+_WHERE = {
+    "fig_contact_force": "compliance",
+    "fig_push_displacement": "compliance",
+    "push_table": "compliance",
+    "table4": "compliance",
+    "PAPER": "paper",
+    "PAPER_M_KG": "paper",
+    "PAPER_PAYLOAD_KG": "paper",
+    "PaperExperiment": "paper",
+    "match_paper": "paper",
+    "paper_experiment": "paper",
+    "Collection": "runs",
+    "Run": "runs",
+    "Skipped": "runs",
+    "collect": "runs",
+    "find_run_dirs": "runs",
+    "read_run": "runs",
+    "runs_frame": "runs",
+    "fig_orientation_sag": "six_axes",
+    "table5": "six_axes",
+    "Table": "tables",
+    "general_table": "tables",
+    "report_markdown": "tables",
+    "table2": "tables",
+    "table3": "tables",
+    "tables_for": "tables",
+    "write_tables": "tables",
+}
 
 __all__ = [
     "PAPER",
@@ -81,3 +79,18 @@ __all__ = [
     "tables_for",
     "write_tables",
 ]
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from importlib import import_module
+
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
