@@ -22,6 +22,7 @@ generated from the schema's declarations (:func:`key_table`).
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 import ipaddress
 import os
@@ -177,8 +178,11 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
     (``backend=...``). Composing each job (what Hydra's basic sweeper does before it launches,
     about 70 ms a job) made a 1,000-job sweep wait over a minute before its first trial. Here
     the jobs are grouped by the overrides only a composition can apply (group choices, ``+`` and
-    ``~`` edits, dicts, list elements, and any key an interpolation of the config reads, such
-    as ``exp``); each group is composed once with Hydra's loader and validated. A job's other
+    ``~`` edits, dicts, list elements); each group is composed once with Hydra's loader. A
+    plain value of a key that an interpolation of the config reads (``exp``, which ``k``
+    follows) is then set on a copy of that composition, unresolved, as Hydra sets a value
+    override (``OmegaConf.update`` on the struct-mode config), and the result validated, once
+    per distinct set of such values (5 ms against a composition's 60). A job's other
     overrides (``key=value`` on a declared scalar or list field) are then applied to a copy of
     the dataclasses they change (the rest is shared with the group's validated config), each
     value converted by OmegaConf exactly as in a composition (a structured node of the field's
@@ -216,36 +220,58 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
     # A sweep's jobs share most of their override strings (all but the swept one, often):
     # each distinct string is parsed once.
     parsed_lines: dict[str, Any] = {}
-    kinds: dict[str, bool] = {}
+    kinds: dict[str, str] = {}  # line -> "value", "referenced" (a value an interpolation reads)
+    # or "group" (only a composition applies it)
 
     def parse(line: str):
         p = parsed_lines.get(line)
         if p is None:
             p = parsed_lines[line] = parser.parse_override(line)
-            kinds[line] = _is_value_override(p, choices, referenced)
+            kinds[line] = _override_kind(p, choices, referenced)
         return p
+
+    loaded: dict[tuple[str, ...], DictConfig] = {}  # the group choices' compositions
+    compositions = 0
+
+    def compose(overrides: list[str]) -> DictConfig:
+        nonlocal compositions
+        compositions += 1
+        return load(overrides)
+
+    def compose_group(groups: tuple[str, ...], refs: tuple[str, ...]) -> DictConfig:
+        if groups not in loaded:
+            loaded[groups] = compose(list(groups))
+        if not refs:
+            return loaded[groups]
+        cfg = copy.deepcopy(loaded[groups])
+        try:
+            for line in refs:
+                OmegaConf.update(cfg, parsed_lines[line].key_or_group,
+                                 parsed_lines[line].value(), merge=True)
+        except Exception:  # noqa: BLE001 - Hydra's own composition gives its own error
+            return compose(list(groups) + list(refs))
+        return cfg
 
     composed: dict[tuple[str, ...], TrialConf | None] = {}
     checked: list[TrialConf] = []
-    whole = 0  # jobs composed whole
     for job in jobs:
         parsed = [parse(line) for line in job]
-        fast = [p for line, p in zip(job, parsed) if kinds[line]]
-        groups = tuple(line for line in job if not kinds[line])
-        if groups not in composed:
+        fast = [p for line, p in zip(job, parsed) if kinds[line] == "value"]
+        groups = tuple(line for line in job if kinds[line] == "group")
+        refs = tuple(line for line in job if kinds[line] == "referenced")
+        if groups + refs not in composed:
             try:
-                composed[groups] = validate(load(list(groups)))
+                composed[groups + refs] = validate(compose_group(groups, refs))
             except ConfigError:
                 # The group choices alone make no valid trial: a key they leave required is
                 # one of the job's values (backend=rtde backend.host=...). Such jobs are
                 # composed whole, each, and their own error is the one shown.
-                composed[groups] = None
-        base = composed[groups]
+                composed[groups + refs] = None
+        base = composed[groups + refs]
         keys = [p.key_or_group for p in fast]
         try:
             if base is None:
-                whole += 1
-                tc = validate(load(list(job)))
+                tc = validate(compose(list(job)))
             else:
                 # The base passed every check; the job differs from it in `keys` alone. Copy
                 # what those keys change (the dataclasses on their paths, not the tree), check
@@ -266,7 +292,7 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
             raise _in_job(err, job) from None
     _check_one_job_per_robot(master, checked)
     _check_one_log_per_job(checked)
-    return SweepCheck(jobs=checked, compositions=len(composed) + whole)
+    return SweepCheck(jobs=checked, compositions=compositions)
 
 
 def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> None:
@@ -394,14 +420,19 @@ def _interpolated_keys(cfg: DictConfig) -> set[str]:
     return names
 
 
-def _is_value_override(p, choices: set[str], referenced: set[str]) -> bool:
-    """A plain ``key=value`` change that needs no composition (see :func:`check_sweep`)."""
+def _override_kind(p, choices: set[str], referenced: set[str]) -> str:
+    """How :func:`check_sweep` applies an override: ``"value"``, a plain ``key=value`` change
+    of a field; ``"referenced"``, the same of a key an interpolation reads (set on the
+    composed config, which then resolves it); ``"group"``, anything only a composition
+    applies."""
     key = p.key_or_group
-    value = p.value()
-    return (not p.is_hydra_override() and p.package is None and not p.is_add()
-            and not p.is_force_add() and not p.is_delete() and key not in choices
-            and key.split(".")[0] not in referenced and not isinstance(value, dict)
-            and all(part.isidentifier() for part in key.split(".")))
+    plain = (not p.is_hydra_override() and p.package is None and not p.is_add()
+             and not p.is_force_add() and not p.is_delete() and key not in choices
+             and not isinstance(p.value(), dict)
+             and all(part.isidentifier() for part in key.split(".")))
+    if not plain:
+        return "group"
+    return "referenced" if key.split(".")[0] in referenced else "value"
 
 
 @functools.lru_cache(maxsize=None)

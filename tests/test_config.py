@@ -380,14 +380,19 @@ def test_a_sweep_is_expanded_as_hydras_sweeper_expands_it():
 
 
 def test_a_sweep_is_checked_with_one_composition_per_group_choice():
-    """Values are applied to one composition; config-group choices and keys an interpolation
-    reads (exp) are composed: a 3 x 2 value sweep composes once, backend=a,b twice; a group
-    whose composition alone is invalid (backend=rtde without its host) has its jobs composed
-    whole."""
+    """Values are applied to one composition; config-group choices are composed: a 3 x 2
+    value sweep composes once, backend=a,b twice; a key an interpolation reads (exp, which k
+    follows) is set on the composed config before it is resolved, without a composition; a
+    group whose composition alone is invalid (backend=rtde without its host) has its jobs
+    composed whole."""
     check, loads = _sweep_check(["k=300,1000,2500", "payload.mass=0.5,3.0"])
     assert len(check.jobs) == 6 and check.compositions == 1 == len(loads)
-    check, _ = _sweep_check(["exp=1,4", "seed=0,1"])
-    assert check.compositions == 2 and [j.k for j in check.jobs] == [1800.0] * 2 + [300.0] * 2
+    check, loads = _sweep_check(["exp=1,4", "seed=0,1"])
+    assert check.compositions == 1 == len(loads)
+    assert [j.k for j in check.jobs] == [1800.0] * 2 + [300.0] * 2
+    assert [j.compensation for j in check.jobs] == [False] * 4
+    check, _ = _sweep_check(["exp=3,4", "k=500"])  # an override beats the experiment's k
+    assert [(j.k, j.compensation) for j in check.jobs] == [(500.0, True), (500.0, False)]
     loads: list = []
     with pytest.raises(ConfigError, match="backend.host"):  # the rtde jobs have no host
         _sweep_check(["backend=pybullet,rtde", "k=300,1000"], loads)
@@ -404,11 +409,13 @@ def test_a_sweep_is_checked_with_one_composition_per_group_choice():
     ["backend.speed_cap=0.3"], ["task.waypoints=[[0.4,-0.15,0.25],[0.4,-0.15,0.03]]",
                                 "task.grasp_waypoint=1", "task.release_waypoint=2"],
     ["estimator.mode=latched", "m=8", "b=120"], ["backend.sensor.force_bias=[1,2,3]"],
-    ["payload.mass=2"],
+    ["payload.mass=2"], ["exp=1"], ["exp=2", "k=900"], ["exp=3", "compensation=false"],
+    ["exp=null", "k=700", "compensation=true"],
 ])
 def test_the_sweep_check_gives_the_config_a_composition_gives(job):
     """A value applied to a composed config (the sweep check's shortcut) gives exactly the
-    config that composing the job gives, converted the same way (2 kg as 2.0 ...)."""
+    config that composing the job gives, converted the same way (2 kg as 2.0 ...); so does an
+    experiment set on the composed config before it is resolved."""
     from dataclasses import asdict
 
     key, value = job[0].split("=", 1)

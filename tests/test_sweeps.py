@@ -133,8 +133,8 @@ def test_the_sweeper_checks_every_job_and_hydra_runs_them(tmp_path):
     proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
                           timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stderr[-3000:]
-    # exp is read by an interpolation (k's preset), so each exp is its own composition.
-    assert "checked 4 jobs with 2 compositions" in proc.stdout + proc.stderr
+    # exp is read by an interpolation (k's preset): it is set on the one composition.
+    assert "checked 4 jobs with 1 composition in" in proc.stdout + proc.stderr
     assert sorted(p.name for p in (tmp_path / "s").iterdir() if p.is_dir()) == [
         "0", "1", "2", "3"]
     ks = {json.loads((tmp_path / "s" / n / "metrics.json").read_text())["k"] for n in "0123"}

@@ -61,7 +61,8 @@ class AdmitsimSweeper(BasicSweeper):
         tic = time.perf_counter()
         check = check_sweep(self.config, jobs,
                             lambda job: loader.load_sweep_config(self.config, job))
-        log.debug(f"checked {len(check.jobs)} jobs with {check.compositions} compositions in "
+        n = check.compositions
+        log.debug(f"checked {len(check.jobs)} jobs with {n} composition{'s' * (n != 1)} in "
                   f"{time.perf_counter() - tic:.2f} s")
         from admitsim.commands.run import SweepInterrupt
 
