@@ -18,7 +18,10 @@ are taken within one run (the machines are shared and noisy), and no test assert
    Target <= 20 s.
 4. ``scaling``: 16 trials with the joblib launcher on 1 worker against 2, and what the
    machine itself gives two processes (one trial process alone against two at once). Target: the
-   sweep's speedup at least 90 % of the machine's (``scaling_efficiency`` >= 0.9).
+   sweep's speedup at least 90 % of the machine's (``scaling_efficiency`` >= 0.9). Also the
+   sweep's serial part on one worker (``serial_s``: its start-up before the first job's files
+   and its exit after the last job's metrics) and the efficiency that part alone allows
+   (``serial_ceiling``, Amdahl's law). ``--trials N`` (a multiple of 4) sweeps more trials.
 5. ``rtde``: tick period of the real-robot loop against the virtual UR over 10 s: p50, p99,
    overruns. Target p99 <= 2.5 ms and no tick over 10 ms.
 6. ``memory``: peak resident memory of one trial and of a 4-job joblib sweep, and the RSS of
@@ -411,21 +414,41 @@ def bench_startup(smoke: bool) -> dict:
     return res
 
 
-def bench_scaling(smoke: bool) -> dict:
-    n = 4 if smoke else 16
+def _serial_s(sweep: Path, started: float, ended: float) -> float:
+    """What a sweep on one worker did outside its jobs' trials: from its start until the first
+    job's files (Python, Hydra's compositions, the check of every job, the first job's own
+    composition) and from the last job's metrics until its end (its exit). Wall-clock times
+    of the run folders' files against the command's."""
+    jobs = [d for d in sweep.iterdir() if d.is_dir() and d.name.isdigit()]
+    first = min((d / ".hydra" / "config.yaml").stat().st_mtime for d in jobs)
+    last = max((d / "metrics.json").stat().st_mtime for d in jobs)
+    return max(0.0, first - started) + max(0.0, ended - last)
+
+
+def bench_scaling(smoke: bool, trials: int | None = None) -> dict:
+    n = trials or (4 if smoke else 16)
     seeds = ",".join(str(i) for i in range(n // 4))
     extra = ["max_duration_s=0.5"] if smoke else []
     walls = {}
+    serial = 0.0
     for jobs in (1, 2):
         with tempfile.TemporaryDirectory() as d:
+            started = time.time()
             walls[jobs], _, _, _ = run_measured(
                 RUN + ["-m", "exp=1,2,3,4", f"seed={seeds}", f"hydra.launcher.n_jobs={jobs}",
                        f"hydra.sweep.dir={d}", *extra])
+            if jobs == 1:
+                serial = _serial_s(Path(d), started, time.time())
     machine_speedup = _machine_parallel_speedup(smoke)
     speedup = walls[1] / walls[2]
-    return {"trials": n, "one_worker_s": walls[1], "two_workers_s": walls[2],
-            "speedup": speedup, "machine_two_process_speedup": machine_speedup,
-            "scaling_efficiency": speedup / machine_speedup}
+    # Amdahl: the most two workers can give when the serial part stays serial and the rest
+    # runs at the machine's own two-process speedup, as a fraction of that speedup.
+    ceiling = walls[1] / (serial + (walls[1] - serial) / machine_speedup) / machine_speedup
+    return {"trials": 4 * len(seeds.split(",")), "one_worker_s": walls[1],
+            "two_workers_s": walls[2], "speedup": speedup,
+            "machine_two_process_speedup": machine_speedup,
+            "scaling_efficiency": speedup / machine_speedup,
+            "serial_s": serial, "serial_ceiling": ceiling}
 
 
 def bench_memory(smoke: bool) -> dict:
@@ -548,7 +571,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smoke", action="store_true", help="tiny sizes (keeps the command working)")
     ap.add_argument("--only", nargs="+", choices=list(BENCHES), help="run only these")
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    ap.add_argument("--trials", type=int, metavar="N",
+                    help="the scaling sweep's trials (a multiple of 4; default 16)")
     args = ap.parse_args(argv)
+    if args.trials is not None and (args.trials < 4 or args.trials % 4):
+        ap.error(f"--trials {args.trials}: a multiple of 4 (exp=1,2,3,4 times the seeds)")
     if args.json is not None:
         from admitsim.recorder import file_problem
 
@@ -559,7 +586,8 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     for name in args.only or list(BENCHES):
         t0 = time.perf_counter()
-        res = BENCHES[name](args.smoke)
+        res = (bench_scaling(args.smoke, args.trials) if name == "scaling"
+               else BENCHES[name](args.smoke))
         results[name] = res
         targets = TARGETS[name] if isinstance(TARGETS[name], list) else [TARGETS[name]]
         verdicts = []
