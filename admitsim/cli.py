@@ -178,11 +178,14 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
     (``backend=...``). Composing each job (what Hydra's basic sweeper does before it launches,
     about 70 ms a job) made a 1,000-job sweep wait over a minute before its first trial. Here
     the jobs are grouped by the overrides only a composition can apply (group choices, ``+`` and
-    ``~`` edits, dicts, list elements); each group is composed once with Hydra's loader. A
-    plain value of a key that an interpolation of the config reads (``exp``, which ``k``
-    follows) is then set on a copy of that composition, unresolved, as Hydra sets a value
-    override (``OmegaConf.update`` on the struct-mode config), and the result validated, once
-    per distinct set of such values (5 ms against a composition's 60). A job's other
+    ``~`` edits, dicts); each group is composed once with Hydra's loader. A plain value of a
+    key that an interpolation of that composition reads (``exp``, which ``k`` follows) is then
+    set on a copy of it, unresolved, as Hydra sets a value override after composing
+    (``OmegaConf.update`` on the struct-mode config), and the result validated, once per
+    distinct set of such values (5 ms against a composition's 60). Hydra applies a job's
+    config overrides in their order, so a value that one of the job's composed edits also
+    touches (``exp=1 ++exp=3``, ``k=100 ++k=500``) is composed with them in the job's order
+    instead. A job's other
     overrides (``key=value`` on a declared scalar or list field) are then applied to a copy of
     the dataclasses they change (the rest is shared with the group's validated config), each
     value converted by OmegaConf exactly as in a composition (a structured node of the field's
@@ -215,59 +218,69 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
     check_output_dir("hydra.sweep.dir", _output_dir(master, "hydra.sweep.dir"),
                      overwrite=master.get("overwrite") is True, n_jobs=len(jobs))
     choices = set(OmegaConf.to_container(master.hydra.runtime.choices).keys())
-    referenced = _interpolated_keys(master)
     parser = OverridesParser.create()
     # A sweep's jobs share most of their override strings (all but the swept one, often):
     # each distinct string is parsed once.
     parsed_lines: dict[str, Any] = {}
-    kinds: dict[str, str] = {}  # line -> "value", "referenced" (a value an interpolation reads)
-    # or "group" (only a composition applies it)
+    plain: dict[str, bool] = {}  # line -> a plain key=value (see _is_plain_value)
 
     def parse(line: str):
         p = parsed_lines.get(line)
         if p is None:
             p = parsed_lines[line] = parser.parse_override(line)
-            kinds[line] = _override_kind(p, choices, referenced)
+            plain[line] = _is_plain_value(p, choices)
         return p
 
-    loaded: dict[tuple[str, ...], DictConfig] = {}  # the group choices' compositions
     compositions = 0
 
-    def compose(overrides: list[str]) -> DictConfig:
+    def compose(overrides: Sequence[str]) -> DictConfig:
         nonlocal compositions
         compositions += 1
-        return load(overrides)
+        return load(list(overrides))
 
-    def compose_group(groups: tuple[str, ...], refs: tuple[str, ...]) -> DictConfig:
-        if groups not in loaded:
-            loaded[groups] = compose(list(groups))
-        if not refs:
-            return loaded[groups]
-        cfg = copy.deepcopy(loaded[groups])
-        try:
-            for line in refs:
-                OmegaConf.update(cfg, parsed_lines[line].key_or_group,
-                                 parsed_lines[line].value(), merge=True)
-        except Exception:  # noqa: BLE001 - Hydra's own composition gives its own error
-            return compose(list(groups) + list(refs))
-        return cfg
-
+    # The group lines' composition, and the names its interpolations read (a preset may add
+    # some), once per distinct set of group lines.
+    loaded: dict[tuple[str, ...], tuple[DictConfig, set[str]]] = {}
     composed: dict[tuple[str, ...], TrialConf | None] = {}
     checked: list[TrialConf] = []
     for job in jobs:
         parsed = [parse(line) for line in job]
-        fast = [p for line, p in zip(job, parsed) if kinds[line] == "value"]
-        groups = tuple(line for line in job if kinds[line] == "group")
-        refs = tuple(line for line in job if kinds[line] == "referenced")
-        if groups + refs not in composed:
+        groups = tuple(line for line in job if not plain[line])
+        if groups not in loaded:
             try:
-                composed[groups + refs] = validate(compose_group(groups, refs))
+                cfg = compose(groups)
+            except Exception:  # noqa: BLE001 - the job's own composition says what is wrong
+                loaded[groups] = (None, set())
+            else:
+                loaded[groups] = (cfg, _interpolated_keys(cfg))
+        cfg, referenced = loaded[groups]
+        # The job's lines that need a composition, in its order: the group lines and the
+        # values an interpolation reads; its other values go onto the validated config.
+        ordered = tuple(line for line, p in zip(job, parsed)
+                        if not plain[line] or _top(p) in referenced)
+        fast = [p for line, p in zip(job, parsed) if line not in ordered]
+        # Hydra applies a job's config overrides in the order given; a value is applied apart
+        # from them only where none of them touches its key.
+        edited = [p.key_or_group for line, p in zip(job, parsed)
+                  if not plain[line] and p.key_or_group not in choices]
+        # An edit that fails on its own may not fail after the job's earlier lines (or fails
+        # with another message): such a job is composed whole, in its order, as Hydra does.
+        whole = cfg is None or any(_overlap(p.key_or_group, key) for p in fast for key in edited)
+        if not whole and ordered not in composed:
+            refs = [p for line, p in zip(job, parsed) if plain[line] and line in ordered]
+            if refs:
+                in_order = any(_overlap(p.key_or_group, key) for p in refs for key in edited)
+                cfg = None if in_order else _with_values(cfg, refs)
+                if cfg is None:
+                    cfg = compose(ordered)
+            try:
+                composed[ordered] = validate(cfg)
             except ConfigError:
                 # The group choices alone make no valid trial: a key they leave required is
                 # one of the job's values (backend=rtde backend.host=...). Such jobs are
                 # composed whole, each, and their own error is the one shown.
-                composed[groups + refs] = None
-        base = composed[groups + refs]
+                composed[ordered] = None
+        base = None if whole else composed[ordered]
         keys = [p.key_or_group for p in fast]
         try:
             if base is None:
@@ -420,19 +433,37 @@ def _interpolated_keys(cfg: DictConfig) -> set[str]:
     return names
 
 
-def _override_kind(p, choices: set[str], referenced: set[str]) -> str:
-    """How :func:`check_sweep` applies an override: ``"value"``, a plain ``key=value`` change
-    of a field; ``"referenced"``, the same of a key an interpolation reads (set on the
-    composed config, which then resolves it); ``"group"``, anything only a composition
-    applies."""
+def _is_plain_value(p, choices: set[str]) -> bool:
+    """A plain ``key=value`` change of a field, which :func:`check_sweep` applies without a
+    composition; anything else (a group choice, ``+``/``~`` edits, a dict) is composed."""
     key = p.key_or_group
-    plain = (not p.is_hydra_override() and p.package is None and not p.is_add()
-             and not p.is_force_add() and not p.is_delete() and key not in choices
-             and not isinstance(p.value(), dict)
-             and all(part.isidentifier() for part in key.split(".")))
-    if not plain:
-        return "group"
-    return "referenced" if key.split(".")[0] in referenced else "value"
+    return (not p.is_hydra_override() and p.package is None and not p.is_add()
+            and not p.is_force_add() and not p.is_delete() and key not in choices
+            and not isinstance(p.value(), dict)
+            and all(part.isidentifier() for part in key.split(".")))
+
+
+def _top(p) -> str:
+    """The top-level name an override's key starts with."""
+    return p.key_or_group.split(".")[0]
+
+
+def _overlap(a: str, b: str) -> bool:
+    """Two dotted keys name the same node, or one lies inside the other."""
+    return a == b or a.startswith(b + ".") or b.startswith(a + ".")
+
+
+def _with_values(cfg: DictConfig, values) -> DictConfig | None:
+    """A copy of a composed (unresolved) config with plain value overrides set as Hydra sets
+    them after its composition (``OmegaConf.update`` on the struct-mode config, in order);
+    None where one cannot be set (Hydra's own composition then gives its error)."""
+    out = copy.deepcopy(cfg)
+    try:
+        for p in values:
+            OmegaConf.update(out, p.key_or_group, p.value(), merge=True)
+    except Exception:  # noqa: BLE001 - whatever it is, the composition reports it
+        return None
+    return out
 
 
 @functools.lru_cache(maxsize=None)

@@ -124,6 +124,8 @@ def _to_arrow(values: np.ndarray):
     import pyarrow as pa
 
     values = np.ascontiguousarray(values)
+    if values.ndim != 1 or not values.dtype.isnative or isinstance(values, np.ma.MaskedArray):
+        return pa.array(values)  # pyarrow's own conversion (and its errors)
     if values.dtype == np.bool_:
         bits = np.packbits(values, bitorder="little")
         return pa.Array.from_buffers(pa.bool_(), len(values), [None, pa.py_buffer(bits)])
@@ -140,24 +142,25 @@ def _to_numpy(column) -> np.ndarray:
     import pyarrow as pa
 
     numeric = {getattr(pa, name)(): np.dtype(name) for name in _NUMERIC}
+    kind = column.type
+    if kind != pa.bool_() and kind not in numeric:
+        return column.to_numpy()
+    dtype = np.dtype(bool) if kind == pa.bool_() else numeric[kind]
     parts = []
     for chunk in column.chunks:
-        data = chunk.buffers()[1]
-        n, offset = len(chunk), chunk.offset
         if chunk.null_count:
             return column.to_numpy()
-        if chunk.type == pa.bool_():
-            bits = np.frombuffer(data, np.uint8) if n else np.zeros(0, np.uint8)
-            parts.append(np.unpackbits(bits, count=offset + n, bitorder="little")[offset:]
-                         .astype(bool))
-        elif chunk.type in numeric:
-            dtype = numeric[chunk.type]
-            parts.append(np.frombuffer(data, dtype, count=n, offset=offset * dtype.itemsize)
-                         if n else np.zeros(0, dtype))
+        n, offset, data = len(chunk), chunk.offset, chunk.buffers()[1]
+        if n == 0:
+            continue
+        if kind == pa.bool_():
+            bits = np.unpackbits(np.frombuffer(data, np.uint8), count=offset + n,
+                                 bitorder="little")
+            parts.append(bits[offset:].astype(bool))
         else:
-            return column.to_numpy()
+            parts.append(np.frombuffer(data, dtype, count=n, offset=offset * dtype.itemsize))
     if not parts:
-        return column.to_numpy()
+        return np.zeros(0, dtype)
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 

@@ -575,7 +575,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="the scaling sweep's trials (a multiple of 4; default 16)")
     args = ap.parse_args(argv)
     if args.trials is not None and (args.trials < 4 or args.trials % 4):
-        ap.error(f"--trials {args.trials}: a multiple of 4 (exp=1,2,3,4 times the seeds)")
+        ap.error(f"--trials {args.trials}: at least 4, a multiple of 4 (exp=1,2,3,4 times "
+                 "the seeds)")
+    if args.trials is not None and args.only and "scaling" not in args.only:
+        ap.error("--trials sizes the scaling sweep: add scaling to --only")
     if args.json is not None:
         from admitsim.recorder import file_problem
 

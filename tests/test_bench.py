@@ -46,3 +46,16 @@ def test_a_json_path_that_cannot_be_written_is_refused_before_the_benchmarks(tmp
     assert exit_.value.code == 2
     captured = capsys.readouterr()
     assert "is a folder, not a file" in captured.err and "machine:" not in captured.out
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--trials", "6"], "--trials 6: at least 4, a multiple of 4"),
+    (["--trials", "0"], "--trials 0: at least 4"),
+    (["--only", "tick", "--trials", "8"], "add scaling to --only"),
+])
+def test_a_bad_scaling_size_is_refused_before_the_benchmarks(argv, says, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    captured = capsys.readouterr()
+    assert says in captured.err and "machine:" not in captured.out

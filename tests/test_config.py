@@ -426,6 +426,29 @@ def test_the_sweep_check_gives_the_config_a_composition_gives(job):
     assert all(type(a) is type(b) for a, b in zip(_leaves(got), _leaves(want)))
 
 
+def test_the_sweep_check_applies_a_jobs_edits_in_hydras_order(tmp_path):
+    """Hydra applies a job's config overrides in the order given: a value that a later edit
+    of the same key replaces (``++exp=3``, ``++k=500``) is checked as Hydra composes it, and
+    an edit that fails only in the job's order gives Hydra's own error. A key that only a
+    preset's interpolation reads (``m: ${payload.mass}``) follows the job's value."""
+    from hydra.errors import ConfigCompositionException
+
+    check, _ = _sweep_check(["exp=1,2", "++exp=3"])
+    assert [(j.exp, j.k, j.compensation) for j in check.jobs] == [(3, 300.0, True)] * 2
+    check, _ = _sweep_check(["k=100,200", "++k=500"])
+    assert [j.k for j in check.jobs] == [500.0, 500.0]
+    with pytest.raises(ConfigCompositionException, match="experiments.a.k"):
+        _sweep_check(["exp=a,1", "experiments.a.k=5", "experiments={a:{k:7,compensation:true}}"])
+    (tmp_path / "mypreset").mkdir()
+    (tmp_path / "mypreset" / "mass.yaml").write_text("# @package _global_\nm: ${payload.mass}\n")
+    search = f"hydra.searchpath=[file://{tmp_path}]"
+    check, loads = _sweep_check([search, "+mypreset=mass", "payload.mass=2.0,3.0"])
+    assert [j.m for j in check.jobs] == [2.0, 3.0] and len(loads) == 1
+    assert [j.m for j in check.jobs] == [validate(compose([search, "+mypreset=mass",
+                                                           f"payload.mass={v}"])).m
+                                         for v in (2.0, 3.0)]
+
+
 def test_the_sweep_checks_jobs_apart_and_runs_every_cross_field_rule():
     """Each job gets its own copy of what it changes (a nested value of one job does not leak
     into the next, nor into the shared base), and a rule across fields that only one job

@@ -126,6 +126,25 @@ def test_the_recorders_arrow_conversion_is_pyarrows(values):
                               type=arr.type)
     ours, theirs = _to_numpy(column), column.to_numpy()
     assert ours.dtype == theirs.dtype and np.array_equal(ours, theirs)
+    empty = pa.chunked_array([], type=arr.type)  # no chunks at all
+    assert _to_numpy(empty).dtype == empty.to_numpy().dtype and len(_to_numpy(empty)) == 0
+
+
+def test_what_the_recorder_does_not_write_goes_through_pyarrows_conversion():
+    """Input the recorder never gives (big-endian, 2-D, another dtype) and columns it never
+    writes (nulls, strings) are pyarrow's to convert, with its values and its errors."""
+    import pyarrow as pa
+
+    from admitsim.recorder import _to_arrow, _to_numpy
+
+    with pytest.raises(pa.ArrowNotImplementedError):  # not reinterpreted as native bytes
+        _to_arrow(np.arange(3.0).astype(">f8"))
+    with pytest.raises(pa.ArrowInvalid):
+        _to_arrow(np.zeros((2, 3)))
+    assert _to_arrow(np.arange(3, dtype=np.int16)).type == pa.int16()
+    with_null = pa.chunked_array([pa.array([1.0, None, 3.0])])
+    assert np.array_equal(_to_numpy(with_null), with_null.to_numpy(), equal_nan=True)
+    assert list(_to_numpy(pa.chunked_array([pa.array(["a", "b"])]))) == ["a", "b"]
 
 
 def test_a_trials_process_imports_no_pandas():

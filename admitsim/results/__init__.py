@@ -81,12 +81,17 @@ __all__ = [
 ]
 
 
+_MODULES = frozenset(_WHERE.values())
+
+
 def __getattr__(name: str):
+    from importlib import import_module
+
+    if name in _MODULES:  # admitsim.results.tables, say, as after an eager import
+        return import_module(f"{__name__}.{name}")
     module = _WHERE.get(name)
     if module is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    from importlib import import_module
-
     value = getattr(import_module(f"{__name__}.{module}"), name)
     globals()[name] = value
     return value
