@@ -86,12 +86,22 @@ class RobotiqGripper:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _request(self, line: str) -> str:
+    def _request(self, line: str, lock=None, still=None) -> str | None:
+        """Send one line and return the reply. With ``lock`` (a ``threading.Lock``), the line
+        is written while holding it, and only if ``still()`` then holds (else None, nothing
+        sent): a thread that takes the same lock knows that no such line is being written."""
         sock = self._sock  # one reference: close() from another thread may clear the attribute
         if sock is None:
             raise GripperError("gripper not connected")
+        data = (line + "\n").encode()
         try:
-            sock.sendall((line + "\n").encode())
+            if lock is None:
+                sock.sendall(data)
+            else:
+                with lock:
+                    if still is not None and not still():
+                        return None
+                    sock.sendall(data)
             while b"\n" not in self._buf:
                 chunk = sock.recv(1024)
                 if not chunk:
@@ -107,10 +117,18 @@ class RobotiqGripper:
 
     def set(self, **variables: int) -> None:
         """``SET VAR n ...`` (one line, answered ``ack``)."""
+        self._set(variables)
+
+    def _set(self, variables: dict[str, int], lock=None, still=None) -> bool:
+        """``set``, written under ``lock`` if ``still()`` holds (:meth:`_request`); whether
+        it was sent."""
         line = "SET " + " ".join(f"{k.upper()} {int(v)}" for k, v in variables.items())
-        reply = self._request(line)
+        reply = self._request(line, lock, still)
+        if reply is None:
+            return False
         if reply != "ack":
             raise GripperError(f"gripper refused {line!r}: {reply!r}")
+        return True
 
     def get(self, var: str) -> int:
         """``GET VAR`` -> its integer value."""
@@ -137,16 +155,21 @@ class RobotiqGripper:
                 raise GripperError(f"gripper not activated within {timeout_s:g} s")
             time.sleep(0.02)
 
-    def move(self, position: int, speed: int = 255, force: int = 100) -> None:
+    def move(self, position: int, speed: int = 255, force: int = 100, *, lock=None,
+             still=None) -> bool:
         """Start a move to ``position`` (0 open .. 255 closed) with speed and force 0..255.
 
-        Returns at once; :meth:`wait` waits for the end of the motion.
+        One line, ``SET SPE s FOR f POS p GTO 1``: with ``GTO`` already 1 a new ``POS``
+        starts the motion (the manual), so the speed and force come first and no second line
+        is needed to start it. With ``lock`` and ``still`` the line is written only if
+        ``still()`` holds while ``lock`` is held (:meth:`_request`). Returns whether it was
+        sent, at once; :meth:`wait` waits for the end of the motion.
         """
         for name, v in (("position", position), ("speed", speed), ("force", force)):
             if not 0 <= int(v) <= 255:
                 raise ValueError(f"{name} must be 0..255, got {v}")
-        self.set(**{"pos": position, "spe": speed, "for": force})  # "for" is a keyword
-        self.set(gto=1)
+        # "for" is a keyword: the variables as a dict, in the order they are written.
+        return self._set({"spe": speed, "for": force, "pos": position, "gto": 1}, lock, still)
 
     def wait(self, position: int, timeout_s: float = 10.0, poll_s: float = 0.01) -> tuple[int, int]:
         """Wait for the end of a motion to ``position``: ``PRE`` equal to it, then ``OBJ``

@@ -256,3 +256,41 @@ def test_the_backends_activation_deadline_reaches_the_urcap_client(vur, monkeypa
     finally:
         poller.close()
     assert asked == [12.5]
+
+
+@pytest.mark.slow
+def test_a_cancel_stops_an_open_or_close_the_poller_has_taken_but_not_written(vur, monkeypatch):
+    """A stop cancels the gripper's requests (the fingers hold what they hold). A request the
+    poller thread had already taken from the queue, but not yet written to the socket, used
+    to go out after the stop: now the write happens under a lock that cancel() takes, and only
+    if no cancel came since the request was taken. A request after the cancel is sent."""
+    import threading
+
+    from admitsim.backends.rtde_backend import _GripperPoller
+
+    taken, resume = threading.Event(), threading.Event()
+    real = RobotiqGripper.move
+
+    def move(self, *args, **kwargs):
+        taken.set()  # the poller has taken the request: it is about to write it
+        assert resume.wait(5.0)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(RobotiqGripper, "move", move)
+    poller = _GripperPoller(vur.host, 63352, dry=False, speed=255, force=100)
+    try:
+        poller.activate(5.0)
+        poller.request("close")
+        assert taken.wait(5.0)
+        poller.cancel()  # the stop, while the poller holds the taken request
+        resume.set()
+        time.sleep(0.5)  # the fingers would have moved well over 10 mm by now
+        assert poller.state().opening_m == pytest.approx(STROKE_M, abs=1e-3)
+        poller.request("close")  # a request after the cancel goes out
+        deadline = time.monotonic() + 5.0
+        while poller.state().opening_m > STROKE_M - 0.01:
+            assert time.monotonic() < deadline, "the close after the cancel was not sent"
+            time.sleep(0.02)
+    finally:
+        resume.set()
+        poller.close()

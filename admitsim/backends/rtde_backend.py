@@ -1226,6 +1226,9 @@ class _GripperPoller:
     Every request on the socket is bounded (``timeout_s``); until :meth:`activate` it only
     reads."""
 
+    #: The longest :meth:`cancel` (on the stop path) waits for an open or close being written.
+    CANCEL_WAIT_S = 0.05
+
     def __init__(self, host: str, port: int, *, dry: bool, speed: int, force: int,
                  timeout_s: float = 1.0) -> None:
         self._g = RobotiqGripper(host, port, timeout_s=timeout_s).connect()
@@ -1233,6 +1236,11 @@ class _GripperPoller:
         self.speed, self.force = speed, force
         self._activated = threading.Event()
         self._lock = threading.Lock()
+        # Held while an open or close is written to the socket (microseconds), so that
+        # cancel() can know that none is; cancel() moves the generation on, and a request
+        # taken before it is then not written.
+        self._send_lock = threading.Lock()
+        self._generation = 0
         self._pending: str | None = None
         self._last_cmd: str | None = None
         self._requested: int | None = None  # the POS last asked for
@@ -1258,17 +1266,27 @@ class _GripperPoller:
             try:
                 with self._lock:
                     cmd, self._pending = self._pending, None
+                    generation = self._generation
+
+                def still(taken=generation) -> bool:  # not cancelled since it was taken
+                    return self._generation == taken
+
                 if cmd == "activate":
                     self._g.activate(self._activation_timeout_s)  # the fingers may move
                     self._activated.set()
                 elif cmd is not None:
+                    target = 255 if cmd == "close" else 0
                     if self._dry:
-                        log.info("dry run: would %s the gripper", cmd)
+                        with self._send_lock:
+                            sent = still()
+                        if sent:
+                            log.info("dry run: would %s the gripper", cmd)
                     else:
-                        target = 255 if cmd == "close" else 0
-                        self._g.move(target, self.speed, self.force)
-                        self._requested = target
-                    self._last_cmd = cmd
+                        sent = self._g.move(target, self.speed, self.force,
+                                            lock=self._send_lock, still=still)
+                    if sent:
+                        self._requested = None if self._dry else target
+                        self._last_cmd = cmd
                 state = self._poll_once()
                 with self._lock:
                     self._state = state
@@ -1279,11 +1297,20 @@ class _GripperPoller:
                 return
 
     def cancel(self) -> None:
-        """Forget an open or close not yet sent (a stop: a payload held stays held); an
-        activation in progress goes on."""
-        with self._lock:
-            if self._pending != "activate":
-                self._pending = None
+        """Forget an open or close not yet sent (a stop: a payload held stays held), also one
+        the poller has taken and not yet written: once this returns, no open or close asked
+        for before it reaches the gripper. An activation in progress goes on. Waits for a
+        line being written (microseconds), at most ``CANCEL_WAIT_S``: past that, a write
+        stuck in a full socket buffer began before the stop."""
+        got = self._send_lock.acquire(timeout=self.CANCEL_WAIT_S)
+        try:
+            with self._lock:
+                if self._pending != "activate":
+                    self._pending = None
+                self._generation += 1
+        finally:
+            if got:
+                self._send_lock.release()
 
     def activate(self, timeout_s: float = 10.0, wait=time.sleep) -> None:
         """Activate the gripper (its socket is the poller thread's) and wait until it is."""
