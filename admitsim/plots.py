@@ -298,9 +298,11 @@ def save(fig: Figure, out_dir: Path | str, stem: str,
     return paths
 
 
-def _representative(coll: Collection) -> dict[int, Run]:
-    """One run per paper experiment: no variant preferred, then the lowest seed."""
-    best: dict[int, Run] = {}
+def _representative(coll: Collection) -> dict[tuple[int, str], Run]:
+    """One run per paper experiment and engine, ``(exp, engine) -> run``, PyBullet's first:
+    no variant preferred, then the lowest seed, among the runs whose time series loads (a
+    seed whose series is missing or damaged gives way to the next)."""
+    candidates: dict[tuple[int, str], list] = {}
     for r in coll.runs:
         e = r.paper_exp
         if e is None or not r.series_readable:
@@ -309,9 +311,28 @@ def _representative(coll: Collection) -> dict[int, Run]:
         seed_key = (0, seed, "") if isinstance(seed, int) and not isinstance(seed, bool) \
             else (1, 0, str(seed))  # a foreign metrics.json's seed ("zero") sorts last
         key = (bool(r.variant), r.partial, seed_key, str(r.path))
-        if e not in best or key < best[e][0]:
-            best[e] = (key, r)  # type: ignore[assignment]
-    return {e: v[1] for e, v in sorted(best.items())}  # type: ignore[index]
+        candidates.setdefault((e, r.engine), []).append((key, r))
+    best: dict[tuple[int, str], Run] = {}
+    for group in sorted(candidates, key=lambda g: (g[1] != "pybullet", g[1], g[0])):
+        for _, r in sorted(candidates[group], key=lambda kr: kr[0]):
+            if _series_loads(r):
+                best[group] = r
+                break
+    return best
+
+
+def _series_loads(run: Run) -> bool:
+    """Its time series is on disk and can be read whole."""
+    try:
+        df = run.timeseries()
+    except Exception:  # noqa: BLE001 - pyarrow's errors for a damaged file, OSError
+        return False
+    return df is not None and not df.empty
+
+
+def _engine_stem(engine: str) -> str:
+    """A figure file's suffix for its engine: none for PyBullet (the files read as before)."""
+    return "" if engine == "pybullet" else f"_{engine}"
 
 
 def _slug(run: Run, roots: Sequence[Path]) -> str:
@@ -326,6 +347,25 @@ def _slug(run: Run, roots: Sequence[Path]) -> str:
     return run.path.name
 
 
+def _unique_stems(runs: Sequence[Run], roots: Sequence[Path]) -> list[str]:
+    """``fig45_<folder>`` per run, unique: two roots' job ``0``, or ``r 1`` and ``r_1``,
+    would write one file over the other. A clash takes its root's name, then a number."""
+    stems = [f"fig45_{_slug(r, roots)}" for r in runs]
+    clash = {s for s in stems if stems.count(s) > 1}
+    for i, r in enumerate(runs):
+        if stems[i] in clash:
+            root = next((Path(root) for root in roots
+                         if Path(root).resolve() in r.path.resolve().parents), None)
+            if root is not None:
+                stems[i] = f"fig45_{root.resolve().name}_{_slug(r, roots)}".replace(" ", "_")
+    seen: dict[str, int] = {}
+    for i, s in enumerate(stems):
+        seen[s] = seen.get(s, 0) + 1
+        if seen[s] > 1:
+            stems[i] = f"{s}_{seen[s]}"
+    return stems
+
+
 def write_figures(coll: Collection, out_dir: Path | str, each: bool = False,
                   formats: Sequence[str] = FORMATS,
                   dpi: int = 150) -> tuple[list[Path], list[str]]:
@@ -333,17 +373,19 @@ def write_figures(coll: Collection, out_dir: Path | str, each: bool = False,
 
     Figs. 4/5 for one run per paper experiment (every run with ``each``), Fig. 6 when some
     run matches a paper experiment, the sweep plots when more than one K was run, the
-    completion map when more than one K or payload was run. Returns the files and one message
-    per figure that could not be drawn.
+    completion map when more than one K or payload was run; each engine's apart (a file name
+    ends ``_mujoco`` for MuJoCo's runs; PyBullet's read as before). Returns the files and one
+    message per figure that could not be drawn.
     """
     out = Path(out_dir)
     written: list[Path] = []
     messages: list[str] = []
     reps = _representative(coll)
-    per_run = coll.runs if each else list(reps.values())
-    for run in per_run:
-        stem = (f"fig45_exp{run.paper_exp}" if not each and run.paper_exp
-                else f"fig45_{_slug(run, coll.roots)}")
+    if each:
+        per_run = list(zip(coll.runs, _unique_stems(coll.runs, coll.roots)))
+    else:
+        per_run = [(r, f"fig45_exp{e}{_engine_stem(engine)}") for (e, engine), r in reps.items()]
+    for run, stem in per_run:
         if not run.series_readable:
             messages.append(f"{run.path}: no Fig. 4/5 (its time series cannot be read)")
             continue
@@ -354,15 +396,24 @@ def write_figures(coll: Collection, out_dir: Path | str, each: bool = False,
             continue
         written += save(fig, out, stem, formats, dpi)
     if reps:
-        written += save(fig_z_error(reps), out, "fig6_z_error", formats, dpi)
+        for engine in dict.fromkeys(engine for _, engine in reps):  # one Fig. 6 per engine
+            lines = {e: r for (e, eng), r in reps.items() if eng == engine}
+            written += save(fig_z_error(lines), out, f"fig6_z_error{_engine_stem(engine)}",
+                            formats, dpi)
     else:
         messages.append("no run with a readable time series matches a paper experiment: "
                         "no Fig. 6")
-    frame = runs_frame(coll.runs)
-    if not frame.empty and frame["k"].nunique() > 1:
-        written += save(fig_sweep(frame), out, "sweep_sag_rmse", formats, dpi)
-    if not frame.empty and (frame["k"].nunique() > 1 or frame["payload_mass_kg"].nunique() > 1):
-        written += save(fig_completion_map(frame), out, "sweep_completion", formats, dpi)
+    whole = runs_frame(coll.runs)
+    engines = sorted(whole["engine"].unique(), key=lambda e: (e != "pybullet", e)) \
+        if not whole.empty else []
+    for engine in engines:  # the sweep plots of each engine apart: its runs are not pooled
+        frame = whole[whole["engine"] == engine]
+        tail = _engine_stem(engine)
+        if frame["k"].nunique() > 1:
+            written += save(fig_sweep(frame), out, f"sweep_sag_rmse{tail}", formats, dpi)
+        if frame["k"].nunique() > 1 or frame["payload_mass_kg"].nunique() > 1:
+            written += save(fig_completion_map(frame), out, f"sweep_completion{tail}",
+                            formats, dpi)
     from admitsim.results.compliance import (
         compliance_runs,
         fig_contact_force,

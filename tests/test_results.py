@@ -36,7 +36,10 @@ JOBS = [
     (["exp=3", "payload.mass=3.0"], "6"),
     (["exp=4", "k=1000"], "7"),
 ]
-SHORT = ["max_duration_s=3"]
+#: The sag is taken settle_s after the lift; a trial that stops while carrying before then has
+#: none (NaN), so these 3 s trials take it 1.2 s after the lift, which each of them reaches.
+SETTLE_S = 1.2
+SHORT = ["max_duration_s=3", f"settle_s={SETTLE_S}"]
 
 
 def make_run(root: Path, overrides: list[str], name: str) -> Path:
@@ -72,7 +75,8 @@ def sweep_copy(sweep_dir, tmp_path) -> Path:
 # ---- independent recomputation, from the definitions in admitsim/core/metrics.py ----------
 
 
-def recompute(df: pd.DataFrame, settle_s: float = 3.0, steps: int = 500) -> tuple[float, float]:
+def recompute(df: pd.DataFrame, settle_s: float = SETTLE_S, steps: int = 500
+              ) -> tuple[float, float]:
     """(sag_mm, rmse_z_mm) from the columns, by their documented definitions:
     RMSE of pa_z - pref_z over the ``steps`` ticks from the first carrying tick; sag the mean
     of p0_z - tcp_z over the 0.5 s ending settle_s after the lift (or at the release)."""
@@ -114,7 +118,8 @@ def test_tables_match_values_recomputed_from_the_time_series(sweep_dir):
                                                                  abs=1e-9)
         assert t3.loc[exp, "paper_rmse_mm"] == PAPER[exp].rmse_mm
     # The physics of the double: without compensation the sag approaches the spring's m g / K
-    # (within 10 %: this short trial ends 1.3 s after the lift, before it has fully settled).
+    # (within 10 %: this short trial's sag is taken 1.2 s after the lift, before it has fully
+    # settled).
     assert t2.loc[4, "sag_mm_mean"] == pytest.approx(t2.loc[4, "sag_theory_mm"], rel=0.1)
     assert t2.loc[4, "sag_theory_mm"] == pytest.approx(1000 * 1.5 * 9.81 / 300)
 
@@ -290,6 +295,8 @@ def test_a_bar_in_a_header_does_not_break_the_markdown_table():
 @pytest.mark.parametrize("args, message", [
     (["{tmp}/nope"], "no such folder"),
     (["{tmp}"], "no run folders under"),
+    ([""], "an empty path"),  # an unset shell variable: not the current folder
+    (["{tmp}", "--out", " "], "an empty path"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, args, message):
     """A folder that does not exist, or holds no run, is one line on stderr and exit 2."""
@@ -609,3 +616,94 @@ def test_an_out_folder_that_cannot_be_made_is_one_line_before_any_work(sweep_dir
     assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert shown in err and err.count("\n") == 1 and a_file.read_text() == "mine"
+
+
+def test_a_run_copied_without_its_hydra_folder_keeps_its_engine_and_label(sweep_copy):
+    """``cp -r run/* dest/`` leaves out ``.hydra/``: the run's engine is then the backend its
+    metrics.json names, and it counts for a paper experiment only if the label its trial
+    wrote says so (the label applies the whole rule to the whole config); a note says so."""
+    import json
+
+    for name in ("2", "7"):
+        shutil.rmtree(sweep_copy / name / ".hydra")
+    mfile = sweep_copy / "2" / "metrics.json"
+    m = json.loads(mfile.read_text())
+    m["backend"] = {**m["backend"], "backend": "MujocoBackend"}
+    mfile.write_text(json.dumps(m))
+    m7 = json.loads((sweep_copy / "7" / "metrics.json").read_text())
+    m7.update(k=300.0, compensation=True, label="k300 comp-on m1.5kg own-task")
+    (sweep_copy / "7" / "metrics.json").write_text(json.dumps(m7))
+    runs = {r.path.name: r for r in collect([sweep_copy]).runs}
+    assert runs["2"].engine == "mujoco" and runs["2"].paper_exp == 3
+    assert any("no .hydra/config.yaml" in n for n in runs["2"].notes)
+    assert runs["7"].paper_exp is None  # experiment 3's K and compensation, another task
+    assert runs["3"].engine == "pybullet" and runs["3"].paper_exp == 3
+
+
+def test_a_reader_that_goes_away_ends_the_printing_not_the_command(sweep_dir, tmp_path):
+    """``python -m runners.tables DIR | head -1``: the closed pipe stops the printing, and the
+    command still writes its tables and figures and exits 0 (it was a BrokenPipeError
+    traceback, exit 1, with the figures never written)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "runners.tables", str(sweep_dir), "--out",
+                             str(out), "--figures"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=Path(__file__).resolve().parent.parent)
+    proc.stdout.close()  # the reader is gone before the first line
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 0, err
+    assert "Traceback" not in err
+    assert (out / "tables.md").exists() and any((out / "figures").glob("*.png"))
+
+
+def test_tables_4_and_5_keep_the_engines_apart():
+    """Runs of one setting on PyBullet and on MuJoCo are two rows of Tables 4 and 5, each
+    with its engine: they were one row, their mean (a contact force of 19.2 ± 13.1 N from
+    28.5 N and 9.9 N). PyBullet's row reads as before; MuJoCo's setting says mujoco."""
+    from admitsim.results import Run, table4, table5
+
+    def run(engine: str, force: float, osag: float) -> Run:
+        config = {"backend": {"name": engine}, "rot": {"mode": "hold"},
+                  "payload": {"com_offset_m": [0.05, 0.0, 0.0]}}
+        metrics = {"k": 300.0, "compensation": False, "payload_mass_kg": 1.5,
+                   "completed": True, "failure_reason": None, "sag_mm": 49.0,
+                   "rmse_z_mm": 30.0, "contact_force_steady_N": force,
+                   "orientation_sag_deg": osag}
+        return Run(Path(f"/runs/{engine}"), metrics, {}, config)
+
+    runs = [run("pybullet", 28.47, 0.105), run("mujoco", 9.94, 0.002)]
+    t4, t5 = table4(runs), table5(runs)
+    assert list(t4.data["engine"]) == ["pybullet", "mujoco"] == list(t5.data["engine"])
+    assert list(t4.data["contact_force_steady_n_mean"]) == [28.47, 9.94]
+    assert list(t5.data["orientation_sag_deg_mean"]) == [0.105, 0.002]
+    setting = list(t4.shown["Setting"])
+    assert setting[1] == setting[0] + ", mujoco" and "pybullet" not in setting[0]
+
+
+def test_figures_keep_engines_apart_and_draw_from_a_seed_whose_series_loads(sweep_copy,
+                                                                            tmp_path):
+    """Figs. 4-6 and the sweep plots are drawn per engine (MuJoCo's files end ``_mujoco``;
+    they were one run per experiment whichever engine's path sorted first); an experiment
+    whose first seed lost its time series is drawn from the next seed (it was dropped from
+    Fig. 6); ``--each`` gives two roots' job 0 two files (one overwrote the other)."""
+    from admitsim import plots
+
+    (sweep_copy / "2" / "timeseries.parquet").unlink()  # exp 3, seed 0
+    mj = tmp_path / "mj"
+    shutil.copytree(sweep_copy / "0", mj / "0")  # exp 1, as if run on MuJoCo
+    cfg_file = mj / "0" / ".hydra" / "config.yaml"
+    cfg = yaml.safe_load(cfg_file.read_text())
+    cfg["backend"]["name"] = "mujoco"
+    cfg_file.write_text(yaml.safe_dump(cfg))
+    coll = collect([sweep_copy, mj])
+    files, messages = plots.write_figures(coll, tmp_path / "f", formats=("png",), dpi=30)
+    names = {f.name for f in files}
+    assert {"fig45_exp1.png", "fig45_exp3.png", "fig6_z_error.png", "fig45_exp1_mujoco.png",
+            "fig6_z_error_mujoco.png", "sweep_sag_rmse.png"} <= names, names
+    assert "sweep_sag_rmse_mujoco.png" not in names  # one K on MuJoCo: no sweep to plot
+    assert not any("/2:" in m or "no Fig. 4/5" in m for m in messages), messages
+    files, _ = plots.write_figures(coll, tmp_path / "each", each=True, formats=("png",), dpi=30)
+    written = [f for f in files if f.name.startswith("fig45_")]
+    assert len(written) == len({f.name for f in written}) == len(coll.runs) - 1  # no series: 2

@@ -110,6 +110,24 @@ def test_trial_metrics_take_their_documented_segments():
     assert trial_metrics(_carried_trial(), settle_s=1.0)["sag_mm"] == pytest.approx(20.0)
 
 
+def test_a_trial_stopped_while_carrying_has_no_rmse_or_sag_of_a_segment_it_did_not_reach():
+    """Interrupted (or cut short by max_duration_s) 0.6 s after the lift, still carrying: the
+    RMSE's 500 ticks (1 s) and the sag's settle_s were not reached, so both are NaN instead of
+    a value over the part there is (which read as a better tracking); the mass estimate is
+    over what there is. Stopped after the RMSE's segment but before settle_s: the RMSE only."""
+    full = _carried_trial()
+    i_lift = int(np.argmax(full["carrying"]))
+    short = {k: v[: i_lift + 300] for k, v in full.items()}
+    m = trial_metrics(short, settle_s=3.0, rmse_steps=500)
+    assert math.isnan(m["rmse_z_mm"]) and math.isnan(m["rmse_z_p0_mm"])
+    assert math.isnan(m["sag_mm"])
+    assert m["t_lift_s"] == pytest.approx(1.0, abs=0.002)
+    assert m["mass_estimate_kg"] == pytest.approx(1.5, abs=1e-4)
+    longer = {k: v[: i_lift + 800] for k, v in full.items()}
+    m = trial_metrics(longer, settle_s=3.0, rmse_steps=500)
+    assert m["rmse_z_mm"] == pytest.approx(2.0, rel=1e-9) and math.isnan(m["sag_mm"])
+
+
 def test_trial_metrics_of_a_trial_that_never_lifted_are_nan():
     """A trial that ended before the lift has no segment: every metric is NaN."""
     data = {k: v[:400] for k, v in _carried_trial().items()}  # 0.8 s, lift at 1.0 s

@@ -13,7 +13,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from admitsim.commands.tables import OneLineParser, check_out, load_runs, prog_name
+from admitsim.commands.tables import (
+    OneLineParser,
+    Printer,
+    check_out,
+    load_runs,
+    path_arg,
+    prog_name,
+)
 
 __all__ = ["FORMATS", "main"]
 
@@ -25,9 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     """Write the figures; 0 on success, exit 2 on bad input."""
     prog = prog_name("python -m runners.figures")
     p = OneLineParser(prog=prog, description=__doc__.splitlines()[0])
-    p.add_argument("dirs", nargs="+", type=Path, metavar="DIR",
+    p.add_argument("dirs", nargs="+", type=path_arg, metavar="DIR",
                    help="run folders, sweep folders or trees of them")
-    p.add_argument("--out", type=Path, default=None,
+    p.add_argument("--out", type=path_arg, default=None,
                    help="folder for the figures (default: <first DIR>/figures)")
     p.add_argument("--each", action="store_true", help="Figs. 4/5 for every run")
     p.add_argument("--format", default="png,pdf",
@@ -45,10 +52,10 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out or args.dirs[0] / "figures"
     files, messages = write_figures(coll, out, each=args.each, formats=formats)
-    if not args.quiet:
-        for m in messages:
-            print(f"note: {m}")
-        for s in coll.skipped:
-            print(f"skipped {s.path}: {s.reason}")
-        print(f"{len(coll.runs)} runs read; wrote {len(files)} figure files to {out}")
+    say = Printer(args.quiet)
+    for m in messages:
+        say(f"note: {m}")
+    for s in coll.skipped:
+        say(f"skipped {s.path}: {s.reason}")
+    say(f"{len(coll.runs)} runs read; wrote {len(files)} figure files to {out}")
     return 0

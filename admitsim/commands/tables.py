@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # pandas and the results load only once the arguments are good
     from admitsim.results import Collection
 
-__all__ = ["OneLineParser", "check_out", "load_runs", "main", "parser", "prog_name"]
+__all__ = ["OneLineParser", "Printer", "check_out", "load_runs", "main", "parser",
+           "path_arg", "prog_name"]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -30,6 +31,14 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str):
         print(f"{self.prog}: {message}", file=sys.stderr)
         raise SystemExit(2)
+
+
+def path_arg(text: str) -> Path:
+    """An argparse ``type`` for a folder: ``Path("")`` would be the current folder, which an
+    empty shell variable (``"$RUNS"``) must not silently become."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path (an unset shell variable?)")
+    return Path(text)
 
 
 def prog_name(default: str) -> str:
@@ -42,9 +51,9 @@ def prog_name(default: str) -> str:
 def parser(prog: str) -> argparse.ArgumentParser:
     """The command line of the tables command."""
     p = OneLineParser(prog=prog, description=__doc__.splitlines()[0])
-    p.add_argument("dirs", nargs="+", type=Path, metavar="DIR",
+    p.add_argument("dirs", nargs="+", type=path_arg, metavar="DIR",
                    help="run folders, sweep folders or trees of them")
-    p.add_argument("--out", type=Path, default=None,
+    p.add_argument("--out", type=path_arg, default=None,
                    help="folder for the files (default: the first DIR)")
     p.add_argument("--figures", action="store_true",
                    help="also write the figures into <out>/figures")
@@ -96,15 +105,34 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out or args.dirs[0]
     report, files = write_tables(coll, out)
-    if not args.quiet:
-        print(report)
-        print(f"wrote {len(files)} files to {out}")
+    say = Printer(args.quiet)
+    say(report)
+    say(f"wrote {len(files)} files to {out}")
     if args.figures:
         from admitsim.plots import write_figures
 
         figs, messages = write_figures(coll, Path(out) / "figures", each=args.each)
-        if not args.quiet:
-            for m in messages:
-                print(f"note: {m}")
-            print(f"wrote {len(figs)} figure files to {Path(out) / 'figures'}")
+        for m in messages:
+            say(f"note: {m}")
+        say(f"wrote {len(figs)} figure files to {Path(out) / 'figures'}")
     return 0
+
+
+class Printer:
+    """Prints to stdout unless quiet; a reader that went away (``| head``) ends the printing,
+    not the command: the files are still written."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+
+    def __call__(self, text: str) -> None:
+        if self.quiet:
+            return
+        try:
+            print(text, flush=True)
+        except BrokenPipeError:
+            self.quiet = True
+            # Python flushes stdout again at exit, into the closed pipe: point it elsewhere.
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

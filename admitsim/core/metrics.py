@@ -277,7 +277,10 @@ def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500,
       of 3, a component not observed is None; NaN, None in ``metrics.json``, without an
       estimate: ``rot.mode=hold`` makes none).
 
-    Everything is NaN when the trial ended before the segment it needs.
+    Everything is NaN when the trial ended before the segment it needs: the RMSE when fewer
+    than ``rmse_steps`` ticks follow the lift, the sag and the orientation sag when the data
+    ends while carrying before ``settle_s`` (an interrupted or cut-short trial); the mass
+    estimate is taken over what there is.
     """
     nan = math.nan
     out = {"t_lift_s": nan, "sag_mm": nan, "rmse_z_mm": nan, "rmse_z_p0_mm": nan,
@@ -296,14 +299,19 @@ def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500,
     out["t_lift_s"] = t_lift
     seg = segment(i0, rmse_steps, len(t))
     pa_z = np.asarray(data["pa_z_m"])
-    out["rmse_z_mm"] = 1000.0 * rmse(pa_z[seg] - np.asarray(data["pref_z_m"])[seg])
-    out["rmse_z_p0_mm"] = 1000.0 * rmse(pa_z[seg] - np.asarray(data["p0_z_m"])[seg])
+    if seg.stop - seg.start == rmse_steps:  # a trial stopped sooner has no Eq. (16) value
+        out["rmse_z_mm"] = 1000.0 * rmse(pa_z[seg] - np.asarray(data["pref_z_m"])[seg])
+        out["rmse_z_p0_mm"] = 1000.0 * rmse(pa_z[seg] - np.asarray(data["p0_z_m"])[seg])
     # The carried stretch: from the lift to the first tick the payload is no longer carried.
     after = np.flatnonzero(~carrying[i0:])
-    i_end = i0 + int(after[0]) if after.size else len(t)
+    released = after.size > 0
+    i_end = i0 + int(after[0]) if released else len(t)
     rel = t[i0:i_end] - t_lift
     end = min(settle_s, float(rel[-1])) if rel.size else 0.0
-    if end >= SAG_WINDOW_S:
+    # The sag's window ends settle_s after the lift, or at the release; a trial that stopped
+    # (interrupted, max_duration_s) while carrying, before settle_s, has not settled.
+    settled = released or (rel.size > 0 and float(rel[-1]) >= settle_s)
+    if settled and end >= SAG_WINDOW_S:
         idx = np.flatnonzero((rel >= end - SAG_WINDOW_S) & (rel <= end)) + i0
         out["sag_mm"] = 1000.0 * sag(np.asarray(data["p0_z_m"])[idx],
                                      np.asarray(data["tcp_z_m"])[idx])

@@ -28,7 +28,15 @@ import pandas as pd
 
 from admitsim.core.estimator import MODES
 from admitsim.results.runs import Run
-from admitsim.results.tables import Table, _completion, _fmt, _group_by, _mass_error_pct, _stats
+from admitsim.results.tables import (
+    Table,
+    _completion,
+    _fmt,
+    _group_by,
+    _mass_error_pct,
+    _stats,
+    engine_suffix,
+)
 
 __all__ = ["compliance_runs", "fig_contact_force", "fig_push_displacement", "push_table",
            "setting_of", "table4"]
@@ -75,18 +83,20 @@ def setting_of(run: Run) -> tuple:
 
 
 def _setting_text(key: tuple) -> str:
-    kx, ky, kz, comp, mode, mass, damped = key
+    kx, ky, kz, comp, mode, mass, damped, engine = key
     k = f"{kz:g}" if kx == ky == kz else f"[{kx:g}, {ky:g}, {kz:g}]"
     return (f"K = {k}, " + (f"comp. ({mode})" if comp else "no comp.")
-            + (" + contact damping" if damped else "") + f", {mass:g} kg")
+            + (" + contact damping" if damped else "") + f", {mass:g} kg"
+            + engine_suffix(engine))
 
 
 def _groups(runs: Sequence[Run]) -> dict[tuple, list[Run]]:
+    """The runs by setting and engine (two engines' runs are never pooled)."""
     # Stiff settings first, then by compensation and mode: the order of the presets.
     order = {m: i for i, m in enumerate(MODES)}
-    return _group_by(runs, setting_of,
+    return _group_by(runs, lambda r: (*setting_of(r), r.engine),
                      lambda key: (-key[2], key[3], order.get(key[4], -1), key[4], key[6],
-                                  key[5]))
+                                  key[5], key[7] != "pybullet", key[7]))
 
 
 def _axis_push(run: Run, axis: int) -> dict | None:
@@ -130,7 +140,7 @@ def table4(runs: Sequence[Run]) -> Table:
     runs = compliance_runs(runs)
     rows, shown = [], []
     for key, group in _groups(runs).items():
-        kx, ky, kz, comp, mode, mass, damped = key
+        kx, ky, kz, comp, mode, mass, damped, engine = key
         _, completion = _completion(group)
         n = len(group)
         sag = _stats(r.metrics.get("sag_mm") for r in group)
@@ -146,6 +156,7 @@ def table4(runs: Sequence[Run]) -> Table:
         fc_peak = _stats(r.metrics.get("contact_force_peak_N") for r in contact)
         f_expected = kz * CONTACT_DEPTH_M
         rows.append({
+            "engine": engine,
             "kx_n_per_m": kx, "ky_n_per_m": ky, "kz_n_per_m": kz, "compensation": comp,
             "estimator_mode": mode, "contact_damping": damped, "payload_mass_kg": mass, "n": n,
             "n_push": len(pushed), "n_contact": len(contact),

@@ -172,12 +172,16 @@ def match_paper(run: Run) -> int | None:
 
     Stiffness (per axis when it was given so), compensation and payload from its
     ``metrics.json``; task, M and B from its ``.hydra/config.yaml`` when it is on disk (else
-    only the first three are checked).
+    the first three, and the ``label`` its trial wrote, ``exp<n>`` for a paper setting).
     """
     mt, cfg = run.metrics, run.config
     k = mt.get("k_axes", mt["k"])
     if cfg is None:
-        return paper_experiment(k, mt["compensation"], mt["payload_mass_kg"])
+        # No config on disk (a copy that left out .hydra/): the label the trial wrote is the
+        # same rule applied to its whole config (admitsim.summary.run_label).
+        exp = paper_experiment(k, mt["compensation"], mt["payload_mass_kg"])
+        label = mt.get("label")
+        return exp if not isinstance(label, str) or label == f"exp{exp}" else None
     return paper_experiment(k, mt["compensation"], mt["payload_mass_kg"],
                             task=cfg.get("task"), m=cfg.get("m", PAPER_M_KG), b=cfg.get("b"),
                             damping_ratio=cfg.get("damping_ratio", 1.0),

@@ -68,10 +68,18 @@ class Run:
 
     @property
     def engine(self) -> str:
-        """The backend that ran it: ``backend.name`` of its ``.hydra/config.yaml``
-        (``pybullet``, the default, for a run without one)."""
+        """The backend that ran it: ``backend.name`` of its ``.hydra/config.yaml``; for a
+        run without one (copied without its hidden folder), the backend class its
+        metrics.json names (``MujocoBackend`` is ``mujoco``); else ``pybullet``, the default."""
         backend = (self.config or {}).get("backend")
-        return str(backend.get("name", "pybullet")) if isinstance(backend, dict) else "pybullet"
+        if isinstance(backend, dict):
+            return str(backend.get("name", "pybullet"))
+        info = self.metrics.get("backend")
+        cls = str(info.get("backend", "")) if isinstance(info, dict) else ""
+        from admitsim.backends import BACKENDS
+
+        return next((name for name in BACKENDS if cls.lower() == name + "backend"),
+                    cls or "pybullet")
 
     @property
     def series_readable(self) -> bool:
@@ -217,6 +225,9 @@ def read_run(path: Path | str) -> Run | Skipped:
         metrics["payload_mass_kg"] = float(metrics["payload_mass_kg"])
     except (TypeError, ValueError, IndexError):
         return Skipped(path, "metrics.json: k or payload_mass_kg is not a number")
+    if config is None and note_c is None:
+        notes.append("no .hydra/config.yaml: its engine and paper experiment are taken from "
+                     "its metrics.json")
     partial = bool(metrics.get("partial")) or (has_chunks and not has_final)
     if partial:
         notes.append("partial: time series incomplete")

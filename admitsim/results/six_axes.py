@@ -22,7 +22,15 @@ import numpy as np
 import pandas as pd
 
 from admitsim.results.runs import Run
-from admitsim.results.tables import Table, _completion, _fmt, _group_by, _mass_error_pct, _stats
+from admitsim.results.tables import (
+    Table,
+    _completion,
+    _fmt,
+    _group_by,
+    _mass_error_pct,
+    _stats,
+    engine_suffix,
+)
 
 __all__ = ["fig_orientation_sag", "setting_of", "six_axes_runs", "table5"]
 
@@ -76,7 +84,7 @@ def setting_of(run: Run) -> tuple:
 
 
 def _setting_text(key: tuple) -> str:
-    mode, k, comp, reorients, mass, com = key
+    mode, k, comp, reorients, mass, com, engine = key
     if mode == "hold":
         rot = "hold (paper)"
     else:
@@ -85,12 +93,14 @@ def _setting_text(key: tuple) -> str:
     text = rot + (", τ comp." if comp else ", no τ comp.")
     text += ", reorient" if reorients else ""
     r = ", ".join(f"{1000 * v:g}" for v in com)
-    return text + f", {mass:g} kg at [{r}] mm"
+    return text + f", {mass:g} kg at [{r}] mm" + engine_suffix(engine)
 
 
 def _groups(runs: Sequence[Run]) -> dict[tuple, list[Run]]:
-    return _group_by(runs, setting_of,
-                     lambda key: (key[0] != "hold", key[2], key[3], key[4], key[5]))
+    """The runs by setting and engine (two engines' runs are never pooled)."""
+    return _group_by(runs, lambda r: (*setting_of(r), r.engine),
+                     lambda key: (key[0] != "hold", key[2], key[3], key[4], key[5],
+                                  key[6] != "pybullet", key[6]))
 
 
 def _com_error_mm(run: Run) -> float | None:
@@ -121,7 +131,7 @@ def table5(runs: Sequence[Run]) -> Table:
     runs = six_axes_runs(runs)
     rows, shown = [], []
     for key, group in _groups(runs).items():
-        mode, k, comp, reorients, mass, com = key
+        mode, k, comp, reorients, mass, com, engine = key
         _, completion = _completion(group)
         n = len(group)
         sag = _stats(r.metrics.get("sag_mm") for r in group)
@@ -131,6 +141,7 @@ def table5(runs: Sequence[Run]) -> Table:
         cstd = _stats(_com_std_mm(r) for r in group)
         merr = _stats(_mass_error_pct(r) for r in group)
         rows.append({
+            "engine": engine,
             "rot_mode": mode, "k_rot_nm_per_rad": k if not isinstance(k, tuple) else list(k),
             "torque_compensation": comp, "reorients": reorients, "payload_mass_kg": mass,
             "com_offset_m": list(com), "n": n, "sag_mm_mean": sag[0], "sag_mm_std": sag[1],

@@ -87,6 +87,12 @@ def _mass_error_pct(run) -> float | None:
     return None if m_hat is None or not m else 100.0 * abs(m_hat - m) / m
 
 
+def engine_suffix(engine: str) -> str:
+    """What a setting's text adds for its engine: nothing for PyBullet, the default (so the
+    rows of PyBullet's runs read as before), else ``, mujoco``."""
+    return "" if engine == "pybullet" else f", {engine}"
+
+
 def _group_by(runs: Iterable[Any], setting_of, order) -> dict[tuple, list]:
     """The runs grouped by ``setting_of(run)``, the groups sorted by ``order(setting)``."""
     groups: dict[tuple, list] = {}
