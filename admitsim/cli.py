@@ -961,9 +961,6 @@ def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
 
         print(f"admitsim {__version__} (Hydra {hydra.__version__})")
         raise SystemExit(0)
-    _register_resolvers()
-    register_configs()
-    _register_sweeper()
     user_wants_traceback = bool(os.environ.get("HYDRA_FULL_ERROR"))
     # Hydra prints its errors itself unless this is set; then it raises them to us, and the
     # user's mistakes among them are shown in one line.
@@ -971,6 +968,10 @@ def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
     old_argv = sys.argv
     sys.argv = [old_argv[0], *argv]
     try:
+        # Inside the try: a Ctrl-C while the schema loads (a fifth of a second) is one line.
+        _register_resolvers()
+        register_configs()
+        _register_sweeper()
         _check_cfg_command(argv)
         app()
     except Refusal as r:

@@ -6,8 +6,8 @@ compute the command, record the tick, send the command. The loop knows no simula
 
 The run folder holds ``timeseries.parquet`` (one row per tick, see :data:`COLUMNS`),
 ``metrics.json`` and Hydra's ``.hydra/``. Whatever ends the trial (success, a task failure, a
-safety stop, a backend error, SIGINT or SIGTERM, an exception) the data recorded so far and a
-``metrics.json`` with the reason are written.
+safety stop, a backend error, SIGINT, SIGTERM, SIGHUP or SIGQUIT, an exception) the data
+recorded so far and a ``metrics.json`` with the reason are written.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from admitsim.backends.base import Backend, BackendError, SafetyStop
 from admitsim.config import TrialConf
 from admitsim.controller import MassAdaptiveController
 from admitsim.recorder import RUN_DATA, Recorder, _json_default, run_data_in, write_json_atomic
+from admitsim.signals import STOP_SIGNALS, holding
 from admitsim.summary import METRICS, run_metrics, summary_line
 
 log = logging.getLogger(__name__)
@@ -104,10 +105,10 @@ def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
 
 
 class _Interrupt:
-    """SIGINT/SIGTERM set a flag that ends the trial at the next tick (only in the main
-    thread, where Python allows handlers). A second Ctrl-C stops the loop at once, unless the
-    trial is already stopping (``hold``): the stop command, the data and metrics.json must
-    not be cut short."""
+    """A stop signal (:data:`STOP_SIGNALS`) sets a flag that ends the trial at the next tick
+    (only in the main thread, where Python allows handlers). A second Ctrl-C stops the loop
+    at once, unless the trial is already stopping (``hold``): the stop command, the data and
+    metrics.json must not be cut short."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
@@ -116,18 +117,19 @@ class _Interrupt:
         self._old: dict[int, object] = {}
 
     def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in STOP_SIGNALS:
             try:
                 self._old[sig] = signal.signal(sig, self._handle)
             except ValueError:  # not the main thread
                 pass
 
     def _handle(self, signum, _frame) -> None:
-        if self.signal is not None and signum == signal.SIGINT and not self.hold:
+        cut = not self.hold and not holding()  # not while stopping, nor in a held clean-up
+        if self.signal is not None and signum == signal.SIGINT and cut:
             raise KeyboardInterrupt  # a second Ctrl-C: stop now
         if self.signal is None:
             self.signal = signum
-        if self.setup and not self.hold:
+        if self.setup and cut:
             raise KeyboardInterrupt  # a backend's set-up (a robot call) is cut short: interrupted
 
     def restore(self) -> None:

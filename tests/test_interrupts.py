@@ -36,10 +36,12 @@ def wait_for_chunk(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0)
         time.sleep(0.1)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_sigint_and_sigterm_end_the_trial_cleanly(tmp_path, sig):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT])
+def test_a_stop_signal_ends_the_trial_cleanly(tmp_path, sig):
     """The signal ends the trial at the next tick: exit code 0, metrics.json says
-    'interrupted', and the time series holds every tick up to the signal."""
+    'interrupted', and the time series holds every tick up to the signal. SIGHUP (a closed
+    terminal or SSH session) and SIGQUIT used to end the process with nothing written (on a
+    robot, the arm still moving until the controller's watchdog stopped it)."""
     run_dir = tmp_path / "run"
     proc = start(run_dir)
     wait_for_chunk(run_dir, proc)
@@ -133,3 +135,44 @@ def test_only_joblibs_workers_are_passed_a_sigterm():
     vur = b"/usr/bin/python\0-m\0admitsim.virtual_ur\0--host\0127.0.0.2\0"
     assert _is_loky_worker(worker)
     assert not _is_loky_worker(tracker) and not _is_loky_worker(vur)
+
+
+def test_a_stop_signal_in_a_held_clean_up_is_noted_not_raised():
+    """During set-up a stop signal raises KeyboardInterrupt (a robot call is cut short), but
+    not inside :func:`admitsim.signals.held`: a backend's close() there runs to its end (a
+    Ctrl-C inside ur_rtde's disconnect left its thread running, and the process aborted at
+    exit); the signal is noted for the trial to act on."""
+    from admitsim.signals import held
+    from admitsim.trial import _Interrupt
+
+    it = _Interrupt()
+    it.install()
+    try:
+        with held():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the handler runs here, at a bytecode boundary
+        assert it.signal == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+    finally:
+        it.restore()
+
+
+def test_ctrl_c_while_the_schema_loads_is_one_line():
+    """A Ctrl-C a fifth of a second after the command, while the config schema registers,
+    was a 31-line traceback: it is one line and exit 130, as before and after it."""
+    code = ("import os, signal, time\n"
+            "import admitsim.cli as cli\n"
+            "real = cli.register_configs\n"
+            "def slow():\n"
+            "    os.kill(os.getpid(), signal.SIGINT)\n"
+            "    time.sleep(1)\n"
+            "    real()\n"
+            "cli.register_configs = slow\n"
+            "from admitsim.commands.run import main\n"
+            "main(['exp=3'])\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=ROOT, timeout=120, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "interrupted" in proc.stderr

@@ -551,3 +551,40 @@ def test_a_moving_arm_is_not_at_rest(twist, moving):
         assert "\n" not in str(err.value)
     else:
         b._check_at_rest()
+
+
+def test_a_dashboard_stop_that_timed_out_is_not_waited_for_again(monkeypatch):
+    """The whole controller silent: a stop's dashboard ``stop`` times out, and the trial's
+    later stops (its shut-down, then close) used to wait for it again, stop_timeout_s each
+    (4.3 s to end a trial; 31 s with stop_timeout_s=10). One timeout is waited for; a refused
+    connection (at once) is tried again."""
+    import socket as socket_module
+    from types import SimpleNamespace
+
+    from admitsim.backends import rtde_backend
+
+    calls: list[float] = []
+
+    def silent(host, line, timeout_s):
+        calls.append(timeout_s)
+        raise socket_module.timeout("timed out")
+
+    monkeypatch.setattr(rtde_backend, "_dashboard_query", silent)
+    b = rtde_backend.RtdeBackend.__new__(rtde_backend.RtdeBackend)
+    b.conf = SimpleNamespace(host="192.0.2.1", stop_timeout_s=1.0)
+    b._program_stopped = False
+    b._dashboard_silent = False
+    for _ in range(3):
+        b._dashboard_stop()
+    assert calls == [1.0] and not b._program_stopped
+
+    def refused(host, line, timeout_s):
+        calls.append(timeout_s)
+        raise ConnectionRefusedError("refused")
+
+    monkeypatch.setattr(rtde_backend, "_dashboard_query", refused)
+    b._dashboard_silent = False
+    calls.clear()
+    b._dashboard_stop()
+    b._dashboard_stop()
+    assert calls == [1.0, 1.0]

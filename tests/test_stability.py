@@ -599,3 +599,19 @@ def test_all_roots_inside_counts_a_known_ring(radius, inside):
     den = np.zeros(201)
     den[0], den[-1] = 1.0, -(0.98 ** 200)
     assert all_roots_inside(den, radius) is inside
+
+
+def test_a_delay_line_beyond_the_checks_reach_is_said_at_once():
+    """The fault key's own bound, a command latency of 100,000 ticks, took the check before
+    the trial 77 s and 7.4 GB: a delay line past MAX_DELAY_TICKS is not predicted, and the
+    warning says why (refuse refuses, in one line)."""
+    from admitsim.cli import compose, stability_verdict
+    from admitsim.config import validate
+    from admitsim.stability import predict
+    from admitsim.stability.predict import MAX_DELAY_TICKS
+
+    conf = validate(compose(["exp=3", f"faults.command_latency_ticks={MAX_DELAY_TICKS + 1}"]))
+    with pytest.raises(ArithmeticError, match="beyond the check"):
+        predict(conf)  # before any polynomial is formed
+    line = stability_verdict(conf)
+    assert "could not be predicted" in line and "delay line" in line

@@ -127,6 +127,7 @@ from admitsim.frames import G, rotvec_to_matrix
 from admitsim.params import ParamError, check_params, flag, param
 from admitsim.recorder import DRY_RUN_LOG, file_problem
 from admitsim.robotiq import GripperError, ObjectStatus, RobotiqGripper, opening_m
+from admitsim.signals import held
 from admitsim.core.sequencer import TaskConf
 from admitsim.safety import (
     FORCE_CAP_N,
@@ -632,6 +633,7 @@ class RtdeBackend(Backend):
         self._taken_over = False  # the control script was sent: from now on stops are due
         self._link_lost = False  # no call into the control interface any more
         self._program_stopped = False  # the dashboard's stop ended the program
+        self._dashboard_silent = False  # a dashboard stop timed out: the next is not tried
         self._periods: list[float] = []
         self._overruns = 0
         self._t_last_tick: float | None = None
@@ -903,6 +905,10 @@ class RtdeBackend(Backend):
         if self._closed:
             return
         self._closed = True
+        with held():  # a Ctrl-C here used to leave ur_rtde's disconnect running: abort at exit
+            self._close()
+
+    def _close(self) -> None:
         try:
             self.stop()
         except Exception:  # noqa: BLE001 - close must go on
@@ -965,7 +971,14 @@ class RtdeBackend(Backend):
             self._dashboard_stop()
 
     def _dashboard_stop(self) -> None:
-        """``stop`` on the dashboard port: its own socket, independent of ur_rtde's."""
+        """``stop`` on the dashboard port: its own socket, independent of ur_rtde's. Once it
+        has timed out (the whole controller silent), a later stop (the trial's shut-down, then
+        close) does not wait for it again: each took ``stop_timeout_s`` more, with Ctrl-C only
+        noted, while the controller's watchdog had already stopped the arm."""
+        if self._dashboard_silent:
+            log.error("dashboard stop not tried again (it timed out before); the controller's "
+                      "watchdog stops the arm")
+            return
         try:
             answer = _dashboard_query(self.conf.host, "stop", self.conf.stop_timeout_s)
             log.warning("dashboard stop: %s", answer)
@@ -973,6 +986,7 @@ class RtdeBackend(Backend):
             # way no program runs, nothing can move the arm, no further stop is needed.
             self._program_stopped = answer.startswith(("Stopped", "Failed to execute"))
         except OSError as err:
+            self._dashboard_silent = isinstance(err, TimeoutError)
             log.error("dashboard stop failed (%s); the controller's watchdog stops the arm", err)
 
     def info(self) -> dict:

@@ -26,6 +26,7 @@ from omegaconf import DictConfig
 
 from admitsim import CONF_DIR
 from admitsim.cli import run_hydra_app
+from admitsim.signals import STOP_SIGNALS, holding
 
 __all__ = ["main"]
 
@@ -106,7 +107,7 @@ class SweepInterrupt:
     def __enter__(self) -> SweepInterrupt:
         (self.dir / self.MARK).unlink(missing_ok=True)  # an earlier sweep's, in this folder
         SweepInterrupt.active = self
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in STOP_SIGNALS:
             try:
                 self._old[sig] = signal.signal(sig, self._handle)
             except ValueError:  # not the main thread
@@ -114,14 +115,15 @@ class SweepInterrupt:
         return self
 
     def _handle(self, signum, _frame) -> None:
-        if self.interrupted and signum == signal.SIGINT:
+        if self.interrupted and signum == signal.SIGINT and not holding():
             raise KeyboardInterrupt  # a second Ctrl-C: stop the launcher now
         if not self.interrupted:
             self.interrupted = True
             self.mark(self.dir)
-            if signum == signal.SIGTERM:
-                # A terminal's Ctrl-C reaches the workers too; a SIGTERM to this process only
-                # does not: they are told as Ctrl-C would (a trial on a robot must not run on).
+            if signum != signal.SIGINT:
+                # A terminal's Ctrl-C reaches the workers too; a SIGTERM (or SIGHUP, SIGQUIT)
+                # to this process only does not: they are told as Ctrl-C would (a trial on a
+                # robot must not run on).
                 _signal_children(signal.SIGINT)
             print("admitsim: interrupting the sweep: running trials end and keep their data, "
                   "jobs not started are not run (Ctrl-C again to stop at once)",
