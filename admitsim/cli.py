@@ -24,10 +24,8 @@ from __future__ import annotations
 import contextlib
 import copy
 import functools
-import ipaddress
 import os
 import re
-import socket
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -362,21 +360,11 @@ def _check_one_log_per_job(jobs: Sequence[TrialConf]) -> None:
 
 
 def _robot_addresses(host) -> frozenset:
-    """The addresses a ``backend.host`` names, so that one robot under two names is seen
-    (jobs whose sets meet drive one robot): an IP address in its canonical form (an
-    IPv4-mapped IPv6 address as the IPv4 one), a host name as every address it resolves to.
-    A name that does not resolve stays as written (the trial's preflight then refuses it)."""
-    text = str(host).strip().lower()
-    try:
-        found = [ipaddress.ip_address(text)]
-    except ValueError:
-        try:
-            info = socket.getaddrinfo(text, None, type=socket.SOCK_STREAM)
-        except (OSError, UnicodeError):
-            return frozenset([text])
-        found = [ipaddress.ip_address(a[4][0].split("%", 1)[0]) for a in info]
-    return frozenset(str(getattr(ip, "ipv4_mapped", None) or ip) for ip in found) \
-        or frozenset([text])
+    """:func:`admitsim.backends.rtde_backend.robot_addresses` (the backend's lock on a robot
+    follows the same rule)."""
+    from admitsim.backends.rtde_backend import robot_addresses
+
+    return robot_addresses(host)
 
 
 def _copy_paths(tc: TrialConf, keys: Sequence[str]) -> TrialConf:

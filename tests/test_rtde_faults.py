@@ -588,3 +588,30 @@ def test_a_dashboard_stop_that_timed_out_is_not_waited_for_again(monkeypatch):
     b._dashboard_stop()
     b._dashboard_stop()
     assert calls == [1.0, 1.0]
+
+
+def test_two_sessions_of_this_machine_on_one_robot_are_one_at_a_time():
+    """The controller's own check (a program already playing) missed a second session that
+    started within 0.1 s of the first: both uploaded their script and the second stopped the
+    first's. A lock per robot address on this machine refuses the second at construction,
+    before it connects, in one line; a name and its address are one robot; a dry run, which
+    sends nothing, takes no lock; closing the first lets the next one in."""
+    from admitsim.backends import rtde_backend
+    from admitsim.cli import compose
+    from admitsim.config import validate
+
+    held_lock = rtde_backend._RobotLock.take("127.0.0.9")
+    try:
+        conf = validate(compose(["backend=rtde", "backend.host=127.0.0.9"])).backend
+        with pytest.raises(BackendError, match="another admitsim session") as err:
+            rtde_backend.RtdeBackend(conf)
+        assert str(os.getpid()) in str(err.value) and "\n" not in str(err.value)
+        with pytest.raises(BackendError, match="another admitsim session"):
+            rtde_backend._RobotLock.take("::ffff:127.0.0.9")
+        dry = validate(compose(["backend=rtde", "backend.host=127.0.0.9",
+                                "backend.dry_run=true"])).backend
+        with pytest.raises(BackendError, match="unreachable"):  # past the lock: no robot here
+            rtde_backend.RtdeBackend(dry)
+    finally:
+        held_lock.release()
+    rtde_backend._RobotLock.take("127.0.0.9").release()

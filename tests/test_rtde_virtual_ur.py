@@ -232,12 +232,15 @@ def test_robot_not_in_remote_control(vur_factory):
     assert v.status()["scripts"] == [], "no script may be uploaded to a robot in local mode"
 
 
-def test_a_robot_another_session_drives_is_refused_before_anything_is_sent(vur_factory):
+def test_a_robot_another_session_drives_is_refused_before_anything_is_sent(vur_factory,
+                                                                            monkeypatch):
     """Two sessions on one robot (two terminals, or a sweep and a single run: the sweep's
-    one-robot check cannot see it): the second refuses in its read-only checks, in one line,
-    while the first's control script runs; it uploads no script of its own (the first keeps
+    one-robot check cannot see it): the second refuses in one line while the first's control
+    script runs: on this machine at once (the robot's lock), from another machine in its
+    read-only checks (a program is playing); it uploads no script of its own (the first keeps
     the arm), and once the first has closed a new session is accepted. A dry run, which
     sends nothing, may watch the busy robot."""
+    from admitsim.backends import rtde_backend
     from admitsim.backends.rtde_backend import from_trial_conf
 
     v = vur_factory()
@@ -245,8 +248,13 @@ def test_a_robot_another_session_drives_is_refused_before_anything_is_sent(vur_f
     try:
         first.reset(0)
         scripts = len(v.status()["scripts"])
-        with pytest.raises(BackendError, match="a program is playing on the robot") as err:
+        with pytest.raises(BackendError, match="another admitsim session on this machine"):
             from_trial_conf(_conf(v.host))
+        # Another machine's session holds no lock here: the controller's state refuses it.
+        with monkeypatch.context() as m:
+            m.setattr(rtde_backend._RobotLock, "take", classmethod(lambda cls, host: None))
+            with pytest.raises(BackendError, match="a program is playing on the robot") as err:
+                from_trial_conf(_conf(v.host))
         assert "\n" not in str(err.value) and "runtime state 2" in str(err.value)
         assert len(v.status()["scripts"]) == scripts, "the second session uploaded a script"
         from_trial_conf(_conf(v.host, "backend.dry_run=true")).close()

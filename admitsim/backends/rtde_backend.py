@@ -97,8 +97,11 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
+import os
 import queue
+import re
 import socket
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -150,7 +153,7 @@ if TYPE_CHECKING:
     from admitsim.config import TrialConf
 
 __all__ = ["RAW_WRENCH_FRAME", "SCHEMA", "UR_RTDE_VERSION", "RtdeBackend", "RtdeConf",
-           "from_trial_conf", "move_torque", "wrenches"]
+           "from_trial_conf", "move_torque", "robot_addresses", "wrenches"]
 
 
 def _host_syntax(host: str) -> str | None:
@@ -653,6 +656,7 @@ class RtdeBackend(Backend):
         self._ctl: ControlProcess | None = None
         self._ctl_connected = False  # its RTDEControlInterface was built
         self.rtde_r = None
+        self._robot_lock = None if self._dry else _RobotLock.take(conf.host)
         try:
             self._read_only_checks(run_dir)
         except BaseException:  # Ctrl-C included: whatever was opened is closed
@@ -934,6 +938,8 @@ class RtdeBackend(Backend):
         self._calls.close()
         if self._dry_log is not None:
             self._dry_log.close()
+        if self._robot_lock is not None:
+            self._robot_lock.release()
 
     def _quiet_control(self, name: str, *args, timeout_s: float):
         """A bounded call on the control interface whose failure is only logged (the stop
@@ -1232,6 +1238,76 @@ def _following_monitor(conf: RtdeConf) -> FollowingMonitor:
 def _first_line(err: BaseException) -> str:
     text = str(err)
     return text.splitlines()[0] if text else type(err).__name__
+
+
+class _RobotLock:
+    """One admitsim session at a time on a robot, among the sessions of this machine: an
+    exclusive ``flock`` on a file named by the robot's address, held from the backend's
+    construction to its close (the kernel drops it if the process dies). The controller's
+    own check (a program already playing: ``RUNTIME_BUSY``) cannot see a second session
+    that starts within a tenth of a second of the first, before its upload: both passed it,
+    and the second's upload stopped the first's script. Sessions on other machines are the
+    controller's check's. Where ``fcntl`` is missing (Windows) nothing is locked."""
+
+    def __init__(self, fd: int) -> None:
+        self._fd: int | None = fd
+
+    @classmethod
+    def take(cls, host: str) -> "_RobotLock | None":
+        try:
+            import fcntl
+        except ImportError:
+            return None
+        addresses = sorted(robot_addresses(host))
+        name = re.sub(r"[^0-9A-Za-z.]+", "_", addresses[0] if addresses else host)
+        path = Path(tempfile.gettempdir()) / f"admitsim-robot-{name}.lock"
+        try:
+            fd, writable = os.open(path, os.O_RDWR | os.O_CREAT, 0o666), True
+        except PermissionError:  # another user's file: it locks as well read-only
+            fd, writable = os.open(path, os.O_RDONLY), False
+        except OSError as err:
+            log.warning("no lock on the robot at %s (%s): only the controller's own check "
+                        "keeps a second session off it", host, err)
+            return None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise BackendError(f"another admitsim session on this machine drives the robot at "
+                               f"{host} (process {holder}; {path}): one at a time") from None
+        except OSError as err:  # a file system without locks
+            os.close(fd)
+            log.warning("no lock on the robot at %s (%s): only the controller's own check "
+                        "keeps a second session off it", host, err)
+            return None
+        if writable:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, str(os.getpid()).encode(), 0)
+        return cls(fd)
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor drops the flock
+            self._fd = None
+
+
+def robot_addresses(host) -> frozenset:
+    """The addresses a ``backend.host`` names, so that one robot under two names is seen
+    (jobs whose sets meet drive one robot): an IP address in its canonical form (an
+    IPv4-mapped IPv6 address as the IPv4 one), a host name as every address it resolves to.
+    A name that does not resolve stays as written (the trial's preflight then refuses it)."""
+    text = str(host).strip().lower()
+    try:
+        found = [ipaddress.ip_address(text)]
+    except ValueError:
+        try:
+            info = socket.getaddrinfo(text, None, type=socket.SOCK_STREAM)
+        except (OSError, UnicodeError):
+            return frozenset([text])
+        found = [ipaddress.ip_address(a[4][0].split("%", 1)[0]) for a in info]
+    return frozenset(str(getattr(ip, "ipv4_mapped", None) or ip) for ip in found) \
+        or frozenset([text])
 
 
 class _GripperPoller:
