@@ -1,10 +1,12 @@
 r"""The signals that stop a trial or a sweep as Ctrl-C does: the arm stopped, the data kept.
 
 Read by :class:`admitsim.trial._Interrupt` and :class:`admitsim.commands.run.SweepInterrupt`.
-SIGHUP (the terminal or the SSH session went away) and SIGQUIT (Ctrl-\) are among them:
-their default actions ended the process with the arm still moving and nothing written, the
-controller's watchdog the only stop. A module of its own, so that the sweep's process need
-not import the trial's modules for it.
+SIGHUP (the terminal or the SSH session went away) is among them: its default action ended
+the process with the arm still moving and nothing written, the controller's watchdog the only
+stop. Under ``nohup`` (SIGHUP ignored) it stays ignored. SIGQUIT (Ctrl-\) is left to its
+default, the way out of a process wedged in C code, which no Python handler can answer (the
+controller's watchdog then stops the arm). A module of its own, so that the sweep's process
+need not import the trial's modules for it.
 """
 
 from __future__ import annotations
@@ -12,11 +14,39 @@ from __future__ import annotations
 import contextlib
 import signal
 
-__all__ = ["STOP_SIGNALS", "held", "holding"]
+__all__ = ["KEEP_IGNORED", "STOP_SIGNALS", "held", "holding", "install", "say"]
 
 STOP_SIGNALS: tuple[int, ...] = tuple(
-    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT")
-    if hasattr(signal, name))
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
+#: Left ignored where the process was started ignoring them (``nohup`` ignores SIGHUP).
+KEEP_IGNORED: tuple[int, ...] = tuple(getattr(signal, name) for name in ("SIGHUP",)
+                                      if hasattr(signal, name))
+
+
+def install(handler) -> dict[int, object]:
+    """Set ``handler`` for each of :data:`STOP_SIGNALS` (the main thread only: elsewhere
+    nothing) but a :data:`KEEP_IGNORED` one that is ignored; returns the handlers replaced,
+    for ``signal.signal`` to put back."""
+    old: dict[int, object] = {}
+    for sig in STOP_SIGNALS:
+        if sig in KEEP_IGNORED and signal.getsignal(sig) == signal.SIG_IGN:
+            continue
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread
+            pass
+    return old
+
+
+def say(line: str) -> None:
+    """Print a line to stderr where it can be: after SIGHUP the terminal is gone, and the
+    write's error (EIO) must not end a stop in progress."""
+    import sys
+
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
 
 _held = 0
 

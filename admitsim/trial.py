@@ -6,7 +6,7 @@ compute the command, record the tick, send the command. The loop knows no simula
 
 The run folder holds ``timeseries.parquet`` (one row per tick, see :data:`COLUMNS`),
 ``metrics.json`` and Hydra's ``.hydra/``. Whatever ends the trial (success, a task failure, a
-safety stop, a backend error, SIGINT, SIGTERM, SIGHUP or SIGQUIT, an exception) the data
+safety stop, a backend error, SIGINT, SIGTERM or SIGHUP, an exception) the data
 recorded so far and a ``metrics.json`` with the reason are written.
 """
 
@@ -33,7 +33,8 @@ from admitsim.backends.base import Backend, BackendError, SafetyStop
 from admitsim.config import TrialConf
 from admitsim.controller import MassAdaptiveController
 from admitsim.recorder import RUN_DATA, Recorder, _json_default, run_data_in, write_json_atomic
-from admitsim.signals import STOP_SIGNALS, holding
+from admitsim.signals import holding
+from admitsim.signals import install as install_handler
 from admitsim.summary import METRICS, run_metrics, summary_line
 
 log = logging.getLogger(__name__)
@@ -105,26 +106,27 @@ def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
 
 
 class _Interrupt:
-    """A stop signal (:data:`STOP_SIGNALS`) sets a flag that ends the trial at the next tick
+    """A stop signal (:data:`admitsim.signals.STOP_SIGNALS`) sets a flag that ends the trial at the next tick
     (only in the main thread, where Python allows handlers). A second Ctrl-C stops the loop
     at once, unless the trial is already stopping (``hold``): the stop command, the data and
     metrics.json must not be cut short."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
+        self.deferred: int | None = None  # a signal noted while stopping, passed on after
         self.hold = False
         self.setup = True  # before the loop nothing reads the flag: a signal ends set-up at once
         self._old: dict[int, object] = {}
 
     def install(self) -> None:
-        for sig in STOP_SIGNALS:
-            try:
-                self._old[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not the main thread
-                pass
+        self._old = install_handler(self._handle)
 
     def _handle(self, signum, _frame) -> None:
         cut = not self.hold and not holding()  # not while stopping, nor in a held clean-up
+        if not cut:
+            # The trial is stopping, or in a clean-up that must finish: that goes on, and the
+            # signal is passed on once it is done (restore).
+            self.deferred = self.deferred or signum
         if self.signal is not None and signum == signal.SIGINT and cut:
             raise KeyboardInterrupt  # a second Ctrl-C: stop now
         if self.signal is None:
@@ -133,9 +135,17 @@ class _Interrupt:
             raise KeyboardInterrupt  # a backend's set-up (a robot call) is cut short: interrupted
 
     def restore(self) -> None:
-        for sig, old in self._old.items():
+        """Put the handlers back, then pass on a signal that came while the trial stopped to
+        a handler of admitsim's that was waiting for it (the sweep's, with the basic launcher:
+        a Ctrl-C during one trial's stop then stops the sweep, where the next trial started);
+        Python's or the system's default would only end a process whose folder is written."""
+        old_handlers, self._old = self._old, {}
+        for sig, old in old_handlers.items():
             signal.signal(sig, old)
-        self._old.clear()
+        deferred, self.deferred = self.deferred, None
+        waiting = old_handlers.get(deferred)
+        if callable(waiting) and waiting is not signal.default_int_handler:
+            signal.raise_signal(deferred)
 
 
 def _progress(total_s: float):
@@ -295,7 +305,10 @@ def _run_trial(conf: TrialConf, out: Path, backend_factory, quiet: bool,
                        time.perf_counter() - wall0, run.extra)
     write_json_atomic(out / "metrics.json", metrics)
     if not quiet:
-        print(summary_line(metrics, out), flush=True)
+        try:
+            print(summary_line(metrics, out), flush=True)
+        except OSError:  # the terminal went away (SIGHUP): the folder is written, go on
+            pass
     return metrics
 
 

@@ -36,12 +36,12 @@ def wait_for_chunk(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0)
         time.sleep(0.1)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_a_stop_signal_ends_the_trial_cleanly(tmp_path, sig):
     """The signal ends the trial at the next tick: exit code 0, metrics.json says
     'interrupted', and the time series holds every tick up to the signal. SIGHUP (a closed
-    terminal or SSH session) and SIGQUIT used to end the process with nothing written (on a
-    robot, the arm still moving until the controller's watchdog stopped it)."""
+    terminal or SSH session) used to end the process with nothing written (on a robot, the
+    arm still moving until the controller's watchdog stopped it)."""
     run_dir = tmp_path / "run"
     proc = start(run_dir)
     wait_for_chunk(run_dir, proc)
@@ -176,3 +176,53 @@ def test_ctrl_c_while_the_schema_loads_is_one_line():
                           cwd=ROOT, timeout=120, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr.count("\n") == 1 and "interrupted" in proc.stderr
+
+
+def test_under_nohup_a_hang_up_leaves_the_trial_running(tmp_path):
+    """``nohup`` starts the process with SIGHUP ignored: the trial keeps it ignored and runs
+    on (its handler had replaced nohup's); a Ctrl-C still ends it cleanly."""
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "run.py"), "exp=4", "task.timeout_s=500",
+         "max_duration_s=600", f"hydra.run.dir={run_dir}"], cwd=ROOT, env=env,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    wait_for_chunk(run_dir, proc)
+    proc.send_signal(signal.SIGHUP)
+    time.sleep(1.0)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert json.loads((run_dir / "metrics.json").read_text())["failure_reason"] == "interrupted"
+
+
+def test_a_signal_while_the_trial_stops_is_passed_on_to_a_sweep_waiting_for_it():
+    """A Ctrl-C while a trial stops (``hold``: the stop and the writing are never cut short)
+    was noted and dropped: with the basic launcher the sweep then started its next trial.
+    It is passed on, once the trial's handlers are put back, to a handler that waits for it
+    (the sweep's); Python's default handler is not sent it (the run's folder is written)."""
+    from admitsim.trial import _Interrupt
+
+    seen: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda signum, _frame: seen.append(signum))
+    try:
+        it = _Interrupt()
+        it.install()
+        it.hold = True  # the trial is stopping
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        assert seen == [] and it.deferred == signal.SIGINT
+        it.restore()
+        time.sleep(0.05)
+        assert seen == [signal.SIGINT]
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        it = _Interrupt()
+        it.install()
+        it.hold = True
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        it.restore()  # no KeyboardInterrupt: nobody waits for it
+    finally:
+        signal.signal(signal.SIGINT, old)

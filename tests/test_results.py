@@ -707,3 +707,16 @@ def test_figures_keep_engines_apart_and_draw_from_a_seed_whose_series_loads(swee
     files, _ = plots.write_figures(coll, tmp_path / "each", each=True, formats=("png",), dpi=30)
     written = [f for f in files if f.name.startswith("fig45_")]
     assert len(written) == len({f.name for f in written}) == len(coll.runs) - 1  # no series: 2
+
+
+@pytest.mark.parametrize("backend, engine", [
+    ({"backend": "MujocoBackend"}, "mujoco"), ("mujoco", "mujoco"), ({"backend": None}, "pybullet"),
+    (None, "pybullet"), ({"backend": "Sim/Two"}, "Sim_Two"),
+])
+def test_a_runs_engine_without_its_config_is_a_safe_name(backend, engine):
+    """Without .hydra/config.yaml the engine comes from metrics.json's backend: a registered
+    backend by its class or its name, a foreign name made safe for the figures' file names
+    (``Sim/Two`` made a path), a missing one the default."""
+    from admitsim.results import Run
+
+    assert Run(Path("/runs/x"), {"backend": backend}).engine == engine

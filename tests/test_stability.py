@@ -608,7 +608,7 @@ def test_a_delay_line_beyond_the_checks_reach_is_said_at_once():
     from admitsim.cli import compose, stability_verdict
     from admitsim.config import validate
     from admitsim.stability import predict
-    from admitsim.stability.predict import MAX_DELAY_TICKS
+    from admitsim.stability.model import MAX_DELAY_TICKS
 
     conf = validate(compose(["exp=3", f"faults.command_latency_ticks={MAX_DELAY_TICKS + 1}"]))
     with pytest.raises(ArithmeticError, match="beyond the check"):

@@ -26,7 +26,8 @@ from omegaconf import DictConfig
 
 from admitsim import CONF_DIR
 from admitsim.cli import run_hydra_app
-from admitsim.signals import STOP_SIGNALS, holding
+from admitsim.signals import holding, say
+from admitsim.signals import install as install_handler
 
 __all__ = ["main"]
 
@@ -107,11 +108,7 @@ class SweepInterrupt:
     def __enter__(self) -> SweepInterrupt:
         (self.dir / self.MARK).unlink(missing_ok=True)  # an earlier sweep's, in this folder
         SweepInterrupt.active = self
-        for sig in STOP_SIGNALS:
-            try:
-                self._old[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not the main thread
-                pass
+        self._old = install_handler(self._handle)
         return self
 
     def _handle(self, signum, _frame) -> None:
@@ -121,13 +118,12 @@ class SweepInterrupt:
             self.interrupted = True
             self.mark(self.dir)
             if signum != signal.SIGINT:
-                # A terminal's Ctrl-C reaches the workers too; a SIGTERM (or SIGHUP, SIGQUIT)
-                # to this process only does not: they are told as Ctrl-C would (a trial on a
+                # A terminal's Ctrl-C reaches the workers too; a SIGTERM (or SIGHUP) to this
+                # process only does not: they are told as Ctrl-C would (a trial on a
                 # robot must not run on).
                 _signal_children(signal.SIGINT)
-            print("admitsim: interrupting the sweep: running trials end and keep their data, "
-                  "jobs not started are not run (Ctrl-C again to stop at once)",
-                  file=sys.stderr, flush=True)
+            say("admitsim: interrupting the sweep: running trials end and keep their data, "
+                "jobs not started are not run (Ctrl-C again to stop at once)")
 
     def __exit__(self, *exc) -> None:
         SweepInterrupt.active = None

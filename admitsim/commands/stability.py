@@ -457,6 +457,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(_describe(conf, arm, args.all_poles))
     except KeyError as err:  # an estimator mode without a stability model
         return _fail(prog, str(err.args[0]) if err.args else "unknown estimator mode")
+    except ArithmeticError as err:  # a delay line beyond the model's reach, say
+        return _fail(prog, f"not predicted: {err}")
     return 0
 
 

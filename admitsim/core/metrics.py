@@ -310,7 +310,7 @@ def trial_metrics(data: dict, settle_s: float = 1.0, rmse_steps: int = 500,
     end = min(settle_s, float(rel[-1])) if rel.size else 0.0
     # The sag's window ends settle_s after the lift, or at the release; a trial that stopped
     # (interrupted, max_duration_s) while carrying, before settle_s, has not settled.
-    settled = released or (rel.size > 0 and float(rel[-1]) >= settle_s)
+    settled = released or (rel.size > 0 and float(rel[-1]) >= settle_s - 1e-9)
     if settled and end >= SAG_WINDOW_S:
         idx = np.flatnonzero((rel >= end - SAG_WINDOW_S) & (rel <= end)) + i0
         out["sag_mm"] = 1000.0 * sag(np.asarray(data["p0_z_m"])[idx],

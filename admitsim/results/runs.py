@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,11 +76,14 @@ class Run:
         if isinstance(backend, dict):
             return str(backend.get("name", "pybullet"))
         info = self.metrics.get("backend")
-        cls = str(info.get("backend", "")) if isinstance(info, dict) else ""
+        cls = info.get("backend") if isinstance(info, dict) else info
+        cls = cls if isinstance(cls, str) else ""
         from admitsim.backends import BACKENDS
 
-        return next((name for name in BACKENDS if cls.lower() == name + "backend"),
-                    cls or "pybullet")
+        known = next((name for name in BACKENDS if cls.lower() in (name, name + "backend")),
+                     None)
+        # A foreign metrics.json's name goes into file names: letters, digits and _ only.
+        return known or re.sub(r"[^0-9A-Za-z]+", "_", cls).strip("_") or "pybullet"
 
     @property
     def series_readable(self) -> bool:

@@ -395,11 +395,29 @@ def loop_taps(tool_mass: float, d_force: float, d_accel: float, force_window: in
     return taps
 
 
+#: The longest delay line (command latency plus the longer of the estimator's windows, in
+#: ticks) whose loops are formed: about their polynomials' degree. 20,000 ticks (40 s at 2 ms)
+#: take about 5 s and 0.4 GB; the fault key's own bound, 100,000, took 77 s and 7.4 GB.
+MAX_DELAY_TICKS = 20_000
+
+
 def loops(s: LoopSetting) -> list[Loop]:
     """Every distinct loop of the setting: x, y, z, with an empty gripper and carrying
     (:func:`admitsim.stability.modes.segments`). Loops with the same stiffness and the same
-    taps are the same loop and are listed once, with all their labels."""
+    taps are the same loop and are listed once, with all their labels.
+
+    Raises
+    ------
+    ArithmeticError
+        The delay line is longer than :data:`MAX_DELAY_TICKS`: nothing is formed.
+    """
     from admitsim.stability.modes import segments
+
+    delay = s.latency_ticks + max(s.force_window, s.accel_window)
+    if delay > MAX_DELAY_TICKS:
+        raise ArithmeticError(f"a delay line of {delay} ticks (command latency "
+                              f"{s.latency_ticks}, windows {s.force_window}/{s.accel_window}) "
+                              f"is beyond the check's {MAX_DELAY_TICKS}")
 
     found: dict[tuple, tuple[list[str], np.ndarray, tuple, int]] = {}
     for axis, name in enumerate("xyz"):

@@ -44,20 +44,8 @@ class Prediction:
     summary: str
 
 
-#: The longest delay line (command latency plus the estimator's windows, in ticks) whose loop
-#: is predicted: its polynomial's degree. 20,000 ticks (40 s at 2 ms) take about 5 s and
-#: 0.4 GB; the fault key's own bound, 100,000, took 77 s and 7.4 GB before the trial.
-MAX_DELAY_TICKS = 20_000
-
-
 def predict_setting(setting: LoopSetting) -> Prediction:
     """:func:`predict` for a :class:`~admitsim.stability.model.LoopSetting`."""
-    delay = setting.latency_ticks + setting.force_window + setting.accel_window
-    if delay > MAX_DELAY_TICKS:
-        raise ArithmeticError(f"a delay line of {delay} ticks (command latency "
-                              f"{setting.latency_ticks}, windows {setting.force_window}/"
-                              f"{setting.accel_window}) is beyond the check's "
-                              f"{MAX_DELAY_TICKS}")
     found, outside = [], []
     for lp in loops(setting):
         found.append((lp.label, lp.margin()))
@@ -107,7 +95,7 @@ def predict(trial_conf, arm: ArmModel | None = None) -> Prediction:
     KeyError
         The estimator mode has no model in :data:`admitsim.stability.modes.MODES`.
     ArithmeticError
-        The loop's delay line is longer than :data:`MAX_DELAY_TICKS`, or its largest pole
-        was not found.
+        The loop's delay line is longer than
+        :data:`admitsim.stability.model.MAX_DELAY_TICKS`, or its largest pole was not found.
     """
     return predict_setting(LoopSetting.from_conf(trial_conf, arm))
