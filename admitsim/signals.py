@@ -48,6 +48,7 @@ def say(line: str) -> None:
     except (OSError, ValueError):
         pass
 
+
 _held = 0
 
 
@@ -55,9 +56,9 @@ _held = 0
 def held():
     """Within this block a stop signal is only noted by admitsim's handlers, never raised as
     ``KeyboardInterrupt``: for a clean-up that must run to its end, such as closing a robot's
-    connections (each of its steps bounded in time). A signal that arrives here is acted on
-    when the code after the block reads it (the trial's flag). Main thread only, where
-    Python runs signal handlers; nestable."""
+    connections (each of its steps bounded in time). A signal that arrives here is noted, and
+    the trial passes it on once its own handlers are put back (``_Interrupt.restore``). Main
+    thread only, where Python runs signal handlers; nestable."""
     global _held
     _held += 1
     try:

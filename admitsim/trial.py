@@ -106,10 +106,10 @@ def _row(obs, tick, ctrl: MassAdaptiveController, tick_wall_s: float) -> list:
 
 
 class _Interrupt:
-    """A stop signal (:data:`admitsim.signals.STOP_SIGNALS`) sets a flag that ends the trial at the next tick
-    (only in the main thread, where Python allows handlers). A second Ctrl-C stops the loop
-    at once, unless the trial is already stopping (``hold``): the stop command, the data and
-    metrics.json must not be cut short."""
+    """A stop signal (:data:`admitsim.signals.STOP_SIGNALS`) sets a flag that ends the trial
+    at the next tick (only in the main thread, where Python allows handlers). A second Ctrl-C
+    stops the loop at once, unless the trial is already stopping (``hold``): the stop
+    command, the data and metrics.json must not be cut short."""
 
     def __init__(self) -> None:
         self.signal: int | None = None

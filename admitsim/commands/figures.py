@@ -11,7 +11,6 @@ for a sweep, sag/RMSE against K and a completion map over K × payload. Files go
 
 from __future__ import annotations
 
-from pathlib import Path
 
 from admitsim.commands.tables import (
     OneLineParser,
