@@ -72,12 +72,12 @@ def app(cfg: DictConfig) -> dict:
 
 
 class SweepInterrupt:
-    """Ctrl-C (or SIGTERM) on a sweep ends it without losing data: the trials already
+    """Ctrl-C (or SIGTERM, SIGHUP) on a sweep ends it without losing data: the trials already
     running end ``interrupted`` and write their folders (each has its own handler, in its
     process; the launcher is not interrupted, so it does not kill its workers mid-write),
     the jobs not started are not run, and the sweep then exits 130 with one line. A second
-    Ctrl-C stops the launcher at once. A SIGTERM to the sweeper's process alone is passed on
-    to its workers (this process's children) as a Ctrl-C; jobs that run elsewhere (Ray,
+    Ctrl-C stops the launcher at once. A SIGTERM (or SIGHUP) to the sweeper's process alone
+    is passed on to its workers (this process's children) as a Ctrl-C; jobs elsewhere (Ray,
     Slurm) finish their trials, and those not started are not run.
 
     The sweep's folder holds the mark (:data:`MARK`) that the jobs read when they start; it
