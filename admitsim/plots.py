@@ -300,34 +300,20 @@ def save(fig: Figure, out_dir: Path | str, stem: str,
 
 def _representative(coll: Collection) -> dict[tuple[int, str], Run]:
     """One run per paper experiment and engine, ``(exp, engine) -> run``, PyBullet's first:
-    no variant preferred, then the lowest seed, among the runs whose time series loads (a
-    seed whose series is missing or damaged gives way to the next)."""
+    no variant preferred, then the lowest seed, among the runs with a readable time series
+    (a seed whose series is missing or damaged gives way to the next)."""
     candidates: dict[tuple[int, str], list] = {}
     for r in coll.runs:
         e = r.paper_exp
-        if e is None or not r.series_readable:
+        if e is None or not r.series_readable or not r.has_series:
             continue
         seed = r.metrics.get("seed")
         seed_key = (0, seed, "") if isinstance(seed, int) and not isinstance(seed, bool) \
             else (1, 0, str(seed))  # a foreign metrics.json's seed ("zero") sorts last
         key = (bool(r.variant), r.partial, seed_key, str(r.path))
         candidates.setdefault((e, r.engine), []).append((key, r))
-    best: dict[tuple[int, str], Run] = {}
-    for group in sorted(candidates, key=lambda g: (g[1] != "pybullet", g[1], g[0])):
-        for _, r in sorted(candidates[group], key=lambda kr: kr[0]):
-            if _series_loads(r):
-                best[group] = r
-                break
-    return best
-
-
-def _series_loads(run: Run) -> bool:
-    """Its time series is on disk and can be read whole."""
-    try:
-        df = run.timeseries()
-    except Exception:  # noqa: BLE001 - pyarrow's errors for a damaged file, OSError
-        return False
-    return df is not None and not df.empty
+    return {group: min(candidates[group], key=lambda kr: kr[0])[1]
+            for group in sorted(candidates, key=lambda g: (g[1] != "pybullet", g[1], g[0]))}
 
 
 def _engine_stem(engine: str) -> str:

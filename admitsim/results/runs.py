@@ -61,6 +61,8 @@ class Run:
     notes: list[str] = field(default_factory=list)
     #: Why its ``timeseries.parquet`` cannot be read (a truncated or foreign file), or None.
     series_error: str | None = None
+    #: It has a time series on disk (the joined file or chunks); a bare metrics.json has none.
+    has_series: bool = True
 
     @property
     def paper_exp(self) -> int | None:
@@ -240,7 +242,8 @@ def read_run(path: Path | str) -> Run | Skipped:
     why = _unreadable(path / TIMESERIES) if has_final else None
     if why is not None:
         notes.append(f"time series unreadable ({why}): its metrics.json is used, no figure")
-    return Run(path, metrics, swept, config, partial, notes, series_error=why)
+    return Run(path, metrics, swept, config, partial, notes, series_error=why,
+               has_series=has_final or has_chunks)
 
 
 def _unreadable(path: Path) -> str | None:
