@@ -306,6 +306,11 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
     return SweepCheck(jobs=checked, compositions=compositions)
 
 
+#: The launchers that run a sweep's jobs on joblib's processes, ``hydra.launcher.n_jobs`` at a
+#: time: Hydra's and admitsim's (hydra_plugins/admitsim_launcher), by class name.
+_JOBLIB_LAUNCHERS = ("JoblibLauncher", "AdmitsimLauncher")
+
+
 def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> None:
     """Two jobs of a sweep on one real robot (``backend=rtde``, the same robot, not dry runs,
     which upload nothing) must not run at once: each uploads its control script and drives
@@ -319,7 +324,8 @@ def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> N
         return
     launcher = master.hydra.launcher
     target = str(launcher.get("_target_", ""))
-    if target.endswith("BasicLauncher") or ("joblib" in target and launcher.get("n_jobs") == 1):
+    joblib = target.rsplit(".", 1)[-1] in _JOBLIB_LAUNCHERS
+    if target.endswith("BasicLauncher") or (joblib and launcher.get("n_jobs") == 1):
         return  # one job at a time
     addresses: dict[str, frozenset] = {}  # each name resolved once
     keys = [addresses.setdefault(h, _robot_addresses(h)) for h in hosts]
@@ -336,7 +342,7 @@ def _check_one_job_per_robot(master: DictConfig, jobs: Sequence[TrialConf]) -> N
     i, j = pair
     names = hosts[i] if hosts[i] == hosts[j] else f"{hosts[i]} (also named {hosts[j]})"
     n = sum(1 for k in keys if k & keys[i])
-    if "joblib" in target:
+    if joblib:
         raise ConfigError("hydra.launcher.n_jobs", launcher.get("n_jobs"),
                           f"expected 1: {n} jobs drive the robot at {names} "
                           "(backend=rtde), one at a time")
@@ -913,11 +919,12 @@ def _check_cfg_command(argv: Sequence[str]) -> None:
         validate(cfg)
 
 
-def _register_sweeper() -> None:
+def _register_plugins() -> None:
     """Hydra instantiates only the plugins it found by listing the ``hydra_plugins`` folders
-    on ``sys.path``. An editable install's sweeper (``pip install -e .``) is no folder there:
-    setuptools' finder maps the module, which an import reaches and the listing does not. So
-    it is registered by hand, with Hydra's ``Plugins.register`` (a second time is a no-op).
+    on ``sys.path``. An editable install's sweeper and launcher (``pip install -e .``) are no
+    folder there: setuptools' finder maps the modules, which an import reaches and the listing
+    does not. So they are registered by hand, with Hydra's ``Plugins.register`` (a second time
+    is a no-op).
 
     Hydra's scan executes every plugin module it finds anew, its own ``BasicSweeper`` among
     them: a sweeper imported before the scan extends the class the scan replaced, and
@@ -929,10 +936,12 @@ def _register_sweeper() -> None:
 
     plugins = Plugins.instance()  # the scan, once per process
     import hydra_plugins.admitsim_sweeper.sweeper as module
+    from hydra_plugins.admitsim_launcher import launcher
 
     if not issubclass(module.AdmitsimSweeper, basic_sweeper.BasicSweeper):
         module = importlib.reload(module)
     plugins.register(module.AdmitsimSweeper)
+    plugins.register(launcher.AdmitsimLauncher)
 
 
 def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
@@ -959,7 +968,7 @@ def run_hydra_app(app, argv: Sequence[str] | None = None) -> None:
         # Inside the try: a Ctrl-C while the schema loads (a fifth of a second) is one line.
         _register_resolvers()
         register_configs()
-        _register_sweeper()
+        _register_plugins()
         _check_cfg_command(argv)
         app()
     except Refusal as r:

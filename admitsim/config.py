@@ -224,10 +224,12 @@ def register_configs() -> None:
     """
     from hydra.core.config_store import ConfigStore
 
-    # admitsim's sweeper (conf/config.yaml's hydra/sweeper), stored here as well as by its
-    # plugin: Hydra finds plugins by listing the hydra_plugins folders on sys.path, and an
-    # editable install's (``pip install -e .``) is not a folder there but a module that
-    # setuptools' finder maps, which the import below reaches and the listing does not.
+    # admitsim's sweeper and launcher (conf/config.yaml's hydra/sweeper, hydra/launcher),
+    # stored here as well as by their plugins: Hydra finds plugins by listing the
+    # hydra_plugins folders on sys.path, and an editable install's (``pip install -e .``) is
+    # not a folder there but a module that setuptools' finder maps, which the imports below
+    # reach and the listing does not.
+    from hydra_plugins.admitsim_launcher.launcher import AdmitsimLauncherConf
     from hydra_plugins.admitsim_sweeper.sweeper import AdmitsimSweeperConf
 
     from admitsim.backends import backend_schemas
@@ -235,7 +237,9 @@ def register_configs() -> None:
     cs = ConfigStore.instance()
     schemas: list[tuple[str | None, str, type]] = [(None, "trial_schema", TrialConf),
                                                    ("hydra/sweeper", "admitsim",
-                                                    AdmitsimSweeperConf)]
+                                                    AdmitsimSweeperConf),
+                                                   ("hydra/launcher", "admitsim",
+                                                    AdmitsimLauncherConf)]
     schemas += [("backend", name, schema) for name, schema in backend_schemas().items()]
     for group, name, schema in schemas:
         entry = _stored_entry(cs, group, name)

@@ -123,6 +123,39 @@ def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, l
         assert not (sweep / job / "metrics.json").exists(), job
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp_path, sig):
+    """Three jobs on two workers, the first long: once the two short ones are done, one
+    worker idles. A Ctrl-C (SIGINT) or a SIGTERM to the sweep's whole process group (as
+    Slurm's scancel or a service manager sends) reaches it too. Its default action had ended
+    it, and loky then killed the busy worker: the long trial lost its metrics.json and the
+    sweep printed a traceback. admitsim's launcher makes its workers ignore stop signals
+    outside their trials: the long trial ends 'interrupted' with every tick, exit 130."""
+    sweep = tmp_path / "sweep"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "run.py"), "-m", "exp=4", "task.timeout_s=500",
+         "max_duration_s=600,0.2,0.2", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
+    t0 = time.monotonic()
+    while not all((sweep / job / "metrics.json").exists() for job in ("1", "2")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < 120, "the short jobs did not end"
+        time.sleep(0.05)
+    wait_for_chunk(sweep / "0", proc)
+    time.sleep(0.3)  # the worker that ran them is back in loky's loop, waiting for a job
+    os.killpg(proc.pid, sig)
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "admitsim: interrupted" in err, err
+    m = json.loads((sweep / "0" / "metrics.json").read_text())
+    assert m["failure_reason"] == "interrupted"
+    df, partial = read_timeseries(sweep / "0")
+    assert not partial and len(df) == m["ticks"] > 5000
+
+
 def test_only_joblibs_workers_are_passed_a_sigterm():
     """The sweeper passes a SIGTERM on to its loky workers, never to another child (a
     virtual UR its caller started) nor to loky's resource tracker."""

@@ -1,7 +1,8 @@
 """Sweeps through Hydra launchers, run by the real entry point, and the tables built from them.
 
 The launcher presets live in conf/hydra/launcher/ (ray_local, ray_cluster, slurm); the default
-launcher is joblib. The sweep tests start ``python run.py -m ...`` as a user would, with
+launcher is admitsim's (hydra_plugins/admitsim_launcher: Hydra's joblib launcher, with Hydra's
+state sent once per worker). The sweep tests start ``python run.py -m ...`` as a user would, with
 4-second trials, and then read the sweep folder with the aggregator.
 """
 
@@ -55,14 +56,39 @@ def _launcher(overrides: list[str]):
     return _hydra(overrides).launcher
 
 
-def test_default_launcher_is_joblib_on_every_core():
-    """-m without a launcher override runs on joblib with n_jobs=-1 (all of this machine's
-    cores)."""
+def test_default_launcher_is_admitsims_joblib_on_every_core():
+    """-m without a launcher override runs on admitsim's joblib launcher with n_jobs=-1 (all of
+    this machine's cores), and Hydra's plugin discovery finds it."""
+    from hydra.core.plugins import Plugins
+    from hydra.plugins.launcher import Launcher
+
     node = _launcher([])
-    assert node._target_.endswith("JoblibLauncher") and node.n_jobs == -1
+    assert node._target_ == "hydra_plugins.admitsim_launcher.launcher.AdmitsimLauncher"
+    assert node.n_jobs == -1
+    assert "AdmitsimLauncher" in [c.__name__ for c in Plugins.instance().discover(Launcher)]
+
+
+def test_the_launcher_sets_hydras_state_once_per_worker_and_sweep(monkeypatch):
+    """A worker unpickles the sweep's state and sets Hydra's singletons from it on its first
+    job of a sweep only; its later jobs reuse the same objects; another sweep (a new key) sets
+    them again."""
+    import pickle
+
+    from hydra_plugins.admitsim_launcher import launcher
+
+    monkeypatch.setattr(launcher, "_held", {})
+    calls = []
+    monkeypatch.setattr(launcher.Singleton, "set_state", staticmethod(calls.append))
+    state = pickle.dumps(("context", {"k": 300}, "task", {"instances": {}}))
+    first = launcher._shared("sweep-a", state)
+    assert first == ("context", {"k": 300}, "task") and len(calls) == 1
+    assert launcher._shared("sweep-a", state) is first and len(calls) == 1
+    other = pickle.dumps(("context", {"k": 1800}, "task", {"instances": {}}))
+    assert launcher._shared("sweep-b", other)[1] == {"k": 1800} and len(calls) == 2
 
 
 @pytest.mark.parametrize("option, target, needs", [
+    ("admitsim", "AdmitsimLauncher", None),
     ("joblib", "JoblibLauncher", None),
     ("basic", "BasicLauncher", None),
     ("ray", "RayLauncher", "ray"),
@@ -191,6 +217,45 @@ def test_joblib_sweep_gives_both_tables(tmp_path):
     """The paper's four experiments through the default joblib launcher (2 workers)."""
     run_sweep(tmp_path / "sweep", "hydra.launcher.n_jobs=2")
     assert_complete_sweep_and_tables(tmp_path / "sweep")
+
+
+def _job_files(sweep: Path, job: str) -> tuple:
+    """A job's .hydra files as read back, its hydra.yaml without what differs between two
+    sweeps of the same jobs (the sweep folder, the launcher, the working directory), and its
+    metrics without the wall-clock times."""
+    import yaml
+
+    hydra = yaml.safe_load((sweep / job / ".hydra" / "hydra.yaml").read_text())["hydra"]
+    for key in ("sweep", "launcher", "runtime"):
+        hydra.pop(key)
+    hydra["overrides"]["hydra"] = [o for o in hydra["overrides"]["hydra"]
+                                   if not o.startswith(("hydra.sweep.dir", "hydra/launcher"))]
+    metrics = json.loads((sweep / job / "metrics.json").read_text())
+    clock = {"wall_time_s", "real_time_factor", "loop_wall_s", "physics_wall_s"}
+    metrics = {k: v for k, v in metrics.items() if k not in clock}
+    return ((sweep / job / ".hydra" / "config.yaml").read_text(),
+            (sweep / job / ".hydra" / "overrides.yaml").read_text(), hydra, metrics)
+
+
+@pytest.mark.sim
+def test_admitsims_launcher_runs_the_jobs_hydras_joblib_launcher_runs(tmp_path):
+    """Four jobs on two workers through admitsim's launcher and through Hydra's own joblib
+    launcher: each job's config, overrides, Hydra settings and metrics are the same."""
+    sweeps = {}
+    for name in ("admitsim", "joblib"):
+        sweeps[name] = tmp_path / name
+        cmd = [sys.executable, "run.py", "-m", "exp=1,3", "seed=0,1", "+scenario=push",
+               "max_duration_s=0.6", f"hydra/launcher={name}", "hydra.launcher.n_jobs=2",
+               f"hydra.sweep.dir={sweeps[name]}"]
+        proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
+                              timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    jobs = sorted(p.name for p in sweeps["admitsim"].iterdir() if p.is_dir())
+    assert jobs == ["0", "1", "2", "3"]
+    for job in jobs:
+        ours, hydras = _job_files(sweeps["admitsim"], job), _job_files(sweeps["joblib"], job)
+        assert ours == hydras, job
+        assert ours[3]["ticks"] > 0
 
 
 @pytest.mark.sim

@@ -5,7 +5,7 @@ header: |-
   admitsim ${admitsim_version:}: mass-adaptive admittance control of a UR5e
   (Gholampour, Slightam, Beaver: Mass-Adaptive Admittance Control for Robotic Manipulators).
 footer: |-
-  Sweeps: -m k=300,1000 payload.mass=0.5,1.5 (hydra/launcher=joblib|ray_local|slurm).
+  Sweeps: -m k=300,1000 payload.mass=0.5,1.5 (hydra/launcher=admitsim|joblib|ray_local|slurm).
   Hydra's own options: --hydra-help. Tables from run folders: python -m runners.tables DIR.
 template: |-
   ${hydra.help.header}

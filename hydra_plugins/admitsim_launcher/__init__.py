@@ -1,0 +1,1 @@
+"""admitsim's Hydra launcher (``hydra/launcher: admitsim``): see :mod:`.launcher`."""
