@@ -237,6 +237,94 @@ def test_partial_runs_are_read_as_partial(sweep_copy):
     assert "(2 partial)" in report and "recomputed from time-series chunks" in report
 
 
+def test_a_simulated_trial_read_twice_is_counted_once(sweep_dir, tmp_path):
+    """The same sweep read from two folders (a copy, or the sweep run again elsewhere): each
+    simulated trial is counted once, so Table 2's N and standard deviations are those of one
+    sweep, and every repeat is listed as skipped with the run kept. A complete run is kept
+    before a partial repeat; a real robot's runs with one config are each a trial of their
+    own, and all are kept."""
+    again = tmp_path / "again"
+    shutil.copytree(sweep_dir, again)
+    once, twice = collect([sweep_dir]), collect([sweep_dir, again])
+    assert len(twice.runs) == len(once.runs) == len(JOBS) and len(twice.skipped) == len(JOBS)
+    assert all("the same simulated trial as" in s.reason for s in twice.skipped)
+    n = table2(once.runs).data.set_index("exp")["n"]
+    assert table2(twice.runs).data.set_index("exp")["n"].equals(n) and n.loc[3] == 2
+
+    # The newer copy of run 2 is partial: the complete one is kept.
+    m = json.loads((again / "2" / "metrics.json").read_text())
+    (again / "2" / "metrics.json").write_text(json.dumps({**m, "partial": True}))
+    kept = {r.path.name: r.path for r in collect([sweep_dir, again]).runs}
+    assert kept["2"] == sweep_dir / "2"
+
+    # On a robot (backend.name rtde, not simulated), one config run twice is two trials.
+    for root in (sweep_dir, again):
+        src = root / "0" / ".hydra" / "config.yaml"
+        cfg = yaml.safe_load(src.read_text())
+        cfg["backend"] = {**cfg["backend"], "name": "rtde"}
+        dst = tmp_path / f"robot_{root.name}" / "0"
+        shutil.copytree(root / "0", dst)
+        (dst / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    robot = collect([tmp_path / "robot_again", tmp_path / f"robot_{sweep_dir.name}"])
+    assert len(robot.runs) == 2 and not robot.skipped
+
+
+def test_linked_run_folders_are_read_once_and_a_link_loop_ends(sweep_dir, tmp_path):
+    """A folder of chosen runs made of symbolic links to a sweep's job folders is read (a
+    link had been skipped without a word); a folder reached twice, by a link and as itself,
+    is one run; a link back up to its own parent does not loop."""
+    chosen = tmp_path / "chosen"
+    chosen.mkdir()
+    (chosen / "exp3_seed0").symlink_to(sweep_dir / "2", target_is_directory=True)
+    (chosen / "exp3_seed1").symlink_to(sweep_dir / "3", target_is_directory=True)
+    (chosen / "loop").symlink_to(chosen, target_is_directory=True)
+    coll = collect([chosen])
+    assert sorted(r.path.name for r in coll.runs) == ["exp3_seed0", "exp3_seed1"]
+    assert not coll.skipped
+    both = collect([chosen, sweep_dir])
+    assert len(both.runs) == len(JOBS) and not both.skipped
+
+
+def test_a_second_call_removes_its_own_stale_files_and_nothing_else(sweep_copy, tmp_path,
+                                                                     capsys):
+    """The tables written into a folder, then again after the runs changed: the files the
+    first call wrote and the second did not (its skipped.csv; Figs. 4/5 of every run after a
+    call with --each) are removed and named; a user's file, a link and a name that leaves
+    the folder stay, whatever the record lists."""
+    from admitsim.commands.figures import main as figures
+    from admitsim.commands.tables import TABLES_RECORD
+    from admitsim.commands.tables import main as tables
+
+    (sweep_copy / "7" / "metrics.json").write_text("[1, 2]")  # skipped: skipped.csv
+    out = tmp_path / "out"
+    assert tables([str(sweep_copy), "--out", str(out), "--quiet"]) == 0
+    assert (out / "skipped.csv").exists()
+    (out / "notes.md").write_text("mine")
+    outside = tmp_path / "outside.md"
+    outside.write_text("mine too")
+    (out / "linked.md").symlink_to(outside)
+    with (out / TABLES_RECORD).open("a") as f:
+        f.write("notes2.md\n../outside.md\nlinked.md\n")
+    (out / "notes2.md").mkdir()  # listed, but a folder
+    shutil.rmtree(sweep_copy / "7")
+    assert tables([str(sweep_copy), "--out", str(out)]) == 0
+    assert "removed 1 file an earlier call wrote and this one did not (skipped.csv)" in \
+        capsys.readouterr().out
+    assert not (out / "skipped.csv").exists() and (out / "table2.md").exists()
+    assert (out / "notes.md").read_text() == "mine" and outside.read_text() == "mine too"
+    assert (out / "linked.md").is_symlink() and (out / "notes2.md").is_dir()
+
+    figs = tmp_path / "figs"
+    assert figures([str(sweep_copy), "--out", str(figs), "--each", "--format", "png"]) == 0
+    each = {p.name for p in figs.glob("*.png")}
+    assert figures([str(sweep_copy), "--out", str(figs), "--format", "png"]) == 0
+    now = {p.name for p in figs.glob("*.png")}
+    per_run = {n for n in each if n.startswith("fig45_")}  # fig45_<job>: one per run
+    assert per_run and per_run.isdisjoint(now) and each - per_run <= now
+    assert any(n.startswith("fig45_exp") for n in now)  # one per experiment instead
+    assert f"removed {len(per_run)} files" in capsys.readouterr().out
+
+
 def test_a_run_stopped_between_its_time_series_and_its_metrics_is_read(sweep_copy):
     """A sweep's worker stopped by its launcher after joining the time series but before
     metrics.json: the run is read as partial, its metrics recomputed from the joined file,

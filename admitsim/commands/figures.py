@@ -13,12 +13,14 @@ from __future__ import annotations
 
 
 from admitsim.commands.tables import (
+    FIGURES_RECORD,
     OneLineParser,
     Printer,
     check_out,
     load_runs,
     path_arg,
     prog_name,
+    removed_note,
 )
 
 __all__ = ["FORMATS", "main"]
@@ -48,13 +50,16 @@ def main(argv: list[str] | None = None) -> int:
     check_out(p, args.out)
     coll = load_runs(args.dirs, prog)
     from admitsim.plots import write_figures
+    from admitsim.results.outputs import replace_outputs
 
     out = args.out or args.dirs[0] / "figures"
     files, messages = write_figures(coll, out, each=args.each, formats=formats)
+    stale = replace_outputs(out, files, FIGURES_RECORD)
     say = Printer(args.quiet)
     for m in messages:
         say(f"note: {m}")
     for s in coll.skipped:
         say(f"skipped {s.path}: {s.reason}")
-    say(f"{len(coll.runs)} runs read; wrote {len(files)} figure files to {out}")
+    say(f"{len(coll.runs)} runs read; wrote {len(files)} figure files to {out}"
+        f"{removed_note(stale)}")
     return 0

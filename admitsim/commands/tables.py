@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # pandas and the results load only once the arguments are good
     from admitsim.results import Collection
 
-__all__ = ["OneLineParser", "Printer", "check_out", "load_runs", "main", "parser",
-           "path_arg", "prog_name"]
+__all__ = ["FIGURES_RECORD", "TABLES_RECORD", "OneLineParser", "Printer", "check_out",
+           "load_runs", "main", "parser", "path_arg", "prog_name", "removed_note"]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -102,20 +102,38 @@ def main(argv: list[str] | None = None) -> int:
     check_out(p, args.out)
     coll = load_runs(args.dirs, prog)
     from admitsim.results import write_tables
+    from admitsim.results.outputs import replace_outputs
 
     out = args.out or args.dirs[0]
     report, files = write_tables(coll, out)
+    stale = replace_outputs(out, files, TABLES_RECORD)
     say = Printer(args.quiet)
     say(report)
-    say(f"wrote {len(files)} files to {out}")
+    say(f"wrote {len(files)} files to {out}{removed_note(stale)}")
     if args.figures:
         from admitsim.plots import write_figures
 
         figs, messages = write_figures(coll, Path(out) / "figures", each=args.each)
+        stale = replace_outputs(Path(out) / "figures", figs, FIGURES_RECORD)
         for m in messages:
             say(f"note: {m}")
-        say(f"wrote {len(figs)} figure files to {Path(out) / 'figures'}")
+        say(f"wrote {len(figs)} figure files to {Path(out) / 'figures'}{removed_note(stale)}")
     return 0
+
+
+#: The hidden files in which the tables and the figures list what they wrote
+#: (:func:`admitsim.results.outputs.replace_outputs`).
+TABLES_RECORD = ".admitsim-tables"
+FIGURES_RECORD = ".admitsim-figures"
+
+
+def removed_note(removed: Sequence[Path]) -> str:
+    """``; removed N files an earlier call wrote (a.md, b.csv)`` or nothing."""
+    if not removed:
+        return ""
+    names = ", ".join(p.name for p in removed[:6]) + (", ..." if len(removed) > 6 else "")
+    return (f"; removed {len(removed)} file{'s' * (len(removed) != 1)} an earlier call "
+            f"wrote and this one did not ({names})")
 
 
 class Printer:

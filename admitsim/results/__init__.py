@@ -15,6 +15,8 @@ Three modules, one concern each:
   :func:`push_table`, :func:`fig_push_displacement`).
 * :mod:`admitsim.results.six_axes`: Table 5 (the off-centre payload: orientation sag, torque
   compensation, centre of mass) and its figure (:func:`table5`, :func:`fig_orientation_sag`).
+* :mod:`admitsim.results.outputs`: what the tables and figures commands wrote into a folder,
+  so that their next call there removes its own stale files (:func:`replace_outputs`).
 
 Everything is importable from here: ``from admitsim.results import collect, write_tables``.
 """
@@ -40,6 +42,7 @@ _WHERE = {
     "find_run_dirs": "runs",
     "read_run": "runs",
     "runs_frame": "runs",
+    "replace_outputs": "outputs",
     "fig_orientation_sag": "six_axes",
     "table5": "six_axes",
     "Table": "tables",
@@ -70,6 +73,7 @@ __all__ = [
     "paper_experiment",
     "push_table",
     "read_run",
+    "replace_outputs",
     "report_markdown",
     "runs_frame",
     "table2",

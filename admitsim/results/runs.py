@@ -126,19 +126,22 @@ def find_run_dirs(roots: Iterable[Path | str]) -> list[Path]:
 
     A run folder holds ``metrics.json``, ``.hydra/``, ``timeseries.parquet`` or
     ``timeseries.chunks/``. Run folders are not searched further, nor are hidden folders
-    (``.hydra``, ``.submitit``).
+    (``.hydra``, ``.submitit``). Symbolic links to folders are followed (a sweep's runs
+    linked into a folder of chosen runs), each folder once, so a link back up ends there.
     """
     found: list[Path] = []
-    seen: set[Path] = set()
+    visited: set[Path] = set()  # resolved: a folder reached twice (a link, two roots) once
     for root in roots:
-        for dirpath, dirnames, filenames in os.walk(Path(root)):
+        for dirpath, dirnames, filenames in os.walk(Path(root), followlinks=True):
             here = Path(dirpath)
+            rp = here.resolve()
+            if rp in visited:
+                dirnames[:] = []
+                continue
+            visited.add(rp)
             names = set(filenames) | set(dirnames)
             if any(m in names for m in _RUN_MARKERS) and _is_run(names):
-                rp = here.resolve()
-                if rp not in seen:
-                    seen.add(rp)
-                    found.append(here)
+                found.append(here)
                 dirnames[:] = []
                 continue
             dirnames[:] = sorted(d for d in dirnames
@@ -292,7 +295,8 @@ def _run_without_metrics(path: Path, swept: dict, config: dict,
 
 
 def collect(roots: Sequence[Path | str]) -> Collection:
-    """Read every run folder under ``roots``; a folder that raises is skipped, not fatal."""
+    """Read every run folder under ``roots``; a folder that raises is skipped, not fatal. A
+    simulated trial found twice is counted once (:func:`_repeats`)."""
     runs: list[Run] = []
     skipped: list[Skipped] = []
     for d in find_run_dirs(roots):
@@ -302,7 +306,52 @@ def collect(roots: Sequence[Path | str]) -> Collection:
             first = str(err).splitlines()[0] if str(err) else ""
             r = Skipped(d, f"unreadable run data ({type(err).__name__}: {first[:160]})")
         (runs if isinstance(r, Run) else skipped).append(r)
+    repeats = _repeats(runs)
+    runs = [r for r in runs if r.path not in repeats]
+    skipped += [Skipped(path, why) for path, why in repeats.items()]
     return Collection(runs, skipped, [Path(r) for r in roots])
+
+
+#: Keys of a run's config that change nothing its trial does (where it may write).
+_NOT_THE_TRIAL = ("overwrite",)
+
+
+def _repeats(runs: Sequence[Run]) -> dict[Path, str]:
+    """The runs that repeat another's simulated trial, each with its reason: the same
+    resolved ``.hydra/config.yaml`` (its seed included) on a simulated engine gives the same
+    trial bit for bit, so a sweep read twice (copied, or run again into another folder) would
+    count each seed twice, and the tables' N and standard deviations would say so. Of each
+    such set the complete run is kept before a partial one, then the newest metrics. A real
+    robot's runs (``BackendConf.simulated`` false) repeat nothing, nor does a run without its
+    config."""
+    from admitsim.backends import BACKENDS, backend_module
+
+    same: dict[str, list[Run]] = {}
+    for r in runs:
+        backend = (r.config or {}).get("backend")
+        name = backend.get("name") if isinstance(backend, dict) else None
+        if name not in BACKENDS or not backend_module(name).SCHEMA.simulated:
+            continue
+        trial = {k: v for k, v in r.config.items() if k not in _NOT_THE_TRIAL}
+        same.setdefault(json.dumps(trial, sort_keys=True, default=str), []).append(r)
+    repeats: dict[Path, str] = {}
+    for group in same.values():
+        if len(group) < 2:
+            continue
+        kept = max(group, key=lambda r: (not r.partial, _mtime(r.path / "metrics.json")))
+        for r in group:
+            if r is not kept:
+                repeats[r.path] = (f"the same simulated trial as {kept.path} (identical "
+                                   ".hydra/config.yaml, seed included): counted once, "
+                                   "that run kept")
+    return repeats
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return float("-inf")
 
 
 def runs_frame(runs: Sequence[Run]) -> pd.DataFrame:
