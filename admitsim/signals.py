@@ -12,9 +12,11 @@ need not import the trial's modules for it.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 
-__all__ = ["KEEP_IGNORED", "STOP_SIGNALS", "held", "holding", "install", "say"]
+__all__ = ["KEEP_IGNORED", "STOP_SIGNALS", "held", "holding", "install", "note", "say",
+           "take_noted", "worker_handler"]
 
 STOP_SIGNALS: tuple[int, ...] = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
@@ -70,3 +72,36 @@ def held():
 def holding() -> bool:
     """Inside :func:`held`."""
     return _held > 0
+
+
+_noted: list[int] = []
+
+
+def note(signum: int, _frame=None) -> None:
+    """A handler that only notes a stop signal, for a process that must outlive one it is not
+    ready to act on: a sweep's worker between its trials (hydra_plugins/admitsim_launcher),
+    whose next trial, or the job about to start one, takes it (:func:`take_noted`)."""
+    _noted.append(signum)
+
+
+def take_noted() -> int | None:
+    """The first stop signal :func:`note` noted since the last call, or None; forgets them."""
+    first = _noted[0] if _noted else None
+    _noted.clear()
+    return first
+
+
+def worker_handler(parent: int):
+    """The stop-signal handler of a sweep's worker outside its trials: the signal is noted
+    (:func:`note`) for the job or trial that comes next, and the sweep's process, ``parent``,
+    acts on it. Once ``parent`` is gone (killed), nothing would ever collect the worker's
+    work, and the signal takes its default action: a plain ``kill`` ends an orphan."""
+
+    def handle(signum: int, frame) -> None:
+        if os.getppid() != parent:
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        note(signum, frame)
+
+    return handle

@@ -33,7 +33,7 @@ from admitsim.backends.base import Backend, BackendError, SafetyStop
 from admitsim.config import TrialConf
 from admitsim.controller import MassAdaptiveController
 from admitsim.recorder import RUN_DATA, Recorder, _json_default, run_data_in, write_json_atomic
-from admitsim.signals import holding
+from admitsim.signals import holding, take_noted
 from admitsim.signals import install as install_handler
 from admitsim.summary import METRICS, run_metrics, summary_line
 
@@ -120,6 +120,9 @@ class _Interrupt:
 
     def install(self) -> None:
         self._old = install_handler(self._handle)
+        # A stop signal noted just before (a sweep's worker notes them between trials,
+        # admitsim.signals.note): this trial stops at its first tick, its folder written.
+        self.signal = take_noted()
 
     def _handle(self, signum, _frame) -> None:
         cut = not self.hold and not holding()  # not while stopping, nor in a held clean-up

@@ -123,14 +123,17 @@ def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, l
         assert not (sweep / job / "metrics.json").exists(), job
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
+                         ids=["ctrl-c", "sigterm", "sighup"])
 def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp_path, sig):
     """Three jobs on two workers, the first long: once the two short ones are done, one
-    worker idles. A Ctrl-C (SIGINT) or a SIGTERM to the sweep's whole process group (as
-    Slurm's scancel or a service manager sends) reaches it too. Its default action had ended
-    it, and loky then killed the busy worker: the long trial lost its metrics.json and the
-    sweep printed a traceback. admitsim's launcher makes its workers ignore stop signals
-    outside their trials: the long trial ends 'interrupted' with every tick, exit 130."""
+    worker idles. A Ctrl-C (SIGINT), a SIGTERM (as Slurm's scancel or a service manager
+    sends) or a SIGHUP (a closed terminal) to the sweep's whole process group reaches it too.
+    Its default action had ended it, and loky then killed the busy worker: the long trial
+    lost its metrics.json and the sweep printed a traceback. admitsim's launcher has its
+    workers note stop signals outside their trials: the long trial ends 'interrupted' with
+    every tick, exit 130, one line. (A SIGHUP had also ended loky's resource tracker, and the
+    one started again printed a traceback per temporary file.)"""
     sweep = tmp_path / "sweep"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
@@ -154,6 +157,109 @@ def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp
     assert m["failure_reason"] == "interrupted"
     df, partial = read_timeseries(sweep / "0")
     assert not partial and len(df) == m["ticks"] > 5000
+
+
+def _loky_workers(parent: int) -> list[int]:
+    """The pids of ``parent``'s loky workers (as the sweeper finds them, from /proc)."""
+    from admitsim.commands.run import _is_loky_worker
+
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == parent and \
+                    _is_loky_worker((stat.parent / "cmdline").read_bytes()):
+                pids.append(int(stat.parent.name))
+        except (OSError, ValueError, IndexError):
+            continue
+    return pids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_a_sighup_to_a_worker_ends_its_trial_and_an_orphaned_worker_can_be_ended(tmp_path):
+    """Two long trials on two workers. A SIGHUP sent to one worker ends its trial
+    'interrupted' (its handler is the trial's while it runs; the launcher's workers had
+    ignored SIGHUP, so the trial never took it). Then the sweep's process is killed (kill -9):
+    the other trial runs on, and once it is stopped too the orphaned, idle workers are ended
+    by a plain SIGTERM, which they had ignored."""
+    sweep = tmp_path / "sweep"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "run.py"), "-m", "exp=4", "task.timeout_s=500",
+         "max_duration_s=600", "seed=0,1", "hydra.launcher.n_jobs=2",
+         f"hydra.sweep.dir={sweep}"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
+    workers: list[int] = []
+    try:
+        for job in ("0", "1"):
+            wait_for_chunk(sweep / job, proc)
+        workers[:] = _loky_workers(proc.pid)
+        assert len(workers) == 2, workers
+        jobs = {}
+        for w in workers:  # which worker runs which job: its open run.log
+            fds = Path(f"/proc/{w}/fd")
+            links = [os.readlink(fd) for fd in fds.iterdir()]
+            jobs[w] = next(j for j in ("0", "1") if str(sweep / j / "run.log") in links)
+        first, second = workers
+        os.kill(first, signal.SIGHUP)
+        metrics = sweep / jobs[first] / "metrics.json"
+        t0 = time.monotonic()
+        while not metrics.exists():
+            assert time.monotonic() - t0 < 60, "the SIGHUP did not end the trial"
+            time.sleep(0.05)
+        assert json.loads(metrics.read_text())["failure_reason"] == "interrupted"
+        proc.kill()  # the sweep's process is gone; the workers are orphans now
+        proc.wait(timeout=30)  # (not communicate: the workers hold its pipes open)
+        os.kill(second, signal.SIGINT)  # its trial's own handler: it ends and writes
+        metrics = sweep / jobs[second] / "metrics.json"
+        t0 = time.monotonic()
+        while not metrics.exists():
+            assert time.monotonic() - t0 < 60, "the orphan's trial did not end"
+            time.sleep(0.05)
+        assert json.loads(metrics.read_text())["failure_reason"] == "interrupted"
+        time.sleep(0.5)  # both idle in loky's loop, or blocked sending to the dead parent
+        for w in workers:
+            if _alive(w):
+                os.kill(w, signal.SIGTERM)
+        t0 = time.monotonic()
+        while any(_alive(w) for w in workers):
+            assert time.monotonic() - t0 < 10, "an orphaned worker survived a SIGTERM"
+            time.sleep(0.05)
+    finally:  # nothing left running, whatever failed
+        for pid in [*_loky_workers(proc.pid), *workers]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        proc.kill()
+        proc.wait(timeout=30)
+
+
+def test_a_stop_signal_noted_before_a_trial_stops_it_at_its_first_tick(tmp_path):
+    """A sweep's worker notes a stop signal that comes while no trial runs (its composition,
+    between jobs): the trial that starts next takes it and ends 'interrupted', its folder
+    written, instead of running to its end."""
+    from fakes import FakeBackend
+
+    from admitsim.cli import compose
+    from admitsim.config import validate
+    from admitsim.signals import note, take_noted
+    from admitsim.trial import run_trial
+
+    assert take_noted() is None
+    note(signal.SIGINT)
+    m = run_trial(validate(compose(["exp=3", "max_duration_s=3"])), tmp_path / "run",
+                  backend_factory=FakeBackend, quiet=True)
+    assert m["failure_reason"] == "interrupted" and m["ticks"] <= 1
+    assert (tmp_path / "run" / "metrics.json").exists() and take_noted() is None
 
 
 def test_only_joblibs_workers_are_passed_a_sigterm():

@@ -68,23 +68,31 @@ def test_default_launcher_is_admitsims_joblib_on_every_core():
     assert "AdmitsimLauncher" in [c.__name__ for c in Plugins.instance().discover(Launcher)]
 
 
-def test_the_launcher_sets_hydras_state_once_per_worker_and_sweep(monkeypatch):
-    """A worker unpickles the sweep's state and sets Hydra's singletons from it on its first
-    job of a sweep only; its later jobs reuse the same objects; another sweep (a new key) sets
-    them again."""
-    import pickle
-
+def test_the_launcher_scans_for_plugins_once_and_hands_one_worker_to_hydras(monkeypatch):
+    """A worker sets Hydra's singletons from each job's copy of the sweep's state, as Hydra's
+    launcher does, but keeps the Plugins it found on its first job (Hydra's scans for them
+    again each time). With n_jobs=1 joblib runs the jobs in the sweep's own process: they go
+    to Hydra's own launcher, unchanged (its callbacks see the live objects)."""
+    from hydra.core.plugins import Plugins
+    from hydra.core.singleton import Singleton
     from hydra_plugins.admitsim_launcher import launcher
+    from hydra_plugins.hydra_joblib_launcher import _core
+    from omegaconf.basecontainer import BaseContainer
 
-    monkeypatch.setattr(launcher, "_held", {})
+    saved, resolvers = dict(Singleton._instances), dict(BaseContainer._resolvers)
+    try:
+        plugins = Plugins.instance()
+        state = Singleton.get_state()
+        assert Plugins not in state["instances"]
+        store = state["instances"]
+        launcher._set_state(state)
+        assert Singleton._instances is store and Singleton._instances[Plugins] is plugins
+    finally:
+        Singleton._instances, BaseContainer._resolvers = saved, resolvers
     calls = []
-    monkeypatch.setattr(launcher.Singleton, "set_state", staticmethod(calls.append))
-    state = pickle.dumps(("context", {"k": 300}, "task", {"instances": {}}))
-    first = launcher._shared("sweep-a", state)
-    assert first == ("context", {"k": 300}, "task") and len(calls) == 1
-    assert launcher._shared("sweep-a", state) is first and len(calls) == 1
-    other = pickle.dumps(("context", {"k": 1800}, "task", {"instances": {}}))
-    assert launcher._shared("sweep-b", other)[1] == {"k": 1800} and len(calls) == 2
+    monkeypatch.setattr(_core, "launch", lambda **kw: calls.append(kw) or ["hydra's"])
+    one = launcher.AdmitsimLauncher(n_jobs=1)
+    assert one.launch([["k=100"]], 0) == ["hydra's"] and calls[0]["launcher"] is one
 
 
 @pytest.mark.parametrize("option, target, needs", [
@@ -240,12 +248,14 @@ def _job_files(sweep: Path, job: str) -> tuple:
 @pytest.mark.sim
 def test_admitsims_launcher_runs_the_jobs_hydras_joblib_launcher_runs(tmp_path):
     """Four jobs on two workers through admitsim's launcher and through Hydra's own joblib
-    launcher: each job's config, overrides, Hydra settings and metrics are the same."""
+    launcher: each job's config, overrides, Hydra settings, metrics and what a Hydra callback
+    saw are the same."""
     sweeps = {}
     for name in ("admitsim", "joblib"):
         sweeps[name] = tmp_path / name
         cmd = [sys.executable, "run.py", "-m", "exp=1,3", "seed=0,1", "+scenario=push",
                "max_duration_s=0.6", f"hydra/launcher={name}", "hydra.launcher.n_jobs=2",
+               "+hydra.callbacks.count._target_=tests.hydra_callback.JobCounter",
                f"hydra.sweep.dir={sweeps[name]}"]
         proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
                               timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
@@ -256,6 +266,9 @@ def test_admitsims_launcher_runs_the_jobs_hydras_joblib_launcher_runs(tmp_path):
         ours, hydras = _job_files(sweeps["admitsim"], job), _job_files(sweeps["joblib"], job)
         assert ours == hydras, job
         assert ours[3]["ticks"] > 0
+        # Each job's callback starts from the sweep's state, not from an earlier job's.
+        for sweep in sweeps.values():
+            assert (sweep / job / "jobs_seen.txt").read_text() == "1", (sweep, job)
 
 
 @pytest.mark.sim

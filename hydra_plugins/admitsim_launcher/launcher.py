@@ -1,15 +1,23 @@
-"""admitsim's launcher: Hydra's joblib launcher, with Hydra's state sent once per worker.
+"""admitsim's launcher: Hydra's joblib launcher, with Hydra's state pickled once a sweep.
 
 Hydra's joblib launcher sends each job the sweep's whole state: its config, the config
 loader and every config it knows, the task function and Hydra's singletons (about 130 kB).
 Measured per job on the project's 2-core machine: about 20 ms to pickle it in the sweep's
-process, 8-10 ms to unpickle it in the worker, and 20-26 ms to set Hydra's singletons from it
-(they look for Hydra's plugins again), about 50 ms of CPU a job on cores the trials fill.
-This launcher pickles that state once per sweep; each worker unpickles it, and sets Hydra's
-state, on its first job of the sweep, and its later jobs reuse it, as Hydra's basic launcher
-reuses it for every job in its one process. Everything else is the joblib launcher's: the same options (``n_jobs``,
-``backend``, ...), loky's processes, and each job composed and run by Hydra's own
-``run_job``, so its folder, ``.hydra/`` files and return are the same.
+process, 8-10 ms to unpickle it in the worker, and 20-26 ms to set Hydra's singletons from it,
+most of that a new scan for Hydra's plugins: about 50 ms of CPU a job on cores the trials
+fill. This launcher pickles the state once per sweep and sends the same bytes with every job;
+a worker unpickles them for each job, as before (so each job starts from the sweep's state,
+callbacks included, as with Hydra's launcher), and scans for plugins on its first job only
+(the plugins a process finds do not change while it runs). With ``n_jobs=1`` joblib runs the
+jobs in the sweep's own process, and this launcher hands them to Hydra's, unchanged.
+
+A worker's stop signals (SIGINT, SIGTERM, SIGHUP) are noted, not acted on, outside its
+trials (:func:`_worker_init`): a Ctrl-C to the whole process group, or a SIGTERM to it, had
+ended an idle worker, and loky then killed the busy ones mid-trial. The job about to start a
+trial, or the trial, takes the noted signal (:func:`admitsim.signals.take_noted`); a worker
+whose sweep process is gone takes a stop signal's default action, so that a plain ``kill``
+still ends it. Everything else is the joblib launcher's: the same options (``n_jobs``,
+``backend``, ...), loky's processes, each job composed and run by Hydra's own ``run_job``.
 
 Selected in conf/config.yaml (``override hydra/launcher: admitsim``); Hydra's own
 ``hydra/launcher=joblib`` still works.
@@ -18,12 +26,11 @@ Selected in conf/config.yaml (``override hydra/launcher: admitsim``); Hydra's ow
 # No `from __future__ import annotations`: Hydra executes this module before it is in
 # sys.modules, where dataclasses cannot resolve string annotations.
 import logging
+import os
 import pickle
-import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
@@ -44,41 +51,55 @@ class AdmitsimLauncherConf(JobLibLauncherConf):
 ConfigStore.instance().store(group="hydra/launcher", name="admitsim", node=AdmitsimLauncherConf,
                              provider="admitsim")
 
-#: In a worker: the sweep whose state it holds, and that state.
-_held: dict[str, Any] = {}
-
-
-def _shared(key: str, state: bytes) -> tuple:
-    """The sweep's (hydra_context, config, task_function) in this worker, unpickled and
-    Hydra's singletons set from ``state`` on the sweep's first job here."""
-    if _held.get("key") != key:
-        hydra_context, config, task_function, singletons = pickle.loads(state)
-        setup_globals()
-        Singleton.set_state(singletons)
-        _held.clear()
-        _held.update(key=key, shared=(hydra_context, config, task_function))
-    return _held["shared"]
-
-
 def _worker_init() -> None:
-    """A worker's stop signals are ignored outside its trials: a Ctrl-C (SIGINT to the whole
-    process group) or a SIGTERM to it reached an idle worker, whose default action ended it,
-    and loky then killed the busy ones, whose trials lost their metrics.json. The sweep's own
-    process takes the stop (:class:`admitsim.commands.run.SweepInterrupt`: no further job runs),
-    and each trial sets its own handlers while it runs (:class:`admitsim.trial._Interrupt`)
-    and puts these back after. loky ends its workers with SIGKILL, which nothing ignores."""
+    """Run by loky in each worker before its first job: stop signals are noted
+    (:func:`admitsim.signals.worker_handler`), and a trial's own handlers replace these while
+    it runs (:class:`admitsim.trial._Interrupt`). A worker whose sweep process has gone takes
+    the signal's default action instead. SIGHUP stays ignored where the worker was started
+    ignoring it (``nohup``). loky ends its workers with SIGKILL, which no handler delays.
+    (The handler keeps the sweep's pid itself: Hydra's plugin scan executes this module
+    again in the worker, which would give a module global of it a second copy.)"""
+    from admitsim.signals import install, worker_handler
+
+    install(worker_handler(os.getppid()))
+
+
+def _tracker_keeps_sighup_blocked() -> None:
+    """loky's resource tracker (one process per sweep, which removes the workers' temporary
+    files) ignores SIGINT and SIGTERM but not SIGHUP: a SIGHUP to the sweep's process group
+    ended it, and the one loky started again printed a traceback for every file it had not
+    been told of. loky blocks the signals it lists while it starts the tracker, and the
+    tracker unblocks only the two it ignores: with SIGHUP on that list the tracker keeps it
+    blocked. Before the tracker starts; a no-op where the list is not loky's to extend."""
     import signal
 
-    from admitsim.signals import STOP_SIGNALS
+    try:
+        from joblib.externals.loky.backend import resource_tracker
+    except ImportError:
+        return
+    listed = getattr(resource_tracker, "_IGNORED_SIGNALS", None)
+    hup = getattr(signal, "SIGHUP", None)
+    if isinstance(listed, tuple) and hup is not None and hup not in listed:
+        resource_tracker._IGNORED_SIGNALS = (*listed, hup)
 
-    for sig in STOP_SIGNALS:
-        signal.signal(sig, signal.SIG_IGN)
+
+def _set_state(singletons: dict) -> None:
+    """``Singleton.set_state``, reusing this process's ``Plugins`` when it has one: Hydra's
+    own sets a new one each time, which scans every plugin module again."""
+    from hydra.core.plugins import Plugins
+
+    plugins = Singleton._instances.get(Plugins)
+    if plugins is not None:
+        singletons["instances"][Plugins] = plugins
+    Singleton.set_state(singletons)
 
 
-def execute_job(idx: int, overrides: Sequence[str], key: str, state: bytes) -> JobReturn:
-    """One job in a worker: Hydra's ``execute_job`` with the state from :func:`_shared`."""
-    hydra_context, config, task_function = _shared(key, state)
+def execute_job(idx: int, overrides: Sequence[str], state: bytes) -> JobReturn:
+    """One job in a worker: Hydra's ``execute_job`` on the sweep's state, unpickled from the
+    bytes that every job of the sweep shares."""
+    hydra_context, config, task_function, singletons = pickle.loads(state)
     setup_globals()
+    _set_state(singletons)
     sweep_config = hydra_context.config_loader.load_sweep_config(config, list(overrides))
     with open_dict(sweep_config):
         sweep_config.hydra.job.id = f"{sweep_config.hydra.job.name}_{idx}"
@@ -90,14 +111,19 @@ def execute_job(idx: int, overrides: Sequence[str], key: str, state: bytes) -> J
 
 
 class AdmitsimLauncher(JoblibLauncher):
-    """:class:`JoblibLauncher` that sends Hydra's state to each worker once per sweep."""
+    """:class:`JoblibLauncher` that pickles Hydra's state once per sweep, not once per job."""
 
     def launch(self, job_overrides: Sequence[Sequence[str]],
                initial_job_idx: int) -> Sequence[JobReturn]:
-        from hydra_plugins.hydra_joblib_launcher._core import process_joblib_cfg
-        from joblib import Parallel, delayed, parallel_config
+        from hydra_plugins.hydra_joblib_launcher import _core
+        from joblib import Parallel, delayed, effective_n_jobs, parallel_config
         from joblib.externals import cloudpickle
 
+        with parallel_config(backend="loky"):
+            sequential = effective_n_jobs(self.joblib.get("n_jobs", -1)) == 1
+        if sequential:  # joblib would run the jobs here, in this process: Hydra's own way
+            return _core.launch(launcher=self, job_overrides=job_overrides,
+                                initial_job_idx=initial_job_idx)
         setup_globals()
         assert self.config is not None and self.task_function is not None
         assert self.hydra_context is not None
@@ -106,7 +132,7 @@ class AdmitsimLauncher(JoblibLauncher):
         sweep_dir.mkdir(parents=True, exist_ok=True)
         joblib_cfg = self.joblib
         joblib_cfg["backend"] = "loky"  # as Hydra's: its threading backend cannot run Hydra
-        process_joblib_cfg(joblib_cfg)
+        _core.process_joblib_cfg(joblib_cfg)
         log.info("Joblib.Parallel({}) is launching {} jobs".format(
             ",".join(f"{k}={v}" for k, v in joblib_cfg.items()), len(job_overrides)))
         log.info(f"Launching jobs, sweep output dir : {sweep_dir}")
@@ -115,11 +141,11 @@ class AdmitsimLauncher(JoblibLauncher):
         # cloudpickle, as loky would: the task function may live in __main__ (run.py).
         state = cloudpickle.dumps((self.hydra_context, self.config, self.task_function,
                                    Singleton.get_state()))
-        key = uuid.uuid4().hex
         options = {k: v for k, v in joblib_cfg.items() if k != "backend"}
+        _tracker_keeps_sighup_blocked()
         with parallel_config(backend="loky", initializer=_worker_init):
             runs = Parallel(**options)(
-                delayed(execute_job)(initial_job_idx + idx, overrides, key, state)
+                delayed(execute_job)(initial_job_idx + idx, overrides, state)
                 for idx, overrides in enumerate(job_overrides))
         assert isinstance(runs, list)
         for run in runs:

@@ -67,7 +67,15 @@ class AdmitsimSweeper(BasicSweeper):
         from admitsim.commands.run import SweepInterrupt
 
         with SweepInterrupt(self.config.hydra.sweep.dir) as stop:
-            returns = super().sweep(arguments)
+            try:
+                returns = super().sweep(arguments)
+            except Exception:
+                if not stop.interrupted:
+                    raise
+                # The stop signal ended a worker that had no handler yet (still starting),
+                # and the launcher's pool failed with it: that is the interrupt, in one line.
+                log.debug("the launcher failed after the sweep was interrupted", exc_info=True)
+                returns = None
         if stop.interrupted:
             raise KeyboardInterrupt  # the one line and exit 130 (admitsim.cli.run_hydra_app)
         return returns
