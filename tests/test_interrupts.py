@@ -182,6 +182,15 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _ended_by(run: Path, what: str, timeout: float = 60.0) -> str:
+    """Wait for ``run``'s metrics.json; its failure reason."""
+    t0 = time.monotonic()
+    while not (run / "metrics.json").exists():
+        assert time.monotonic() - t0 < timeout, f"{what} did not end the trial in {run}"
+        time.sleep(0.05)
+    return json.loads((run / "metrics.json").read_text())["failure_reason"]
+
+
 def test_a_sighup_to_a_worker_ends_its_trial_and_an_orphaned_worker_can_be_ended(tmp_path):
     """Two long trials on two workers. A SIGHUP sent to one worker ends its trial
     'interrupted' (its handler is the trial's while it runs; the launcher's workers had
@@ -210,21 +219,11 @@ def test_a_sighup_to_a_worker_ends_its_trial_and_an_orphaned_worker_can_be_ended
             jobs[w] = next(j for j in ("0", "1") if str(sweep / j / "run.log") in links)
         first, second = workers
         os.kill(first, signal.SIGHUP)
-        metrics = sweep / jobs[first] / "metrics.json"
-        t0 = time.monotonic()
-        while not metrics.exists():
-            assert time.monotonic() - t0 < 60, "the SIGHUP did not end the trial"
-            time.sleep(0.05)
-        assert json.loads(metrics.read_text())["failure_reason"] == "interrupted"
+        assert _ended_by(sweep / jobs[first], "the SIGHUP") == "interrupted"
         proc.kill()  # the sweep's process is gone; the workers are orphans now
         proc.wait(timeout=30)  # (not communicate: the workers hold its pipes open)
         os.kill(second, signal.SIGINT)  # its trial's own handler: it ends and writes
-        metrics = sweep / jobs[second] / "metrics.json"
-        t0 = time.monotonic()
-        while not metrics.exists():
-            assert time.monotonic() - t0 < 60, "the orphan's trial did not end"
-            time.sleep(0.05)
-        assert json.loads(metrics.read_text())["failure_reason"] == "interrupted"
+        assert _ended_by(sweep / jobs[second], "the orphan's SIGINT") == "interrupted"
         time.sleep(0.5)  # both idle in loky's loop, or blocked sending to the dead parent
         for w in workers:
             if _alive(w):

@@ -95,6 +95,30 @@ def test_the_launcher_scans_for_plugins_once_and_hands_one_worker_to_hydras(monk
     assert one.launch([["k=100"]], 0) == ["hydra's"] and calls[0]["launcher"] is one
 
 
+def test_a_stop_signal_a_worker_noted_while_idle_is_dropped_when_its_next_job_starts(
+        monkeypatch):
+    """A signal that reached a worker between jobs (sent to it alone, or before a later
+    batch or sweep) is not carried into the next job: that job would have been skipped, in
+    a sweep that then exited 0. The sweep's own process decides whether the sweep stops."""
+    import signal
+
+    from hydra_plugins.admitsim_launcher import launcher
+
+    from admitsim.signals import note, take_noted
+
+    class Started(Exception):
+        pass
+
+    def loads(_state):
+        assert take_noted() is None  # dropped before anything of the job ran
+        raise Started
+
+    note(signal.SIGINT)
+    monkeypatch.setattr(launcher.pickle, "loads", loads)
+    with pytest.raises(Started):
+        launcher.execute_job(0, ["k=100"], b"")
+
+
 @pytest.mark.parametrize("option, target, needs", [
     ("admitsim", "AdmitsimLauncher", None),
     ("joblib", "JoblibLauncher", None),

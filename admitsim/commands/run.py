@@ -26,7 +26,7 @@ from omegaconf import DictConfig
 
 from admitsim import CONF_DIR
 from admitsim.cli import run_hydra_app
-from admitsim.signals import holding, say, take_noted
+from admitsim.signals import holding, say
 from admitsim.signals import install as install_handler
 
 __all__ = ["main"]
@@ -54,13 +54,11 @@ def app(cfg: DictConfig) -> dict:
         warning = stability_verdict(trial_conf)
         if warning:
             print(warning, file=sys.stderr, flush=True)
-        # Last before the trial: the sweep stopped, or a stop signal reached this worker
-        # (admitsim's launcher notes them outside trials: admitsim.signals.note).
-        noted, marked = take_noted(), SweepInterrupt.marked(hc.sweep.dir)
-        if marked or noted is not None:
-            why = "the sweep was interrupted" if marked else \
-                f"a stop signal ({signal.Signals(noted).name}) reached its worker"
-            print(f"admitsim: job {hc.job.num} not run: {why}", file=sys.stderr, flush=True)
+        # Last before the trial. (A stop signal that reaches admitsim's launcher's worker
+        # from here on is noted, and the trial takes it at its first tick.)
+        if SweepInterrupt.marked(hc.sweep.dir):
+            print(f"admitsim: job {hc.job.num} not run: the sweep was interrupted",
+                  file=sys.stderr, flush=True)
             return {}
     # The folder was checked before the run (it held no run, or overwrite=true).
     metrics = run_trial(trial_conf, out_dir=hc.runtime.output_dir,

@@ -13,10 +13,11 @@ jobs in the sweep's own process, and this launcher hands them to Hydra's, unchan
 
 A worker's stop signals (SIGINT, SIGTERM, SIGHUP) are noted, not acted on, outside its
 trials (:func:`_worker_init`): a Ctrl-C to the whole process group, or a SIGTERM to it, had
-ended an idle worker, and loky then killed the busy ones mid-trial. The job about to start a
-trial, or the trial, takes the noted signal (:func:`admitsim.signals.take_noted`); a worker
-whose sweep process is gone takes a stop signal's default action, so that a plain ``kill``
-still ends it. Everything else is the joblib launcher's: the same options (``n_jobs``,
+ended an idle worker, and loky then killed the busy ones mid-trial. One noted while a job
+prepares its trial ends that trial at its first tick (:func:`admitsim.signals.take_noted`);
+one noted while the worker waits for a job is dropped when the next job starts (the sweep's
+process, which took it too, decides whether the sweep stops). A worker whose sweep process is
+gone takes a stop signal's default action, so that a plain ``kill`` still ends it. Everything else is the joblib launcher's: the same options (``n_jobs``,
 ``backend``, ...), loky's processes, each job composed and run by Hydra's own ``run_job``.
 
 Selected in conf/config.yaml (``override hydra/launcher: admitsim``); Hydra's own
@@ -96,7 +97,12 @@ def _set_state(singletons: dict) -> None:
 
 def execute_job(idx: int, overrides: Sequence[str], state: bytes) -> JobReturn:
     """One job in a worker: Hydra's ``execute_job`` on the sweep's state, unpickled from the
-    bytes that every job of the sweep shares."""
+    bytes that every job of the sweep shares. A stop signal the worker noted before the job
+    (while it waited for one) is dropped: the sweep's process took it too, and marks the
+    sweep when it stops it; one noted from here on ends this job's trial at its first tick."""
+    from admitsim.signals import take_noted
+
+    take_noted()
     hydra_context, config, task_function, singletons = pickle.loads(state)
     setup_globals()
     _set_state(singletons)

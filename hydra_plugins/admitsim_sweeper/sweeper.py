@@ -69,12 +69,13 @@ class AdmitsimSweeper(BasicSweeper):
         with SweepInterrupt(self.config.hydra.sweep.dir) as stop:
             try:
                 returns = super().sweep(arguments)
-            except Exception:
-                if not stop.interrupted:
+            except Exception as err:
+                if not (stop.interrupted and _pool_broken(err)):
                     raise
                 # The stop signal ended a worker that had no handler yet (still starting),
                 # and the launcher's pool failed with it: that is the interrupt, in one line.
-                log.debug("the launcher failed after the sweep was interrupted", exc_info=True)
+                log.debug("the launcher's pool broke after the sweep was interrupted",
+                          exc_info=True)
                 returns = None
         if stop.interrupted:
             raise KeyboardInterrupt  # the one line and exit 130 (admitsim.cli.run_hydra_app)
@@ -82,3 +83,12 @@ class AdmitsimSweeper(BasicSweeper):
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         """Every job was checked by :meth:`sweep`: nothing to compose again."""
+
+
+def _pool_broken(err: BaseException) -> bool:
+    """``err`` is loky's: a worker of the pool died (not a job's own failure)."""
+    try:
+        from joblib.externals.loky.process_executor import BrokenProcessPool
+    except ImportError:
+        return False
+    return isinstance(err, BrokenProcessPool)
