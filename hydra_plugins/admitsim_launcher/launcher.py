@@ -52,6 +52,7 @@ class AdmitsimLauncherConf(JobLibLauncherConf):
 ConfigStore.instance().store(group="hydra/launcher", name="admitsim", node=AdmitsimLauncherConf,
                              provider="admitsim")
 
+
 def _worker_init() -> None:
     """Run by loky in each worker before its first job: stop signals are noted
     (:func:`admitsim.signals.worker_handler`), and a trial's own handlers replace these while
