@@ -10,7 +10,7 @@ defaults:
   # Pushes on the payload or gripper (conf/disturbance/, admitsim/disturbances.py): none.
   - disturbance: none
   # -m sweeps run in parallel on this machine's cores: hydra-joblib-launcher with Hydra's
-  # state sent once per worker (hydra_plugins/admitsim_launcher), n_jobs=-1. Presets in
+  # state pickled once per sweep (hydra_plugins/admitsim_launcher), n_jobs=-1. Presets in
   # conf/hydra/launcher/: ray_local, ray_cluster, slurm (README: Sweeps).
   - override hydra/launcher: admitsim
   # Hydra's basic sweeper, which checks every job before the sweep starts

@@ -241,8 +241,8 @@ def test_a_simulated_trial_read_twice_is_counted_once(sweep_dir, tmp_path):
     """The same sweep read from two folders (a copy, or the sweep run again elsewhere): each
     simulated trial is counted once, so Table 2's N and standard deviations are those of one
     sweep, and every repeat is listed as skipped with the run kept. A complete run is kept
-    before a partial repeat; a real robot's runs with one config are each a trial of their
-    own, and all are kept."""
+    before a partial repeat; runs of one config whose results differ are all kept, with a
+    note; a real robot's runs with one config are each a trial of their own, all kept."""
     again = tmp_path / "again"
     shutil.copytree(sweep_dir, again)
     once, twice = collect([sweep_dir]), collect([sweep_dir, again])
@@ -256,6 +256,15 @@ def test_a_simulated_trial_read_twice_is_counted_once(sweep_dir, tmp_path):
     (again / "2" / "metrics.json").write_text(json.dumps({**m, "partial": True}))
     kept = {r.path.name: r.path for r in collect([sweep_dir, again]).runs}
     assert kept["2"] == sweep_dir / "2"
+
+    # One config, other results (the sweep run again by another version): both counted,
+    # each with a note, nothing dropped.
+    m = json.loads((again / "3" / "metrics.json").read_text())
+    (again / "3" / "metrics.json").write_text(json.dumps({**m, "sag_mm": m["sag_mm"] + 50}))
+    coll = collect([sweep_dir, again])
+    both = [r for r in coll.runs if r.path.name == "3"]
+    assert len(both) == 2 and all(p.path.name != "3" for p in coll.skipped)
+    assert all(any("but other results" in n for n in r.notes) for r in both)
 
     # On a robot (backend.name rtde, not simulated), one config run twice is two trials.
     for root in (sweep_dir, again):

@@ -75,9 +75,10 @@ def test_the_launcher_scans_for_plugins_once_and_hands_one_worker_to_hydras(monk
     to Hydra's own launcher, unchanged (its callbacks see the live objects)."""
     from hydra.core.plugins import Plugins
     from hydra.core.singleton import Singleton
-    from hydra_plugins.admitsim_launcher import launcher
     from hydra_plugins.hydra_joblib_launcher import _core
     from omegaconf.basecontainer import BaseContainer
+
+    from hydra_plugins.admitsim_launcher import launcher
 
     saved, resolvers = dict(Singleton._instances), dict(BaseContainer._resolvers)
     try:
@@ -102,9 +103,8 @@ def test_a_stop_signal_a_worker_noted_while_idle_is_dropped_when_its_next_job_st
     a sweep that then exited 0. The sweep's own process decides whether the sweep stops."""
     import signal
 
-    from hydra_plugins.admitsim_launcher import launcher
-
     from admitsim.signals import note, take_noted
+    from hydra_plugins.admitsim_launcher import launcher
 
     class Started(Exception):
         pass
@@ -117,6 +117,18 @@ def test_a_stop_signal_a_worker_noted_while_idle_is_dropped_when_its_next_job_st
     monkeypatch.setattr(launcher.pickle, "loads", loads)
     with pytest.raises(Started):
         launcher.execute_job(0, ["k=100"], b"")
+
+
+def test_only_a_broken_pool_after_an_interrupt_is_taken_for_the_interrupt():
+    """The sweeper reports loky's broken pool after a Ctrl-C as the interrupt (a worker
+    still starting died of the signal); any other error, a job's own, still propagates."""
+    from joblib.externals.loky.process_executor import BrokenProcessPool, TerminatedWorkerError
+
+    from hydra_plugins.admitsim_sweeper.sweeper import _pool_broken
+
+    assert _pool_broken(TerminatedWorkerError("SIGINT(-2)"))
+    assert _pool_broken(BrokenProcessPool("a task has failed to un-serialize"))
+    assert not _pool_broken(ValueError("a job's own failure"))
 
 
 @pytest.mark.parametrize("option, target, needs", [

@@ -314,16 +314,20 @@ def collect(roots: Sequence[Path | str]) -> Collection:
 
 #: Keys of a run's config that change nothing its trial does (where it may write).
 _NOT_THE_TRIAL = ("overwrite",)
+#: metrics.json keys that are the machine's clock, not the trial's outcome.
+_CLOCK = ("wall_time_s", "real_time_factor", "loop_wall_s", "physics_wall_s")
 
 
 def _repeats(runs: Sequence[Run]) -> dict[Path, str]:
-    """The runs that repeat another's simulated trial, each with its reason: the same
-    resolved ``.hydra/config.yaml`` (its seed included) on a simulated engine gives the same
-    trial bit for bit, so a sweep read twice (copied, or run again into another folder) would
-    count each seed twice, and the tables' N and standard deviations would say so. Of each
-    such set the complete run is kept before a partial one, then the newest metrics. A real
-    robot's runs (``BackendConf.simulated`` false) repeat nothing, nor does a run without its
-    config."""
+    """The runs that repeat another's simulated trial, each with its reason. The same resolved
+    ``.hydra/config.yaml`` (its seed included) on a simulated engine is the same trial, so a
+    sweep read twice (copied, or run again into another folder) would count each seed twice,
+    and the tables' N and standard deviations would say so. Such runs count once when their
+    metrics (the clock's aside) are the same too; a partial run counts as a repeat of a
+    complete one of its config. Runs of one config with different results (another version
+    of admitsim or of the engine) are all kept, each with a note. Of the repeats, the complete
+    run is kept before a partial one, then the newest metrics. A real robot's runs
+    (``BackendConf.simulated`` false) repeat nothing, nor does a run without its config."""
     from admitsim.backends import BACKENDS, backend_module
 
     same: dict[str, list[Run]] = {}
@@ -338,13 +342,32 @@ def _repeats(runs: Sequence[Run]) -> dict[Path, str]:
     for group in same.values():
         if len(group) < 2:
             continue
-        kept = max(group, key=lambda r: (not r.partial, _mtime(r.path / "metrics.json")))
+        outcomes: dict[str, list[Run]] = {}
         for r in group:
-            if r is not kept:
-                repeats[r.path] = (f"the same simulated trial as {kept.path} (identical "
-                                   ".hydra/config.yaml, seed included): counted once, "
-                                   "that run kept")
+            if not r.partial:
+                outcome = {k: v for k, v in r.metrics.items() if k not in _CLOCK}
+                key = json.dumps(outcome, sort_keys=True, default=str)
+                outcomes.setdefault(key, []).append(r)
+        keep = {id(r): _newest(rs) for rs in outcomes.values() for r in rs}
+        kept = list({id(k): k for k in keep.values()}.values())
+        fallback = kept[0] if kept else _newest(group)  # a partial run's: any complete one
+        for r in group:
+            k = keep.get(id(r), fallback)
+            if k is not r:
+                same_metrics = "" if r.partial else ", and the same metrics"
+                repeats[r.path] = (f"the same simulated trial as {k.path} (identical "
+                                   f".hydra/config.yaml, seed included{same_metrics}): "
+                                   "counted once, that run kept")
+        if len(kept) > 1:
+            for r in kept:
+                others = ", ".join(str(o.path) for o in kept if o is not r)
+                r.notes.append(f"the same .hydra/config.yaml as {others} but other results "
+                               "(another version of admitsim or of the engine?): each counted")
     return repeats
+
+
+def _newest(runs: Sequence[Run]) -> Run:
+    return max(runs, key=lambda r: _mtime(r.path / "metrics.json"))
 
 
 def _mtime(path: Path) -> float:

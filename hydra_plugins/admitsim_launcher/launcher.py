@@ -17,8 +17,10 @@ ended an idle worker, and loky then killed the busy ones mid-trial. One noted wh
 prepares its trial ends that trial at its first tick (:func:`admitsim.signals.take_noted`);
 one noted while the worker waits for a job is dropped when the next job starts (the sweep's
 process, which took it too, decides whether the sweep stops). A worker whose sweep process is
-gone takes a stop signal's default action, so that a plain ``kill`` still ends it. Everything else is the joblib launcher's: the same options (``n_jobs``,
-``backend``, ...), loky's processes, each job composed and run by Hydra's own ``run_job``.
+gone takes a stop signal's default action, so that a plain ``kill`` still ends it.
+
+Everything else is the joblib launcher's: the same options (``n_jobs``, ``backend``, ...),
+loky's processes, each job composed and run by Hydra's own ``run_job``.
 
 Selected in conf/config.yaml (``override hydra/launcher: admitsim``); Hydra's own
 ``hydra/launcher=joblib`` still works.

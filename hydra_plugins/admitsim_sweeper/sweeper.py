@@ -73,9 +73,15 @@ class AdmitsimSweeper(BasicSweeper):
                 if not (stop.interrupted and _pool_broken(err)):
                     raise
                 # The stop signal ended a worker that had no handler yet (still starting),
-                # and the launcher's pool failed with it: that is the interrupt, in one line.
+                # and the launcher's pool failed with it: that is the interrupt. loky then
+                # killed the other workers: a trial one of them ran may be partial.
                 log.debug("the launcher's pool broke after the sweep was interrupted",
                           exc_info=True)
+                from admitsim.signals import say
+
+                say("admitsim: a worker died of the stop signal while it was starting: a "
+                    "trial that was running may have lost its metrics (runners.tables reads "
+                    "it as partial)")
                 returns = None
         if stop.interrupted:
             raise KeyboardInterrupt  # the one line and exit 130 (admitsim.cli.run_hydra_app)
