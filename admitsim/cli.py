@@ -213,8 +213,10 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
 
     from admitsim.params import check_key
 
+    subdir = OmegaConf.to_container(master.hydra.sweep, resolve=False).get("subdir")
     check_output_dir("hydra.sweep.dir", _output_dir(master, "hydra.sweep.dir"),
-                     overwrite=master.get("overwrite") is True, n_jobs=len(jobs))
+                     overwrite=master.get("overwrite") is True, n_jobs=len(jobs),
+                     subdir=None if subdir == _HYDRA_SUBDIR else str(subdir))
     choices = set(OmegaConf.to_container(master.hydra.runtime.choices).keys())
     parser = OverridesParser.create()
     # A sweep's jobs share most of their override strings (all but the swept one, often):
@@ -513,11 +515,17 @@ def _output_dir(cfg: DictConfig, key: str):
             from None
 
 
+#: Hydra's own ``hydra.sweep.subdir``: a sweep's job folders are its job numbers.
+_HYDRA_SUBDIR = "${hydra.job.num}"
+
+
 def check_output_dir(key: str, value, *, overwrite: bool = False,
-                     n_jobs: int | None = None) -> None:
+                     n_jobs: int | None = None, subdir: str | None = None) -> None:
     """The run folder can be made: not empty (Hydra would write into the current folder), its
     nearest existing parent is a folder this user can create files in, and it holds no run
-    unless ``overwrite`` (a sweep's folder then holds no job folder past its ``n_jobs``)."""
+    unless ``overwrite`` (a sweep's folder then holds no job folder past its ``n_jobs``).
+    ``subdir``: a sweep's ``hydra.sweep.subdir`` when it is not Hydra's default (job folders
+    named otherwise than by number)."""
     if value is None:
         return  # an interpolation only Hydra's runtime resolves: Hydra checks it
     if not str(value).strip():
@@ -527,11 +535,11 @@ def check_output_dir(key: str, value, *, overwrite: bool = False,
         raise ConfigError(key, str(value)[:120], f"expected a folder that can be written ({why})")
     path = Path(str(value)).absolute()
     if path.is_dir():
-        _check_no_run_in(key, str(value), path, overwrite, n_jobs)
+        _check_no_run_in(key, str(value), path, overwrite, n_jobs, subdir)
 
 
 def _check_no_run_in(key: str, value: str, path: Path, overwrite: bool,
-                     n_jobs: int | None) -> None:
+                     n_jobs: int | None, subdir: str | None = None) -> None:
     """A run folder that holds a run, or a sweep folder that holds a sweep's jobs, is not
     written into: the new trial would replace the old one's files (and a killed run's chunks
     would be joined into the new time series). The default folders are new for each run.
@@ -541,6 +549,18 @@ def _check_no_run_in(key: str, value: str, path: Path, overwrite: bool,
 
     if overwrite:
         if key != "hydra.sweep.dir" or n_jobs is None:
+            return
+        if subdir is not None:
+            # Job folders named by, say, their overrides: which of the folder's runs this
+            # sweep replaces, and which would stay beside its own, cannot be told here.
+            found = next((d for d, _, _ in os.walk(path) if run_data_in(Path(d))), None)
+            if found is not None:
+                raise ConfigError("hydra.sweep.subdir", subdir,
+                                  f"expected Hydra's default {_HYDRA_SUBDIR} with "
+                                  f"overwrite=true on a folder that holds runs ({found}): "
+                                  "an earlier sweep's runs that this one does not replace "
+                                  "would stay and be read with it; choose a new "
+                                  "hydra.sweep.dir")
             return
         stale = sorted(int(c.name) for c in path.iterdir() if c.is_dir() and c.name.isdigit()
                         and int(c.name) >= n_jobs and run_data_in(c) is not None)

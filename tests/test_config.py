@@ -593,7 +593,8 @@ def test_a_folder_that_holds_a_run_is_not_written_into_again(tmp_path):
 def test_overwrite_lets_a_run_replace_its_folder_and_a_sweep_only_its_own_jobs(tmp_path):
     """overwrite=true takes a folder that holds a run (the trial then replaces its data); a
     sweep's folder is taken only if it holds no job past this sweep's (an earlier sweep's job
-    3 would stay beside a new 2-job sweep and be read with it)."""
+    3 would stay beside a new 2-job sweep and be read with it), and, with job folders named
+    otherwise than by number (a custom hydra.sweep.subdir), only if it holds no run."""
     run = tmp_path / "run"
     run.mkdir()
     (run / "metrics.json").write_text("{}")
@@ -606,6 +607,15 @@ def test_overwrite_lets_a_run_replace_its_folder_and_a_sweep_only_its_own_jobs(t
     assert "job 3 of an earlier sweep would stay" in line, line
     check_, _ = _sweep_check(["exp=3,4,1,2", f"hydra.sweep.dir={sweep}", "overwrite=true"])
     assert len(check_.jobs) == 4
+    # Job folders named by their overrides: which runs this sweep replaces cannot be told.
+    custom = "hydra.sweep.subdir=${hydra.job.override_dirname}"
+    line = refusal(["-m", "exp=3,4", f"hydra.sweep.dir={sweep}", "overwrite=true", custom])
+    assert line.startswith("admitsim: ") and "hydra.sweep.subdir=" in line, line
+    assert "expected Hydra's default ${hydra.job.num}" in line, line
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    assert len(_sweep_check(["exp=3,4", f"hydra.sweep.dir={fresh}", "overwrite=true",
+                             custom])[0].jobs) == 2
 
 
 @pytest.mark.parametrize("text, shown", [
