@@ -126,7 +126,11 @@ class AdmitsimLauncher(JoblibLauncher):
                initial_job_idx: int) -> Sequence[JobReturn]:
         from hydra_plugins.hydra_joblib_launcher import _core
         from joblib import Parallel, delayed, effective_n_jobs, parallel_config
-        from joblib.externals import cloudpickle
+
+        try:  # joblib up to 1.5 ships its own; 1.6 on depends on the cloudpickle package
+            from joblib.externals import cloudpickle
+        except ImportError:
+            import cloudpickle
 
         with parallel_config(backend="loky"):
             sequential = effective_n_jobs(self.joblib.get("n_jobs", -1)) == 1
