@@ -79,8 +79,9 @@ _noted: list[int] = []
 
 def note(signum: int, _frame=None) -> None:
     """A handler that only notes a stop signal, for a process that must outlive one it is not
-    ready to act on: a sweep's worker between its trials (hydra_plugins/admitsim_launcher),
-    whose next trial, or the job about to start one, takes it (:func:`take_noted`)."""
+    ready to act on: a sweep's worker between its trials (hydra_plugins/admitsim_launcher).
+    The trial its job is about to start takes it (:func:`take_noted`); the launcher drops
+    older ones when a job starts."""
     _noted.append(signum)
 
 
@@ -93,8 +94,8 @@ def take_noted() -> int | None:
 
 def worker_handler(parent: int):
     """The stop-signal handler of a sweep's worker outside its trials: the signal is noted
-    (:func:`note`) for the job or trial that comes next, and the sweep's process, ``parent``,
-    acts on it. Once ``parent`` is gone (killed), nothing would ever collect the worker's
+    (:func:`note`) for the trial its job is about to start, and the sweep's process,
+    ``parent``, which a group's signal reaches too, acts on it. Once ``parent`` is gone (killed), nothing would ever collect the worker's
     work, and the signal takes its default action: a plain ``kill`` ends an orphan."""
 
     def handle(signum: int, frame) -> None:
