@@ -16,12 +16,15 @@ are taken within one run (the machines are shared and noisy), and no test assert
    the target leaves the Python per tick.
 3. ``tables``: ``python run.py -m exp=1,2,3,4`` plus the tables command, wall time.
    Target <= 20 s.
-4. ``scaling``: 16 trials with the joblib launcher on 1 worker against 2, and what the
+4. ``scaling``: 16 trials with the default launcher on 1 worker against 2, and what the
    machine itself gives two processes (one trial process alone against two at once). Target: the
    sweep's speedup at least 90 % of the machine's (``scaling_efficiency`` >= 0.9). Also the
    sweep's serial part on one worker (``serial_s``: its start-up before the first job's files
    and its exit after the last job's metrics) and the efficiency that part alone allows
    (``serial_ceiling``, Amdahl's law). ``--trials N`` (a multiple of 4) sweeps more trials.
+   ``short_job_s``: what a job of a 0.01 s trial costs on 2 workers (32 of them), the
+   launcher's and Hydra's part of every job. ``--launcher joblib`` runs these sweeps on
+   Hydra's own joblib launcher instead of admitsim's, to compare the two.
 5. ``rtde``: tick period of the real-robot loop against the virtual UR over 10 s: p50, p99,
    overruns. Target p99 <= 2.5 ms and no tick over 10 ms.
 6. ``memory``: peak resident memory of one trial and of a 4-job joblib sweep, and the RSS of
@@ -425,10 +428,15 @@ def _serial_s(sweep: Path, started: float, ended: float) -> float:
     return max(0.0, first - started) + max(0.0, ended - last)
 
 
-def bench_scaling(smoke: bool, trials: int | None = None) -> dict:
+#: The launchers ``--launcher`` may name: those that run ``hydra.launcher.n_jobs`` workers.
+SCALING_LAUNCHERS = ("admitsim", "joblib")
+
+
+def bench_scaling(smoke: bool, trials: int | None = None, launcher: str | None = None) -> dict:
     n = trials or (4 if smoke else 16)
     seeds = ",".join(str(i) for i in range(n // 4))
     extra = ["max_duration_s=0.5"] if smoke else []
+    chosen = [f"hydra/launcher={launcher}"] if launcher else []
     walls = {}
     serial = 0.0
     for jobs in (1, 2):
@@ -436,19 +444,28 @@ def bench_scaling(smoke: bool, trials: int | None = None) -> dict:
             started = time.time()
             walls[jobs], _, _, _ = run_measured(
                 RUN + ["-m", "exp=1,2,3,4", f"seed={seeds}", f"hydra.launcher.n_jobs={jobs}",
-                       f"hydra.sweep.dir={d}", *extra])
+                       f"hydra.sweep.dir={d}", *chosen, *extra])
             if jobs == 1:
                 serial = _serial_s(Path(d), started, time.time())
+    # What a job costs on two workers besides its trial's loop: jobs of a 0.01 s trial
+    # (Hydra's composition and job files, the launcher's hand-over, the trial's set-up).
+    short = 4 if smoke else 32
+    with tempfile.TemporaryDirectory() as d:
+        wall, _, _, _ = run_measured(
+            RUN + ["-m", f"k=range(100,{100 + short})", "max_duration_s=0.01",
+                   "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={d}", *chosen])
     machine_speedup = _machine_parallel_speedup(smoke)
     speedup = walls[1] / walls[2]
     # Amdahl: the most two workers can give when the serial part stays serial and the rest
     # runs at the machine's own two-process speedup, as a fraction of that speedup.
     ceiling = walls[1] / (serial + (walls[1] - serial) / machine_speedup) / machine_speedup
-    return {"trials": 4 * len(seeds.split(",")), "one_worker_s": walls[1],
+    return {"launcher": launcher or "admitsim (the default)",
+            "trials": 4 * len(seeds.split(",")), "one_worker_s": walls[1],
             "two_workers_s": walls[2], "speedup": speedup,
             "machine_two_process_speedup": machine_speedup,
             "scaling_efficiency": speedup / machine_speedup,
-            "serial_s": serial, "serial_ceiling": ceiling}
+            "serial_s": serial, "serial_ceiling": ceiling,
+            "short_jobs": short, "short_job_s": wall / short}
 
 
 def bench_memory(smoke: bool) -> dict:
@@ -573,12 +590,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     ap.add_argument("--trials", type=int, metavar="N",
                     help="the scaling sweep's trials (a multiple of 4; default 16)")
+    ap.add_argument("--launcher", choices=SCALING_LAUNCHERS,
+                    help="the scaling sweeps' launcher (default: the config's, admitsim)")
     args = ap.parse_args(argv)
     if args.trials is not None and (args.trials < 4 or args.trials % 4):
         ap.error(f"--trials {args.trials}: at least 4, a multiple of 4 (exp=1,2,3,4 times "
                  "the seeds)")
     if args.trials is not None and args.only and "scaling" not in args.only:
         ap.error("--trials sizes the scaling sweep: add scaling to --only")
+    if args.launcher is not None and args.only and "scaling" not in args.only:
+        ap.error("--launcher runs the scaling sweeps: add scaling to --only")
     if args.json is not None:
         from admitsim.recorder import file_problem
 
@@ -589,7 +610,7 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     for name in args.only or list(BENCHES):
         t0 = time.perf_counter()
-        res = (bench_scaling(args.smoke, args.trials) if name == "scaling"
+        res = (bench_scaling(args.smoke, args.trials, args.launcher) if name == "scaling"
                else BENCHES[name](args.smoke))
         results[name] = res
         targets = TARGETS[name] if isinstance(TARGETS[name], list) else [TARGETS[name]]

@@ -38,6 +38,7 @@ def test_bench_smoke_runs_every_benchmark(tmp_path, capsys):
         assert all(math.isfinite(v) for v in trial.values()), trial
     assert "skipped" not in data["trial"]["pybullet"]
     assert data["memory"]["one_trial_peak_mb"] > 0
+    assert data["scaling"]["short_job_s"] > 0 and data["scaling"]["short_jobs"] == 4
 
 
 def test_a_json_path_that_cannot_be_written_is_refused_before_the_benchmarks(tmp_path, capsys):
@@ -52,6 +53,8 @@ def test_a_json_path_that_cannot_be_written_is_refused_before_the_benchmarks(tmp
     (["--trials", "6"], "--trials 6: at least 4, a multiple of 4"),
     (["--trials", "0"], "--trials 0: at least 4"),
     (["--only", "tick", "--trials", "8"], "add scaling to --only"),
+    (["--only", "tick", "--launcher", "joblib"], "--launcher runs the scaling sweeps"),
+    (["--launcher", "ray"], "invalid choice: 'ray'"),
 ])
 def test_a_bad_scaling_size_is_refused_before_the_benchmarks(argv, says, capsys):
     with pytest.raises(SystemExit) as exit_:
