@@ -160,18 +160,10 @@ def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp
 
 
 def _loky_workers(parent: int) -> list[int]:
-    """The pids of ``parent``'s loky workers (as the sweeper finds them, from /proc)."""
-    from admitsim.commands.run import _is_loky_worker
+    """The pids of ``parent``'s loky workers, as the sweeper finds them."""
+    from admitsim.commands.run import loky_workers
 
-    pids = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == parent and \
-                    _is_loky_worker((stat.parent / "cmdline").read_bytes()):
-                pids.append(int(stat.parent.name))
-        except (OSError, ValueError, IndexError):
-            continue
-    return pids
+    return loky_workers(parent)
 
 
 def _alive(pid: int) -> bool:
@@ -311,7 +303,8 @@ def test_ctrl_c_while_the_schema_loads_is_one_line():
             "from admitsim.commands.run import main\n"
             "main(['exp=3'])\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          cwd=ROOT, timeout=120, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+                          check=False, cwd=ROOT, timeout=120,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr.count("\n") == 1 and "interrupted" in proc.stderr
 
@@ -325,13 +318,13 @@ def test_under_nohup_a_hang_up_leaves_the_trial_running(tmp_path):
         [sys.executable, str(ROOT / "run.py"), "exp=4", "task.timeout_s=500",
          "max_duration_s=600", f"hydra.run.dir={run_dir}"], cwd=ROOT, env=env,
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+        preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))  # noqa: PLW1509
     wait_for_chunk(run_dir, proc)
     proc.send_signal(signal.SIGHUP)
     time.sleep(1.0)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert json.loads((run_dir / "metrics.json").read_text())["failure_reason"] == "interrupted"
 

@@ -143,17 +143,24 @@ def _signal_children(sig) -> None:
     """Send ``sig`` to this process's joblib (loky) workers, and to no other child (a virtual
     UR the caller started, say): from /proc, Linux only, elsewhere nothing. A launcher whose
     jobs run elsewhere (Ray, Slurm) has none here."""
-    me = os.getpid()
+    for pid in loky_workers(os.getpid()):
+        try:
+            os.kill(pid, sig)
+        except OSError:
+            continue
+
+
+def loky_workers(parent: int) -> list[int]:
+    """The pids of ``parent``'s joblib (loky) workers, from /proc (Linux; elsewhere none)."""
+    pids = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
-            text = stat.read_text()
-            ppid = int(text.rsplit(")", 1)[1].split()[1])  # the field after the state
-            if ppid != me:
-                continue
-            if _is_loky_worker((stat.parent / "cmdline").read_bytes()):
-                os.kill(int(stat.parent.name), sig)
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])  # after the state
+            if ppid == parent and _is_loky_worker((stat.parent / "cmdline").read_bytes()):
+                pids.append(int(stat.parent.name))
         except (OSError, ValueError, IndexError):
             continue
+    return pids
 
 
 def _is_loky_worker(cmdline: bytes) -> bool:
