@@ -217,6 +217,11 @@ def check_sweep(master: DictConfig, jobs: Sequence[Sequence[str]], load) -> Swee
     check_output_dir("hydra.sweep.dir", _output_dir(master, "hydra.sweep.dir"),
                      overwrite=master.get("overwrite") is True, n_jobs=len(jobs),
                      subdir=None if subdir == _HYDRA_SUBDIR else str(subdir))
+    launcher = str(master.hydra.launcher.get("_target_", "")).rsplit(".", 1)[-1]
+    if launcher in _JOBLIB_LAUNCHERS:
+        from hydra_plugins.admitsim_launcher.launcher import check_options
+
+        check_options(master.hydra.launcher)
     choices = set(OmegaConf.to_container(master.hydra.runtime.choices).keys())
     parser = OverridesParser.create()
     # A sweep's jobs share most of their override strings (all but the swept one, often):

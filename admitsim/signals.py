@@ -15,8 +15,8 @@ import contextlib
 import os
 import signal
 
-__all__ = ["KEEP_IGNORED", "STOP_SIGNALS", "held", "holding", "install", "note", "say",
-           "take_noted", "worker_handler"]
+__all__ = ["KEEP_IGNORED", "STOP_SIGNALS", "forked_workers", "held", "holding", "install",
+           "note", "say", "take_noted", "worker_handler"]
 
 STOP_SIGNALS: tuple[int, ...] = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
@@ -75,6 +75,11 @@ def holding() -> bool:
 
 
 _noted: list[int] = []
+
+#: The pids of a sweep's workers forked from this process while they run (admitsim's
+#: launcher, ``hydra.launcher.start_method=fork``): the sweep's handler passes a stop signal
+#: on to them (:func:`admitsim.commands.run.sweep_workers`).
+forked_workers: set[int] = set()
 
 
 def note(signum: int, _frame=None) -> None:

@@ -23,8 +23,11 @@ are taken within one run (the machines are shared and noisy), and no test assert
    and its exit after the last job's metrics) and the efficiency that part alone allows
    (``serial_ceiling``, Amdahl's law). ``--trials N`` (a multiple of 4) sweeps more trials.
    ``short_job_s``: what a job of a 0.01 s trial costs on 2 workers (32 of them), the
-   launcher's and Hydra's part of every job. ``--launcher joblib`` runs these sweeps on
-   Hydra's own joblib launcher instead of admitsim's, to compare the two.
+   launcher's and Hydra's part of every job; ``first_job_*_s``: the time from the command to
+   the first job's files, on 1 worker and on 2 (the workers' start). ``--launcher joblib``
+   runs these sweeps on Hydra's own joblib launcher instead of admitsim's, and
+   ``--launcher admitsim-loky`` on admitsim's with loky's workers instead of forked ones, to
+   compare them.
 5. ``rtde``: tick period of the real-robot loop against the virtual UR over 10 s: p50, p99,
    overruns. Target p99 <= 2.5 ms and no tick over 10 ms.
 6. ``memory``: peak resident memory of one trial and of a 4-job joblib sweep, and the RSS of
@@ -428,16 +431,27 @@ def _serial_s(sweep: Path, started: float, ended: float) -> float:
     return max(0.0, first - started) + max(0.0, ended - last)
 
 
-#: The launchers ``--launcher`` may name: those that run ``hydra.launcher.n_jobs`` workers.
-SCALING_LAUNCHERS = ("admitsim", "joblib")
+#: The launchers ``--launcher`` may name, those that run ``hydra.launcher.n_jobs`` workers,
+#: and their overrides: admitsim's with its workers forked (its default) or loky's, Hydra's.
+SCALING_LAUNCHERS = {"admitsim": ["hydra/launcher=admitsim"],
+                     "admitsim-loky": ["hydra/launcher=admitsim",
+                                       "hydra.launcher.start_method=loky"],
+                     "joblib": ["hydra/launcher=joblib"]}
+
+
+def _first_job_s(sweep: Path, started: float) -> float:
+    """Seconds from a sweep's command until its first job's files (a job's composition
+    written, its trial about to start)."""
+    jobs = [d for d in sweep.iterdir() if d.is_dir() and d.name.isdigit()]
+    return min((d / ".hydra" / "config.yaml").stat().st_mtime for d in jobs) - started
 
 
 def bench_scaling(smoke: bool, trials: int | None = None, launcher: str | None = None) -> dict:
     n = trials or (4 if smoke else 16)
     seeds = ",".join(str(i) for i in range(n // 4))
     extra = ["max_duration_s=0.5"] if smoke else []
-    chosen = [f"hydra/launcher={launcher}"] if launcher else []
-    walls = {}
+    chosen = SCALING_LAUNCHERS[launcher] if launcher else []
+    walls, first = {}, {}
     serial = 0.0
     for jobs in (1, 2):
         with tempfile.TemporaryDirectory() as d:
@@ -445,6 +459,7 @@ def bench_scaling(smoke: bool, trials: int | None = None, launcher: str | None =
             walls[jobs], _, _, _ = run_measured(
                 RUN + ["-m", "exp=1,2,3,4", f"seed={seeds}", f"hydra.launcher.n_jobs={jobs}",
                        f"hydra.sweep.dir={d}", *chosen, *extra])
+            first[jobs] = _first_job_s(Path(d), started)
             if jobs == 1:
                 serial = _serial_s(Path(d), started, time.time())
     # What a job costs on two workers besides its trial's loop: jobs of a 0.01 s trial
@@ -465,6 +480,7 @@ def bench_scaling(smoke: bool, trials: int | None = None, launcher: str | None =
             "machine_two_process_speedup": machine_speedup,
             "scaling_efficiency": speedup / machine_speedup,
             "serial_s": serial, "serial_ceiling": ceiling,
+            "first_job_one_worker_s": first[1], "first_job_two_workers_s": first[2],
             "short_jobs": short, "short_job_s": wall / short}
 
 
@@ -590,8 +606,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     ap.add_argument("--trials", type=int, metavar="N",
                     help="the scaling sweep's trials (a multiple of 4; default 16)")
-    ap.add_argument("--launcher", choices=SCALING_LAUNCHERS,
-                    help="the scaling sweeps' launcher (default: the config's, admitsim)")
+    ap.add_argument("--launcher", choices=list(SCALING_LAUNCHERS),
+                    help="the scaling sweeps' launcher (default: the config's, admitsim, "
+                         "its workers forked; admitsim-loky: loky's)")
     args = ap.parse_args(argv)
     if args.trials is not None and (args.trials < 4 or args.trials % 4):
         ap.error(f"--trials {args.trials}: at least 4, a multiple of 4 (exp=1,2,3,4 times "

@@ -157,6 +157,14 @@ BAD = [
     (["-m", "seed=0,1", "backend=rtde", "backend.host=127.0.0.2", "backend.dry_run=true",
       f"backend.dry_run_log={ROOT / 'no-such-folder' / 'log.jsonl'}"], "backend.dry_run_log=",
      "one file per job"),
+    # admitsim's launcher: a start method it has, and joblib's options only where joblib runs.
+    (["-m", "seed=0,1", "hydra.launcher.start_method=spawn"],
+     "hydra.launcher.start_method='spawn'", "expected one of fork, loky"),
+    (["-m", "seed=0,1", "hydra.launcher.timeout=5"], "hydra.launcher.timeout=5.0",
+     "acts only with hydra.launcher.start_method=loky"),
+    (["-m", "seed=0,1", "hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs=0", "1 or more"),
+    (["-m", "seed=0,1", "hydra/launcher=joblib", "hydra.launcher.n_jobs=0"],
+     "hydra.launcher.n_jobs=0", "-1 for one a core"),
     # A group the defaults list does not hold needs its +.
     (["scenario=push"], "invalid override 'scenario=push'", "add it with +scenario=push"),
     # A sweep on one robot: its own bad value is named (not the host the groups alone lack),

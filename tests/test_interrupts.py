@@ -79,7 +79,7 @@ def test_a_second_ctrl_c_does_not_cut_the_cleanup_short(tmp_path):
     proc.send_signal(signal.SIGINT)
     time.sleep(0.002)
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     m = json.loads((run_dir / "metrics.json").read_text())
     assert m["failure_reason"] == "interrupted"
@@ -88,14 +88,20 @@ def test_a_second_ctrl_c_does_not_cut_the_cleanup_short(tmp_path):
     assert "Traceback" not in err
 
 
+#: admitsim's launcher's two ways to start its workers (hydra_plugins/admitsim_launcher).
+FORKED = ["hydra.launcher.n_jobs=2"]
+LOKY = ["hydra.launcher.n_jobs=2", "hydra.launcher.start_method=loky"]
+
+
 @pytest.mark.parametrize("launcher, how", [
-    (["hydra/launcher=basic"], "ctrl-c"), (["hydra.launcher.n_jobs=2"], "ctrl-c"),
-    (["hydra.launcher.n_jobs=2"], "sigterm")], ids=["basic", "joblib", "joblib-sigterm"])
+    (["hydra/launcher=basic"], "ctrl-c"), (FORKED, "ctrl-c"), (FORKED, "sigterm"),
+    (LOKY, "ctrl-c"), (LOKY, "sigterm")],
+    ids=["basic", "forked", "forked-sigterm", "loky", "loky-sigterm"])
 def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, launcher, how):
     """Ctrl-C in the terminal (SIGINT to the sweep's whole process group, workers included),
     or SIGTERM to the sweep's process alone (passed on to its workers): the trials running
-    end 'interrupted' with their data (joblib's workers are not killed mid-write), the jobs
-    not started are not run, and the sweep exits 130 with one line."""
+    end 'interrupted' with their data (the workers are not killed mid-write), the jobs not
+    started are not run, and the sweep exits 130 with one line."""
     sweep = tmp_path / "sweep"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
@@ -123,9 +129,11 @@ def test_ctrl_c_on_a_sweep_keeps_the_running_trials_and_runs_no_more(tmp_path, l
         assert not (sweep / job / "metrics.json").exists(), job
 
 
+@pytest.mark.parametrize("start", ["fork", "loky"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP],
                          ids=["ctrl-c", "sigterm", "sighup"])
-def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp_path, sig):
+def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp_path, sig,
+                                                                              start):
     """Three jobs on two workers, the first long: once the two short ones are done, one
     worker idles. A Ctrl-C (SIGINT), a SIGTERM (as Slurm's scancel or a service manager
     sends) or a SIGHUP (a closed terminal) to the sweep's whole process group reaches it too.
@@ -138,7 +146,8 @@ def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "run.py"), "-m", "exp=4", "task.timeout_s=500",
-         "max_duration_s=600,0.2,0.2", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"],
+         "max_duration_s=600,0.2,0.2", "hydra.launcher.n_jobs=2",
+         f"hydra.launcher.start_method={start}", f"hydra.sweep.dir={sweep}"],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,  # its own process group, as a terminal's foreground job
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
@@ -148,7 +157,7 @@ def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp
         assert time.monotonic() - t0 < 120, "the short jobs did not end"
         time.sleep(0.05)
     wait_for_chunk(sweep / "0", proc)
-    time.sleep(0.3)  # the worker that ran them is back in loky's loop, waiting for a job
+    time.sleep(0.3)  # the worker that ran them is back in its pool's loop, waiting for a job
     os.killpg(proc.pid, sig)
     _, err = proc.communicate(timeout=90)
     assert proc.returncode == 130, err
@@ -159,11 +168,16 @@ def test_a_stop_signal_that_reaches_an_idle_worker_keeps_the_busy_ones_trial(tmp
     assert not partial and len(df) == m["ticks"] > 5000
 
 
-def _loky_workers(parent: int) -> list[int]:
-    """The pids of ``parent``'s loky workers, as the sweeper finds them."""
-    from admitsim.commands.run import loky_workers
+def _workers(parent: int) -> list[int]:
+    """The pids of the sweep ``parent``'s workers, seen from outside it: loky's, as the
+    sweeper finds them, or those it forked (its children that run its own command line)."""
+    from admitsim.commands.run import children, loky_workers
 
-    return loky_workers(parent)
+    try:
+        own = Path(f"/proc/{parent}/cmdline").read_bytes()
+    except OSError:
+        return []
+    return loky_workers(parent) or children(parent, lambda cmdline: cmdline == own)
 
 
 def _alive(pid: int) -> bool:
@@ -183,32 +197,53 @@ def _ended_by(run: Path, what: str, timeout: float = 60.0) -> str:
     return json.loads((run / "metrics.json").read_text())["failure_reason"]
 
 
-def test_a_sighup_to_a_worker_ends_its_trial_and_an_orphaned_worker_can_be_ended(tmp_path):
-    """Two long trials on two workers. A SIGHUP sent to one worker ends its trial
-    'interrupted' (its handler is the trial's while it runs; the launcher's workers had
-    ignored SIGHUP, so the trial never took it). Then the sweep's process is killed (kill -9):
-    the other trial runs on, and once it is stopped too the orphaned, idle workers are ended
-    by a plain SIGTERM, which they had ignored."""
-    sweep = tmp_path / "sweep"
+def _two_long_jobs(sweep: Path, start: str) -> tuple[subprocess.Popen, dict[int, str]]:
+    """A sweep of two long trials on two workers started the ``start`` way, once both run:
+    the sweep's process and each worker's job (by its open run.log)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "run.py"), "-m", "exp=4", "task.timeout_s=500",
          "max_duration_s=600", "seed=0,1", "hydra.launcher.n_jobs=2",
-         f"hydra.sweep.dir={sweep}"],
+         f"hydra.launcher.start_method={start}", f"hydra.sweep.dir={sweep}"],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # noqa: PLW1509
-    workers: list[int] = []
+    jobs: dict[int, str] = {}
     try:
         for job in ("0", "1"):
             wait_for_chunk(sweep / job, proc)
-        workers[:] = _loky_workers(proc.pid)
+        workers = _workers(proc.pid)
         assert len(workers) == 2, workers
-        jobs = {}
-        for w in workers:  # which worker runs which job: its open run.log
-            fds = Path(f"/proc/{w}/fd")
-            links = [os.readlink(fd) for fd in fds.iterdir()]
+        for w in workers:
+            links = [os.readlink(fd) for fd in Path(f"/proc/{w}/fd").iterdir()]
             jobs[w] = next(j for j in ("0", "1") if str(sweep / j / "run.log") in links)
+    except BaseException:
+        _end_all(proc, list(jobs))
+        raise
+    return proc, jobs
+
+
+def _end_all(proc: subprocess.Popen, workers: list[int]) -> None:
+    """Nothing of a sweep left running, whatever a test's assertions found."""
+    for pid in [*_workers(proc.pid), *workers]:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    proc.kill()
+    proc.wait(timeout=30)
+
+
+def test_a_sighup_to_a_worker_ends_its_trial_and_an_orphaned_worker_can_be_ended(tmp_path):
+    """loky's workers. Two long trials on two workers. A SIGHUP sent to one worker ends its
+    trial 'interrupted' (its handler is the trial's while it runs; the launcher's workers had
+    ignored SIGHUP, so the trial never took it). Then the sweep's process is killed (kill -9):
+    the other trial runs on, and once it is stopped too the orphaned, idle workers are ended
+    by a plain SIGTERM, which they had ignored."""
+    sweep = tmp_path / "sweep"
+    proc, jobs = _two_long_jobs(sweep, "loky")
+    workers = list(jobs)
+    try:
         first, second = workers
         os.kill(first, signal.SIGHUP)
         assert _ended_by(sweep / jobs[first], "the SIGHUP") == "interrupted"
@@ -224,14 +259,35 @@ def test_a_sighup_to_a_worker_ends_its_trial_and_an_orphaned_worker_can_be_ended
         while any(_alive(w) for w in workers):
             assert time.monotonic() - t0 < 10, "an orphaned worker survived a SIGTERM"
             time.sleep(0.05)
-    finally:  # nothing left running, whatever failed
-        for pid in [*_loky_workers(proc.pid), *workers]:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
+    finally:
+        _end_all(proc, workers)
+
+
+def test_a_forked_workers_trial_ends_with_its_sweep_and_the_workers_with_it(tmp_path):
+    """Forked workers (the default). A SIGHUP to one worker ends its trial 'interrupted', as
+    with loky's. Then the sweep's process is killed (kill -9): a forked worker holds its
+    siblings' ends of the pool's pipes, so an orphan would have waited for a job for ever.
+    Linux's parent-death signal (a SIGTERM) reaches both: the running trial ends
+    'interrupted' with every tick, and both workers end by themselves."""
+    sweep = tmp_path / "sweep"
+    proc, jobs = _two_long_jobs(sweep, "fork")
+    workers = list(jobs)
+    try:
+        first, second = workers
+        os.kill(first, signal.SIGHUP)
+        assert _ended_by(sweep / jobs[first], "the SIGHUP") == "interrupted"
         proc.kill()
         proc.wait(timeout=30)
+        assert _ended_by(sweep / jobs[second], "the sweep's end") == "interrupted"
+        m = json.loads((sweep / jobs[second] / "metrics.json").read_text())
+        df, partial = read_timeseries(sweep / jobs[second])
+        assert not partial and len(df) == m["ticks"] > 5000
+        t0 = time.monotonic()
+        while any(_alive(w) for w in workers):
+            assert time.monotonic() - t0 < 10, "an orphaned worker is still running"
+            time.sleep(0.05)
+    finally:
+        _end_all(proc, workers)
 
 
 def test_a_stop_signal_noted_before_a_trial_stops_it_at_its_first_tick(tmp_path):
@@ -253,10 +309,20 @@ def test_a_stop_signal_noted_before_a_trial_stops_it_at_its_first_tick(tmp_path)
     assert (tmp_path / "run" / "metrics.json").exists() and take_noted() is None
 
 
-def test_only_joblibs_workers_are_passed_a_sigterm():
-    """The sweeper passes a SIGTERM on to its loky workers, never to another child (a
-    virtual UR its caller started) nor to loky's resource tracker."""
+def test_only_the_sweeps_workers_are_passed_a_sigterm(monkeypatch):
+    """The sweeper passes a SIGTERM on to its workers, those admitsim's launcher forked and
+    joblib's loky workers, never to another child (a virtual UR its caller started) nor to
+    loky's resource tracker."""
+    from admitsim.commands import run
     from admitsim.commands.run import _is_loky_worker
+    from admitsim.signals import forked_workers
+
+    monkeypatch.setattr(run, "loky_workers", lambda parent: [41, 7])
+    forked_workers.update({7, 3})
+    try:
+        assert run.sweep_workers() == [3, 7, 41]
+    finally:
+        forked_workers.difference_update({7, 3})
 
     worker = (b"/usr/bin/python\0-m\0joblib.externals.loky.backend.popen_loky_posix\0"
               b"--process-name\0LokyProcess-1\0--pipe\0" b"17\0")

@@ -122,13 +122,92 @@ def test_a_stop_signal_a_worker_noted_while_idle_is_dropped_when_its_next_job_st
 def test_only_a_broken_pool_after_an_interrupt_is_taken_for_the_interrupt():
     """The sweeper reports loky's broken pool after a Ctrl-C as the interrupt (a worker
     still starting died of the signal); any other error, a job's own, still propagates."""
+    from concurrent.futures.process import BrokenProcessPool as ForkedPoolBroken
+
     from joblib.externals.loky.process_executor import BrokenProcessPool, TerminatedWorkerError
 
     from hydra_plugins.admitsim_sweeper.sweeper import _pool_broken
 
     assert _pool_broken(TerminatedWorkerError("SIGINT(-2)"))
     assert _pool_broken(BrokenProcessPool("a task has failed to un-serialize"))
+    assert _pool_broken(ForkedPoolBroken("A child process terminated abruptly"))
     assert not _pool_broken(ValueError("a job's own failure"))
+
+
+def _job_in_a_forked_worker(idx, overrides, state):
+    """Stands in for the launcher's ``execute_job``: what a forked worker sees."""
+    import signal
+
+    from admitsim.commands.run import SweepInterrupt
+
+    if overrides == ["fail"]:
+        raise RuntimeError(f"job {idx} failed")
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    return {"idx": idx, "pid": os.getpid(), "parent": os.getppid(), "state": state,
+            "sweeper": SweepInterrupt.active, "blocked": sorted(int(s) for s in blocked),
+            "sigint": getattr(signal.getsignal(signal.SIGINT), "__qualname__", None)}
+
+
+def test_the_forked_pool_runs_each_job_once_in_order_in_workers_that_are_not_the_sweeper(
+        monkeypatch):
+    """admitsim's launcher's own pool (start_method=fork): the jobs' returns in order, from
+    at most two forked workers; in each, the stop signals unblocked again and handled by the
+    worker's handler, and no SweepInterrupt (the sweeper's, which the fork copied); their
+    pids are the sweep's to signal while they run. A job's error is raised after the
+    running jobs end, and no later job starts."""
+    from admitsim import signals
+    from admitsim.commands.run import SweepInterrupt
+    from hydra_plugins.admitsim_launcher import launcher
+
+    monkeypatch.setattr(launcher, "execute_job", _job_in_a_forked_worker)
+    monkeypatch.setattr(SweepInterrupt, "active", "the sweeper's")
+    runs = launcher._run_forked(2, [(i, [f"k={i}"], b"state") for i in range(5)])
+    assert [r["idx"] for r in runs] == list(range(5))
+    pids = {r["pid"] for r in runs}  # (one worker may take every one of such short jobs)
+    assert {r["parent"] for r in runs} == {os.getpid()} and os.getpid() not in pids
+    assert len(pids) <= 2
+    assert all(r["sweeper"] is None and r["state"] == b"state" for r in runs)
+    assert all(not set(r["blocked"]) & set(signals.STOP_SIGNALS) for r in runs)
+    assert {r["sigint"] for r in runs} == {"worker_handler.<locals>.handle"}
+    assert not signals.forked_workers and SweepInterrupt.active == "the sweeper's"
+    with pytest.raises(RuntimeError, match="job 1 failed"):
+        launcher._run_forked(1, [(0, ["k=0"], b""), (1, ["fail"], b""), (2, ["k=2"], b"")])
+
+
+def test_the_workers_are_not_forked_from_a_process_that_runs_threads():
+    """A fork copies only the thread that calls it: a lock another thread held stays locked
+    in the child for ever. With a thread running, the launcher says so and takes loky's."""
+    import threading
+
+    from hydra_plugins.admitsim_launcher.launcher import _why_not_fork
+
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait, name="a user's thread")
+    t.start()
+    try:
+        assert "a user's thread" in (_why_not_fork() or "")
+    finally:
+        stop.set()
+        t.join()
+    # (This process may run other tests' threads, a hung robot call's say, but not this one.)
+    assert "a user's thread" not in (_why_not_fork() or "")
+    if threading.active_count() == 1:
+        assert _why_not_fork() is None
+
+
+@pytest.mark.sim
+def test_each_batch_of_a_sweep_forks_its_workers_again(tmp_path):
+    """A sweep in batches (``hydra.sweeper.max_batch_size``) calls the launcher once a batch;
+    the pool of one batch leaves no thread behind it, so the next batch forks too."""
+    cmd = [sys.executable, "run.py", "-m", "exp=3", "seed=0,1,2,3", "max_duration_s=0.01",
+           "hydra.sweeper.max_batch_size=2", "hydra.launcher.n_jobs=2",
+           f"hydra.sweep.dir={tmp_path / 's'}"]
+    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    log = proc.stdout + proc.stderr
+    assert log.count("Forking 2 workers for 2 jobs") == 2 and "loky's" not in log, log
+    assert all((tmp_path / "s" / str(i) / "metrics.json").exists() for i in range(4))
 
 
 @pytest.mark.parametrize("option, target, needs", [
@@ -273,7 +352,8 @@ def _job_files(sweep: Path, job: str) -> tuple:
     for key in ("sweep", "launcher", "runtime"):
         hydra.pop(key)
     hydra["overrides"]["hydra"] = [o for o in hydra["overrides"]["hydra"]
-                                   if not o.startswith(("hydra.sweep.dir", "hydra/launcher"))]
+                                   if not o.startswith(("hydra.sweep.dir", "hydra/launcher",
+                                                       "hydra.launcher.start_method"))]
     metrics = json.loads((sweep / job / "metrics.json").read_text())
     clock = {"wall_time_s", "real_time_factor", "loop_wall_s", "physics_wall_s"}
     metrics = {k: v for k, v in metrics.items() if k not in clock}
@@ -283,14 +363,16 @@ def _job_files(sweep: Path, job: str) -> tuple:
 
 @pytest.mark.sim
 def test_admitsims_launcher_runs_the_jobs_hydras_joblib_launcher_runs(tmp_path):
-    """Four jobs on two workers through admitsim's launcher and through Hydra's own joblib
-    launcher: each job's config, overrides, Hydra settings, metrics and what a Hydra callback
-    saw are the same."""
+    """Four jobs on two workers through admitsim's launcher, its workers forked and loky's,
+    and through Hydra's own joblib launcher: each job's config, overrides, Hydra settings
+    (but the launcher's), metrics and what a Hydra callback saw are the same."""
     sweeps = {}
-    for name in ("admitsim", "joblib"):
+    for name, how in (("admitsim", []), ("admitsim-loky", ["hydra.launcher.start_method=loky"]),
+                      ("joblib", [])):
         sweeps[name] = tmp_path / name
         cmd = [sys.executable, "run.py", "-m", "exp=1,3", "seed=0,1", "+scenario=push",
-               "max_duration_s=0.6", f"hydra/launcher={name}", "hydra.launcher.n_jobs=2",
+               "max_duration_s=0.6", f"hydra/launcher={name.split('-')[0]}",
+               "hydra.launcher.n_jobs=2", *how,
                "+hydra.callbacks.count._target_=tests.hydra_callback.JobCounter",
                f"hydra.sweep.dir={sweeps[name]}"]
         proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True,
@@ -299,9 +381,10 @@ def test_admitsims_launcher_runs_the_jobs_hydras_joblib_launcher_runs(tmp_path):
     jobs = sorted(p.name for p in sweeps["admitsim"].iterdir() if p.is_dir())
     assert jobs == ["0", "1", "2", "3"]
     for job in jobs:
-        ours, hydras = _job_files(sweeps["admitsim"], job), _job_files(sweeps["joblib"], job)
-        assert ours == hydras, job
-        assert ours[3]["ticks"] > 0
+        hydras = _job_files(sweeps["joblib"], job)
+        for ours in ("admitsim", "admitsim-loky"):
+            assert _job_files(sweeps[ours], job) == hydras, (ours, job)
+        assert hydras[3]["ticks"] > 0
         # Each job's callback starts from the sweep's state, not from an earlier job's.
         for sweep in sweeps.values():
             assert (sweep / job / "jobs_seen.txt").read_text() == "1", (sweep, job)

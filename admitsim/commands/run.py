@@ -139,24 +139,44 @@ class SweepInterrupt:
         self.interrupted = self.interrupted or self.marked(self.dir)
 
 
+# A process forked from the sweeper's (a worker of admitsim's launcher) runs jobs: it is not
+# the sweeper, whose SweepInterrupt it starts with a copy of.
+os.register_at_fork(after_in_child=lambda: setattr(SweepInterrupt, "active", None))
+
+
 def _signal_children(sig) -> None:
-    """Send ``sig`` to this process's joblib (loky) workers, and to no other child (a virtual
-    UR the caller started, say): from /proc, Linux only, elsewhere nothing. A launcher whose
-    jobs run elsewhere (Ray, Slurm) has none here."""
-    for pid in loky_workers(os.getpid()):
+    """Send ``sig`` to this process's sweep workers (:func:`sweep_workers`), and to no other
+    child (a virtual UR the caller started, say). A launcher whose jobs run elsewhere (Ray,
+    Slurm) has none here."""
+    for pid in sweep_workers():
         try:
             os.kill(pid, sig)
         except OSError:
             continue
 
 
+def sweep_workers() -> list[int]:
+    """The pids of this process's sweep workers: those admitsim's launcher forked
+    (:data:`admitsim.signals.forked_workers`) and joblib's loky workers (from /proc, Linux
+    only)."""
+    from admitsim.signals import forked_workers
+
+    return sorted({*forked_workers, *loky_workers(os.getpid())})
+
+
 def loky_workers(parent: int) -> list[int]:
     """The pids of ``parent``'s joblib (loky) workers, from /proc (Linux; elsewhere none)."""
+    return children(parent, _is_loky_worker)
+
+
+def children(parent: int, where=None) -> list[int]:
+    """The pids of ``parent``'s child processes whose /proc cmdline (NUL-separated bytes)
+    ``where`` accepts (all of them without it), from /proc (Linux; elsewhere none)."""
     pids = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])  # after the state
-            if ppid == parent and _is_loky_worker((stat.parent / "cmdline").read_bytes()):
+            if ppid == parent and (where is None or where((stat.parent / "cmdline").read_bytes())):
                 pids.append(int(stat.parent.name))
         except (OSError, ValueError, IndexError):
             continue

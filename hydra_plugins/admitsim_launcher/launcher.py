@@ -1,4 +1,5 @@
-"""admitsim's launcher: Hydra's joblib launcher, with Hydra's state pickled once a sweep.
+"""admitsim's launcher: Hydra's joblib launcher, with Hydra's state pickled once a sweep and
+the workers forked from the sweep's process.
 
 Hydra's joblib launcher sends each job the sweep's whole state: its config, the config
 loader and every config it knows, the task function and Hydra's singletons (about 130 kB).
@@ -19,8 +20,25 @@ one noted while the worker waits for a job is dropped when the next job starts (
 process, which took it too, decides whether the sweep stops). A worker whose sweep process is
 gone takes a stop signal's default action, so that a plain ``kill`` still ends it.
 
-Everything else is the joblib launcher's: the same options (``n_jobs``, ``backend``, ...),
-loky's processes, each job composed and run by Hydra's own ``run_job``.
+How the workers start (``hydra.launcher.start_method``):
+
+- ``fork`` (the default, on Linux): each worker is a fork of the sweep's process, which has
+  started Python and imported Hydra and admitsim already; a worker of loky's is a new
+  interpreter that imports them all again before its first job. Measured on the project's
+  2-core machine, a 2-worker sweep's first trial started 0.3-0.4 s sooner on a quiet
+  machine (0.5-0.9 s on a busy one), and a job of a 0.01 s trial cost 0.09 s against 0.11
+  (docs/performance.md, Session 12). The workers run on a
+  :class:`concurrent.futures.ProcessPoolExecutor` of the ``fork`` context, sized as joblib
+  would (``n_jobs``, -1 for one a core); joblib's other options do not act, and a value of one
+  other than its default is refused before the sweep starts (:func:`check_options`). Off
+  Linux (Windows has no fork; macOS's system libraries are not safe to fork), and when the
+  sweep's process runs other Python threads (a lock one of them holds at the fork would stay
+  held in the child for ever), the workers are loky's, and the sweep's log says why.
+- ``loky``: joblib's loky processes, as Hydra's joblib launcher runs them, with all of
+  joblib's options.
+
+Either way each job is composed and run by Hydra's own ``run_job``, and a job's files,
+metrics and callbacks are those of Hydra's joblib launcher (tests/test_sweeps.py).
 
 Selected in conf/config.yaml (``override hydra/launcher: admitsim``); Hydra's own
 ``hydra/launcher=joblib`` still works.
@@ -46,9 +64,46 @@ from omegaconf import open_dict
 log = logging.getLogger(__name__)
 
 
+#: ``hydra.launcher.start_method``'s values (the module docstring says what each does).
+START_METHODS = ("fork", "loky")
+
+
 @dataclass
 class AdmitsimLauncherConf(JobLibLauncherConf):
     _target_: str = "hydra_plugins.admitsim_launcher.launcher.AdmitsimLauncher"
+    # fork: the workers are forks of the sweep's process (Linux); loky: joblib's processes.
+    start_method: str = "fork"
+
+
+def check_options(launcher) -> None:
+    """Refuse, before a sweep starts, what :class:`AdmitsimLauncher` (or Hydra's joblib
+    launcher, for ``n_jobs``) would not do as asked: ``n_jobs=0`` (joblib raises on it, after
+    the sweep's folder is made), a ``start_method`` it does not know, and, with ``fork``, a
+    joblib option (``timeout``, ``batch_size``, ...) set to other than its default (no joblib
+    ``Parallel`` runs the jobs then). ``launcher`` is the sweep's ``hydra.launcher`` node.
+    Raises :class:`admitsim.params.ParamError` (one line that names the key)."""
+    from dataclasses import fields
+
+    from admitsim.params import ParamError
+
+    if launcher.get("n_jobs") == 0:
+        raise ParamError("hydra.launcher.n_jobs", 0, "expected the number of workers: 1 or "
+                         "more, or -1 for one a core, -2 for all but one, and so on")
+    if "start_method" not in launcher:  # Hydra's joblib launcher
+        return
+    method = launcher.get("start_method")
+    if method not in START_METHODS:
+        raise ParamError("hydra.launcher.start_method", method,
+                         f"expected one of {', '.join(START_METHODS)}")
+    if method != "fork":
+        return
+    for f in fields(JobLibLauncherConf):
+        if f.name in ("_target_", "n_jobs"):
+            continue
+        if launcher.get(f.name) != f.default:
+            raise ParamError(f"hydra.launcher.{f.name}", launcher.get(f.name),
+                             "a joblib option, which acts only with "
+                             f"hydra.launcher.start_method=loky; its default is {f.default!r}")
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="admitsim", node=AdmitsimLauncherConf,
@@ -66,6 +121,30 @@ def _worker_init() -> None:
     from admitsim.signals import install, worker_handler
 
     install(worker_handler(os.getppid()))
+
+
+def _forked_worker_init(parent: int, mask) -> None:
+    """:func:`_worker_init` for a worker forked from the sweep's process (``parent``), which
+    blocked the stop signals (``mask`` is the mask it had) while it forked, so that none
+    reaches the copy of its own handler this process starts with; they are unblocked once
+    the worker's are in place. Also asks Linux for a SIGTERM when ``parent`` ends (a
+    ``kill -9`` included): a forked worker holds its siblings' ends of the pool's pipes, so an
+    orphan would otherwise wait for its next job for ever. The idle one then ends (an orphan
+    takes the signal's default action), a busy one's trial ends ``interrupted`` with its data
+    (and the worker after it: :func:`execute_job`)."""
+    import ctypes
+    import signal
+
+    from admitsim.signals import install, worker_handler
+
+    install(worker_handler(parent))
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PDEATHSIG
+    except (OSError, AttributeError):  # not Linux's C library
+        pass
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    if os.getppid() != parent:  # gone before the request above
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def _tracker_keeps_sighup_blocked() -> None:
@@ -106,6 +185,18 @@ def execute_job(idx: int, overrides: Sequence[str], state: bytes) -> JobReturn:
     from admitsim.signals import take_noted
 
     take_noted()
+    parent = os.getppid()
+    try:
+        return _execute_job(idx, overrides, state)
+    finally:
+        if os.getppid() != parent:
+            # The sweep's process ended while the job ran: no one will collect this worker's
+            # work, and a forked one would wait for a job for ever (its files are written).
+            logging.shutdown()
+            os._exit(1)
+
+
+def _execute_job(idx: int, overrides: Sequence[str], state: bytes) -> JobReturn:
     hydra_context, config, task_function, singletons = pickle.loads(state)
     setup_globals()
     _set_state(singletons)
@@ -120,7 +211,12 @@ def execute_job(idx: int, overrides: Sequence[str], state: bytes) -> JobReturn:
 
 
 class AdmitsimLauncher(JoblibLauncher):
-    """:class:`JoblibLauncher` that pickles Hydra's state once per sweep, not once per job."""
+    """:class:`JoblibLauncher` that pickles Hydra's state once per sweep, not once per job,
+    and forks its workers from the sweep's process (``start_method``)."""
+
+    def __init__(self, start_method: str = "fork", **joblib_options) -> None:
+        super().__init__(**joblib_options)
+        self.start_method = start_method
 
     def launch(self, job_overrides: Sequence[Sequence[str]],
                initial_job_idx: int) -> Sequence[JobReturn]:
@@ -146,21 +242,91 @@ class AdmitsimLauncher(JoblibLauncher):
         joblib_cfg = self.joblib
         joblib_cfg["backend"] = "loky"  # as Hydra's: its threading backend cannot run Hydra
         _core.process_joblib_cfg(joblib_cfg)
-        log.info("Joblib.Parallel({}) is launching {} jobs".format(
-            ",".join(f"{k}={v}" for k, v in joblib_cfg.items()), len(job_overrides)))
+        why_not = _why_not_fork() if self.start_method == "fork" else None
+        forked = self.start_method == "fork" and why_not is None
+        if why_not:
+            log.info(f"the workers are loky's, not forked: {why_not}")
+        workers = min(effective_n_jobs(joblib_cfg.get("n_jobs", -1)), len(job_overrides))
+        if forked:
+            log.info(f"Forking {workers} workers for {len(job_overrides)} jobs")
+        else:
+            log.info("Joblib.Parallel({}) is launching {} jobs".format(
+                ",".join(f"{k}={v}" for k, v in joblib_cfg.items()), len(job_overrides)))
         log.info(f"Launching jobs, sweep output dir : {sweep_dir}")
         for idx, overrides in enumerate(job_overrides):
             log.info("\t#{} : {}".format(idx, " ".join(filter_overrides(overrides))))
         # cloudpickle, as loky would: the task function may live in __main__ (run.py).
         state = cloudpickle.dumps((self.hydra_context, self.config, self.task_function,
                                    Singleton.get_state()))
-        options = {k: v for k, v in joblib_cfg.items() if k != "backend"}
-        _tracker_keeps_sighup_blocked()
-        with parallel_config(backend="loky", initializer=_worker_init):
-            runs = Parallel(**options)(
-                delayed(execute_job)(initial_job_idx + idx, overrides, state)
-                for idx, overrides in enumerate(job_overrides))
+        calls = [(initial_job_idx + idx, overrides, state)
+                 for idx, overrides in enumerate(job_overrides)]
+        if forked:
+            runs = _run_forked(workers, calls)
+        else:
+            options = {k: v for k, v in joblib_cfg.items() if k != "backend"}
+            _tracker_keeps_sighup_blocked()
+            with parallel_config(backend="loky", initializer=_worker_init):
+                runs = Parallel(**options)(delayed(execute_job)(*call) for call in calls)
         assert isinstance(runs, list)
         for run in runs:
             assert isinstance(run, JobReturn)
         return runs
+
+
+def _why_not_fork() -> str | None:
+    """Why this process must not fork its workers, or None."""
+    import sys
+    import threading
+
+    if not sys.platform.startswith("linux"):
+        return f"fork is used on Linux only (this is {sys.platform})"
+    if threading.active_count() > 1:
+        names = ", ".join(t.name for t in threading.enumerate()
+                          if t is not threading.current_thread())
+        return f"this process runs other threads ({names}), which a fork would not copy"
+    return None
+
+
+def _run_forked(workers: int, calls: list[tuple]) -> list[JobReturn]:
+    """Run :func:`execute_job` on each of ``calls`` on ``workers`` processes forked from this
+    one (the pool forks them all at its first job, on this thread, before it starts a thread
+    of its own), in order; their pids are in :data:`admitsim.signals.forked_workers` while
+    they run, for the sweep's handler to pass a stop signal on to. A second Ctrl-C (the
+    sweep's handler raises it) kills them, as loky's pool does; a job's error lets the
+    running jobs end (their files written) and starts no more."""
+    import multiprocessing
+    import signal
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    from admitsim import signals
+
+    context = multiprocessing.get_context("fork")
+    others = {p.pid for p in multiprocessing.active_children()}
+    pids: set[int] = set()
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, signals.STOP_SIGNALS)
+    try:
+        pool = ProcessPoolExecutor(workers, mp_context=context,
+                                   initializer=_forked_worker_init,
+                                   initargs=(os.getpid(), mask))
+        futures = [pool.submit(execute_job, *call) for call in calls]
+        pids = {p.pid for p in multiprocessing.active_children()} - others
+        signals.forked_workers.update(pids)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # the handlers may run from here on
+        pending = set(futures)
+        while pending:  # in steps, so that this thread runs Python's signal handlers
+            done, pending = wait(pending, timeout=0.1, return_when=FIRST_EXCEPTION)
+            if any(f.exception() is not None for f in done):
+                break
+        pool.shutdown(wait=True, cancel_futures=True)
+        return [f.result() for f in futures]
+    except KeyboardInterrupt:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        raise
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        signals.forked_workers.difference_update(pids)

@@ -73,8 +73,8 @@ class AdmitsimSweeper(BasicSweeper):
                 if not (stop.interrupted and _pool_broken(err)):
                     raise
                 # The stop signal ended a worker that had no handler yet (still starting),
-                # and the launcher's pool failed with it: that is the interrupt. loky then
-                # killed the other workers: a trial one of them ran may be partial.
+                # and the launcher's pool failed with it: that is the interrupt. The pool
+                # then ended the other workers: a trial one of them ran may be partial.
                 log.debug("the launcher's pool broke after the sweep was interrupted",
                           exc_info=True)
                 from admitsim.signals import say
@@ -92,9 +92,8 @@ class AdmitsimSweeper(BasicSweeper):
 
 
 def _pool_broken(err: BaseException) -> bool:
-    """``err`` is loky's: a worker of the pool died (not a job's own failure)."""
-    try:
-        from joblib.externals.loky.process_executor import BrokenProcessPool
-    except ImportError:
-        return False
+    """``err`` says a worker of the launcher's pool died (not a job's own failure): the
+    standard library's ``BrokenProcessPool``, which loky's extends."""
+    from concurrent.futures.process import BrokenProcessPool
+
     return isinstance(err, BrokenProcessPool)
