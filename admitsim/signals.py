@@ -15,8 +15,9 @@ import contextlib
 import os
 import signal
 
-__all__ = ["KEEP_IGNORED", "STOP_SIGNALS", "forked_workers", "held", "holding", "install",
-           "note", "say", "take_noted", "worker_handler"]
+__all__ = ["KEEP_IGNORED", "NO_MORE_JOBS", "RUNNING", "STOP_SIGNALS", "WORKERS_END",
+           "forked_workers", "held", "holding", "install", "note", "say", "stop_starting_jobs",
+           "sweep_state", "sweep_stopping", "take_noted", "worker_handler"]
 
 STOP_SIGNALS: tuple[int, ...] = tuple(
     getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
@@ -81,6 +82,30 @@ _noted: list[int] = []
 #: on to them (:func:`admitsim.commands.run.sweep_workers`).
 forked_workers: set[int] = set()
 
+#: What the sweep's process asks of its forked workers (:func:`sweep_stopping`):
+#: nothing; start no more jobs (a job failed: the running ones end as they would); end after
+#: the running trial (a worker died, and the pool with it).
+RUNNING, NO_MORE_JOBS, WORKERS_END = 0, 1, 2
+#: While a sweep's workers are forks of this process: a byte of memory the workers share with
+#: it (admitsim's launcher makes it before it forks them), holding one of the three above.
+sweep_state = None
+
+
+def stop_starting_jobs() -> None:
+    """A job of this sweep failed (outside its trial): where the workers are forked, none
+    starts another job (:data:`NO_MORE_JOBS`). Called by the worker whose job failed, before
+    its error reaches the sweep's process, so that no worker starts a job in between."""
+    state = sweep_state
+    if state is not None and state.value == RUNNING:
+        state.value = NO_MORE_JOBS
+
+
+def sweep_stopping() -> int:
+    """What the sweep's process asks of this forked worker now: :data:`RUNNING` (also where
+    no workers are forked), :data:`NO_MORE_JOBS` or :data:`WORKERS_END`."""
+    state = sweep_state
+    return RUNNING if state is None else int(state.value)
+
 
 def note(signum: int, _frame=None) -> None:
     """A handler that only notes a stop signal, for a process that must outlive one it is not
@@ -100,11 +125,13 @@ def take_noted() -> int | None:
 def worker_handler(parent: int):
     """The stop-signal handler of a sweep's worker outside its trials: the signal is noted
     (:func:`note`) for the trial its job is about to start, and the sweep's process,
-    ``parent``, which a group's signal reaches too, acts on it. Once ``parent`` is gone (killed), nothing would ever collect the worker's
-    work, and the signal takes its default action: a plain ``kill`` ends an orphan."""
+    ``parent``, which a group's signal reaches too, acts on it. Once ``parent`` is gone
+    (killed), nothing would ever collect the worker's work, and the signal takes its default
+    action: a plain ``kill`` ends an orphan. So it does in a forked worker that its sweep
+    asked to end (:data:`WORKERS_END`)."""
 
     def handle(signum: int, frame) -> None:
-        if os.getppid() != parent:
+        if os.getppid() != parent or sweep_stopping() == WORKERS_END:
             signal.signal(signum, signal.SIG_DFL)
             os.kill(os.getpid(), signum)
             return

@@ -197,13 +197,14 @@ def _ended_by(run: Path, what: str, timeout: float = 60.0) -> str:
     return json.loads((run / "metrics.json").read_text())["failure_reason"]
 
 
-def _two_long_jobs(sweep: Path, start: str) -> tuple[subprocess.Popen, dict[int, str]]:
-    """A sweep of two long trials on two workers started the ``start`` way, once both run:
-    the sweep's process and each worker's job (by its open run.log)."""
+def _two_long_jobs(sweep: Path, start: str,
+                   seeds: str = "0,1") -> tuple[subprocess.Popen, dict[int, str]]:
+    """A sweep of long trials (one a seed) on two workers started the ``start`` way, once
+    the first two run: the sweep's process and each worker's job (by its open run.log)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "run.py"), "-m", "exp=4", "task.timeout_s=500",
-         "max_duration_s=600", "seed=0,1", "hydra.launcher.n_jobs=2",
+         "max_duration_s=600", f"seed={seeds}", "hydra.launcher.n_jobs=2",
          f"hydra.launcher.start_method={start}", f"hydra.sweep.dir={sweep}"],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,
@@ -307,6 +308,35 @@ def test_a_stop_signal_noted_before_a_trial_stops_it_at_its_first_tick(tmp_path)
                   backend_factory=FakeBackend, quiet=True)
     assert m["failure_reason"] == "interrupted" and m["ticks"] <= 1
     assert (tmp_path / "run" / "metrics.json").exists() and take_noted() is None
+
+
+def test_a_forked_worker_that_dies_ends_the_sweep_in_one_line_and_keeps_the_others_trial(
+        tmp_path):
+    """Four long trials on two forked workers; one worker is killed (kill -9, as the
+    out-of-memory killer does). The pool cannot go on: the other worker's trial ends
+    'interrupted' with every tick, the two jobs queued are not run, both workers end, and
+    the sweep exits 1 with one line that says what happened. (The survivor had gone on
+    taking queued jobs and then waited for ever, and the sweep with it.)"""
+    sweep = tmp_path / "sweep"
+    proc, jobs = _two_long_jobs(sweep, "fork", seeds="0,1,2,3")
+    workers = list(jobs)
+    try:
+        killed, other = workers
+        os.kill(killed, signal.SIGKILL)
+        _, err = proc.communicate(timeout=90)
+        assert proc.returncode == 1, err
+        lines = [ln for ln in err.splitlines() if ln.startswith("admitsim:")]
+        assert len(lines) == 1 and "killed by SIGKILL" in lines[0], err
+        assert "Traceback" not in err, err
+        assert _ended_by(sweep / jobs[other], "the broken pool") == "interrupted"
+        m = json.loads((sweep / jobs[other] / "metrics.json").read_text())
+        df, partial = read_timeseries(sweep / jobs[other])
+        assert not partial and len(df) == m["ticks"] > 5000
+        for job in ("2", "3"):
+            assert not (sweep / job / "metrics.json").exists(), job
+        assert not any(_alive(w) for w in workers)
+    finally:
+        _end_all(proc, workers)
 
 
 def test_only_the_sweeps_workers_are_passed_a_sigterm(monkeypatch):

@@ -135,13 +135,19 @@ def test_only_a_broken_pool_after_an_interrupt_is_taken_for_the_interrupt():
 
 
 def _job_in_a_forked_worker(idx, overrides, state):
-    """Stands in for the launcher's ``execute_job``: what a forked worker sees."""
+    """Stands in for the launcher's job itself (``_execute_job``, inside ``execute_job``):
+    what a forked worker sees. ``overrides``: a folder to note the job in, and what it
+    does."""
     import signal
+    import time
 
     from admitsim.commands.run import SweepInterrupt
 
-    if overrides == ["fail"]:
+    folder, what = Path(overrides[0]), overrides[1]
+    if what == "fail":
         raise RuntimeError(f"job {idx} failed")
+    time.sleep(float(what))
+    (folder / str(idx)).touch()
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
     return {"idx": idx, "pid": os.getpid(), "parent": os.getppid(), "state": state,
             "sweeper": SweepInterrupt.active, "blocked": sorted(int(s) for s in blocked),
@@ -149,19 +155,18 @@ def _job_in_a_forked_worker(idx, overrides, state):
 
 
 def test_the_forked_pool_runs_each_job_once_in_order_in_workers_that_are_not_the_sweeper(
-        monkeypatch):
+        monkeypatch, tmp_path):
     """admitsim's launcher's own pool (start_method=fork): the jobs' returns in order, from
     at most two forked workers; in each, the stop signals unblocked again and handled by the
     worker's handler, and no SweepInterrupt (the sweeper's, which the fork copied); their
-    pids are the sweep's to signal while they run. A job's error is raised after the
-    running jobs end, and no later job starts."""
+    pids are the sweep's to signal while they run."""
     from admitsim import signals
     from admitsim.commands.run import SweepInterrupt
     from hydra_plugins.admitsim_launcher import launcher
 
-    monkeypatch.setattr(launcher, "execute_job", _job_in_a_forked_worker)
+    monkeypatch.setattr(launcher, "_execute_job", _job_in_a_forked_worker)
     monkeypatch.setattr(SweepInterrupt, "active", "the sweeper's")
-    runs = launcher._run_forked(2, [(i, [f"k={i}"], b"state") for i in range(5)])
+    runs = launcher._run_forked(2, [(i, [str(tmp_path), "0"], b"state") for i in range(5)])
     assert [r["idx"] for r in runs] == list(range(5))
     pids = {r["pid"] for r in runs}  # (one worker may take every one of such short jobs)
     assert {r["parent"] for r in runs} == {os.getpid()} and os.getpid() not in pids
@@ -169,9 +174,24 @@ def test_the_forked_pool_runs_each_job_once_in_order_in_workers_that_are_not_the
     assert all(r["sweeper"] is None and r["state"] == b"state" for r in runs)
     assert all(not set(r["blocked"]) & set(signals.STOP_SIGNALS) for r in runs)
     assert {r["sigint"] for r in runs} == {"worker_handler.<locals>.handle"}
-    assert not signals.forked_workers and SweepInterrupt.active == "the sweeper's"
+    assert not signals.forked_workers and signals.sweep_state is None
+    assert SweepInterrupt.active == "the sweeper's"
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_after_a_jobs_error_the_forked_pool_lets_running_jobs_end_and_starts_no_more(
+        monkeypatch, tmp_path, workers):
+    """A job that fails outside its trial (its logging, its composition): the job running
+    beside it ends as it would, no job starts after the failure (the pool had queued some),
+    and the error is raised. (The failing worker tells the others before its error reaches
+    the sweep's process.)"""
+    from hydra_plugins.admitsim_launcher import launcher
+
+    monkeypatch.setattr(launcher, "_execute_job", _job_in_a_forked_worker)
+    jobs = [[str(tmp_path), "0.3"], [str(tmp_path), "fail"]] + [[str(tmp_path), "0"]] * 6
     with pytest.raises(RuntimeError, match="job 1 failed"):
-        launcher._run_forked(1, [(0, ["k=0"], b""), (1, ["fail"], b""), (2, ["k=2"], b"")])
+        launcher._run_forked(workers, [(i, o, b"") for i, o in enumerate(jobs)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0"]
 
 
 def test_the_workers_are_not_forked_from_a_process_that_runs_threads():

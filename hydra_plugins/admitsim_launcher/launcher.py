@@ -50,6 +50,7 @@ import logging
 import os
 import pickle
 from collections.abc import Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -182,16 +183,32 @@ def execute_job(idx: int, overrides: Sequence[str], state: bytes) -> JobReturn:
     bytes that every job of the sweep shares. A stop signal the worker noted before the job
     (while it waited for one) is dropped: the sweep's process took it too, and marks the
     sweep when it stops it; one noted from here on ends this job's trial at its first tick."""
-    from admitsim.signals import take_noted
+    from admitsim.signals import (
+        NO_MORE_JOBS,
+        WORKERS_END,
+        say,
+        stop_starting_jobs,
+        sweep_stopping,
+        take_noted,
+    )
 
     take_noted()
+    stopping = sweep_stopping()
+    if stopping:  # (forked workers only) the sweep starts no more jobs
+        why = "a job failed" if stopping == NO_MORE_JOBS else "a worker died"
+        say(f"admitsim: job {idx} not run: the sweep stopped starting jobs ({why})")
+        return None
     parent = os.getppid()
     try:
         return _execute_job(idx, overrides, state)
+    except Exception:
+        stop_starting_jobs()  # before the error reaches the sweep: no job starts after it
+        raise
     finally:
-        if os.getppid() != parent:
-            # The sweep's process ended while the job ran: no one will collect this worker's
-            # work, and a forked one would wait for a job for ever (its files are written).
+        if os.getppid() != parent or sweep_stopping() == WORKERS_END:
+            # The sweep's process ended while the job ran (no one will collect this worker's
+            # work, and a forked one would wait for a job for ever), or its pool broke and
+            # it ends the workers: the job's files are written.
             logging.shutdown()
             os._exit(1)
 
@@ -228,6 +245,8 @@ class AdmitsimLauncher(JoblibLauncher):
         except ImportError:
             import cloudpickle
 
+        if self.config is not None:  # (admitsim's sweeper checked them already)
+            check_options(self.config.hydra.launcher)
         with parallel_config(backend="loky"):
             sequential = effective_n_jobs(self.joblib.get("n_jobs", -1)) == 1
         if sequential:  # joblib would run the jobs here, in this process: Hydra's own way
@@ -287,38 +306,66 @@ def _why_not_fork() -> str | None:
     return None
 
 
+class WorkerDied(BrokenProcessPool):
+    """A forked worker died while the sweep ran (killed by the system's out-of-memory killer,
+    a ``kill -9``, a crash in C code): the pool cannot go on. ``detail`` is the line for the
+    user."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(detail)
+        self.detail = detail
+
+
 def _run_forked(workers: int, calls: list[tuple]) -> list[JobReturn]:
     """Run :func:`execute_job` on each of ``calls`` on ``workers`` processes forked from this
-    one (the pool forks them all at its first job, on this thread, before it starts a thread
-    of its own), in order; their pids are in :data:`admitsim.signals.forked_workers` while
-    they run, for the sweep's handler to pass a stop signal on to. A second Ctrl-C (the
-    sweep's handler raises it) kills them, as loky's pool does; a job's error lets the
-    running jobs end (their files written) and starts no more."""
+    one, in order. The pool forks them all at its first job, on this thread, before it starts
+    a thread of its own; the stop signals stay blocked until then. Their pids are in
+    :data:`admitsim.signals.forked_workers` while they run, for the sweep's handler to pass a
+    stop signal on to, and :data:`admitsim.signals.sweep_state` is a byte they share with
+    this process:
+    - a job's error (outside its trial: a trial's own failures are its result): the running
+      jobs end as they would, no other starts, then the error is raised;
+    - a worker that dies (:class:`WorkerDied`): the pool stops the others with a SIGTERM,
+      which ends a running trial ``interrupted`` with its data; each worker then ends (an idle
+      one at once), and no job starts;
+    - a second Ctrl-C (the sweep's handler raises it) kills the workers, as loky's pool does.
+    """
     import multiprocessing
     import signal
-    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+    from concurrent.futures import ProcessPoolExecutor
 
     from admitsim import signals
 
     context = multiprocessing.get_context("fork")
     others = {p.pid for p in multiprocessing.active_children()}
     pids: set[int] = set()
+    signals.sweep_state = state = context.RawValue("b", signals.RUNNING)
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, signals.STOP_SIGNALS)
     try:
         pool = ProcessPoolExecutor(workers, mp_context=context,
                                    initializer=_forked_worker_init,
                                    initargs=(os.getpid(), mask))
-        futures = [pool.submit(execute_job, *call) for call in calls]
-        pids = {p.pid for p in multiprocessing.active_children()} - others
+        futures = [pool.submit(execute_job, *calls[0])]  # forks every worker
+        procs = [p for p in multiprocessing.active_children() if p.pid not in others]
+        pids = {p.pid for p in procs}
         signals.forked_workers.update(pids)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # the handlers may run from here on
-        pending = set(futures)
-        while pending:  # in steps, so that this thread runs Python's signal handlers
-            done, pending = wait(pending, timeout=0.1, return_when=FIRST_EXCEPTION)
-            if any(f.exception() is not None for f in done):
-                break
-        pool.shutdown(wait=True, cancel_futures=True)
-        return [f.result() for f in futures]
+        futures += [pool.submit(execute_job, *call) for call in calls[1:]]
+        failed = _first_failure(futures)
+        if failed is None:
+            pool.shutdown(wait=True)
+            return [f.result() for f in futures]
+        error = failed.exception()
+        if isinstance(error, BrokenProcessPool):
+            dead = [p for p in procs if _ends(p, 0)]
+            state.value = signals.WORKERS_END
+            _end_workers(procs)
+            pool.shutdown(wait=True)
+            raise WorkerDied(_died(dead)) from error
+        state.value = signals.NO_MORE_JOBS
+        _first_failure(futures, after_all=True)
+        pool.shutdown(wait=True)
+        raise error
     except KeyboardInterrupt:
         pool.shutdown(wait=False, cancel_futures=True)
         for pid in pids:
@@ -330,3 +377,70 @@ def _run_forked(workers: int, calls: list[tuple]) -> list[JobReturn]:
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         signals.forked_workers.difference_update(pids)
+        signals.sweep_state = None
+
+
+def _first_failure(futures: list, after_all: bool = False):
+    """Wait for ``futures`` until one fails (or, ``after_all``, until all are done); the first
+    that failed, or None. In steps of 0.1 s, so that this thread runs Python's signal
+    handlers meanwhile."""
+    from concurrent.futures import ALL_COMPLETED, FIRST_EXCEPTION, wait
+
+    pending = set(futures)
+    while pending:
+        done, pending = wait(pending, timeout=0.1,
+                             return_when=ALL_COMPLETED if after_all else FIRST_EXCEPTION)
+        if not after_all and any(f.exception() is not None for f in done):
+            break
+    return next((f for f in futures if f.done() and f.exception() is not None), None)
+
+
+def _ends(process, timeout_s: float) -> bool:
+    """``process`` has ended, or does within ``timeout_s`` (its sentinel; the pool reaps it)."""
+    from multiprocessing.connection import wait
+
+    return bool(wait([process.sentinel], timeout=timeout_s))
+
+
+def _end_workers(procs: list, grace_s: float = 30.0) -> None:
+    """End the pool's workers after its breakage: a SIGTERM, which ends an idle one and a
+    running trial (``interrupted``, its data written; then its worker ends); SIGKILL for one
+    still there after ``grace_s`` (a trial's stop on a robot takes a second or two)."""
+    import signal
+    import time
+
+    for p in procs:
+        try:
+            os.kill(p.pid, signal.SIGTERM)
+        except OSError:
+            pass
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        while not _ends(p, 0.1) and time.monotonic() < deadline:
+            pass  # (in steps: this thread runs Python's signal handlers meanwhile)
+        if not _ends(p, 0):
+            try:
+                os.kill(p.pid, signal.SIGKILL)
+            except OSError:
+                pass
+
+
+def _died(dead: list) -> str:
+    """The line for a broken pool of forked workers, from the dead ones' exit codes."""
+    import signal
+
+    how = []
+    for p in dead:
+        code = p.exitcode
+        if code is not None and code < 0:
+            try:
+                name = signal.Signals(-code).name
+            except ValueError:
+                name = f"signal {-code}"
+            how.append(f"killed by {name}" + (" (the system's out-of-memory killer, or a kill -9)"
+                                              if -code == signal.SIGKILL else ""))
+        else:
+            how.append(f"exit code {code}")
+    died = "a worker of the sweep died" + (f", {'; '.join(how)}" if how else "")
+    return (f"{died}: the trials running then ended 'interrupted' and kept their data, and "
+            "no job started after it")

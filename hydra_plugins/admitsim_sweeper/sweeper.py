@@ -70,15 +70,17 @@ class AdmitsimSweeper(BasicSweeper):
             try:
                 returns = super().sweep(arguments)
             except Exception as err:
-                if not (stop.interrupted and _pool_broken(err)):
+                if not _pool_broken(err):
                     raise
-                # The stop signal ended a worker that had no handler yet (still starting),
-                # and the launcher's pool failed with it: that is the interrupt. The pool
-                # then ended the other workers: a trial one of them ran may be partial.
-                log.debug("the launcher's pool broke after the sweep was interrupted",
-                          exc_info=True)
                 from admitsim.signals import say
 
+                log.debug("the launcher's pool broke", exc_info=True)
+                if not stop.interrupted:  # a worker died: the sweep failed, in one line
+                    say(f"admitsim: {_broken_pool_line(err)}")
+                    raise SystemExit(1) from None
+                # The stop signal ended a loky worker that had no handler yet (still
+                # starting), and the launcher's pool failed with it: that is the interrupt.
+                # loky then killed the other workers: a trial one of them ran may be partial.
                 say("admitsim: a worker died of the stop signal while it was starting: a "
                     "trial that was running may have lost its metrics (runners.tables reads "
                     "it as partial)")
@@ -89,6 +91,18 @@ class AdmitsimSweeper(BasicSweeper):
 
     def validate_batch_is_legal(self, batch: Sequence[Sequence[str]]) -> None:
         """Every job was checked by :meth:`sweep`: nothing to compose again."""
+
+
+def _broken_pool_line(err: BaseException) -> str:
+    """What to tell the user of a sweep whose pool broke (a worker died) without a stop
+    signal: admitsim's forked pool says what it did (``detail``); loky kills the other
+    workers, so a trial they ran may have lost its metrics."""
+    detail = getattr(err, "detail", None)
+    if detail:
+        return str(detail)
+    return (f"a worker of the sweep died: loky then ended the other workers, so a trial "
+            "running then may have lost its metrics (runners.tables reads it as partial); "
+            f"loky says: {str(err).splitlines()[0] if str(err) else type(err).__name__}")
 
 
 def _pool_broken(err: BaseException) -> bool:
