@@ -146,6 +146,8 @@ def _job_in_a_forked_worker(idx, overrides, state):
     folder, what = Path(overrides[0]), overrides[1]
     if what == "fail":
         raise RuntimeError(f"job {idx} failed")
+    if what == "die":  # as the out-of-memory killer ends a worker
+        os.kill(os.getpid(), signal.SIGKILL)
     time.sleep(float(what))
     (folder / str(idx)).touch()
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
@@ -192,6 +194,38 @@ def test_after_a_jobs_error_the_forked_pool_lets_running_jobs_end_and_starts_no_
     with pytest.raises(RuntimeError, match="job 1 failed"):
         launcher._run_forked(workers, [(i, o, b"") for i, o in enumerate(jobs)])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["0"]
+
+
+def test_a_forked_worker_that_dies_while_jobs_are_queued_stops_the_sweep(monkeypatch,
+                                                                         tmp_path):
+    """A worker killed while the sweep is still queuing its jobs (20,000 here): the pool's
+    own thread does not see the death while each new job wakes it, and the other worker had
+    gone on taking jobs. The launcher looks itself: the queuing stops, the other worker
+    ends (its job with it), no job starts after the death, and the error says who died."""
+    from hydra_plugins.admitsim_launcher import launcher
+
+    monkeypatch.setattr(launcher, "_execute_job", _job_in_a_forked_worker)
+    jobs = [[str(tmp_path), "die"]] + [[str(tmp_path), "0.2"]] * 20_000
+    with pytest.raises(launcher.WorkerDied, match="a worker of the sweep died, killed by "
+                                                  "SIGKILL"):
+        launcher._run_forked(2, [(i, o, b"") for i, o in enumerate(jobs)])
+    assert not list(tmp_path.iterdir())  # job 1 was cut short, and none started after it
+
+
+def test_a_broken_pools_line_says_who_died_and_what_the_others_kept():
+    """WorkerDied's line: one worker or every one, each cause once."""
+    from types import SimpleNamespace
+
+    from hydra_plugins.admitsim_launcher.launcher import _died
+
+    one = _died([SimpleNamespace(exitcode=-9)], 2)
+    assert one.startswith("a worker of the sweep died, killed by SIGKILL") and \
+        "the other workers' trials ended 'interrupted'" in one
+    both = _died([SimpleNamespace(exitcode=-9), SimpleNamespace(exitcode=-9)], 2)
+    assert both.startswith("every worker of the sweep died") and both.count("SIGKILL") == 1
+    assert "finished chunks" in both
+    assert "exit code 3; killed by SIGSEGV" in _died([SimpleNamespace(exitcode=3),
+                                                      SimpleNamespace(exitcode=-11)], 3)
 
 
 def test_the_workers_are_not_forked_from_a_process_that_runs_threads():

@@ -183,20 +183,10 @@ def execute_job(idx: int, overrides: Sequence[str], state: bytes) -> JobReturn:
     bytes that every job of the sweep shares. A stop signal the worker noted before the job
     (while it waited for one) is dropped: the sweep's process took it too, and marks the
     sweep when it stops it; one noted from here on ends this job's trial at its first tick."""
-    from admitsim.signals import (
-        NO_MORE_JOBS,
-        WORKERS_END,
-        say,
-        stop_starting_jobs,
-        sweep_stopping,
-        take_noted,
-    )
+    from admitsim.signals import WORKERS_END, stop_starting_jobs, sweep_stopping, take_noted
 
     take_noted()
-    stopping = sweep_stopping()
-    if stopping:  # (forked workers only) the sweep starts no more jobs
-        why = "a job failed" if stopping == NO_MORE_JOBS else "a worker died"
-        say(f"admitsim: job {idx} not run: the sweep stopped starting jobs ({why})")
+    if sweep_stopping():  # (forked workers) no more jobs: the sweep's process says why
         return None
     parent = os.getppid()
     try:
@@ -350,22 +340,41 @@ def _run_forked(workers: int, calls: list[tuple]) -> list[JobReturn]:
         pids = {p.pid for p in procs}
         signals.forked_workers.update(pids)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # the handlers may run from here on
-        futures += [pool.submit(execute_job, *call) for call in calls[1:]]
-        failed = _first_failure(futures)
-        if failed is None:
+        error = None
+        try:
+            for i, call in enumerate(calls[1:]):
+                # A worker that dies while the jobs are being queued: the pool's own thread
+                # does not see it while each new job wakes it up, so look here as well.
+                if i % 64 == 63 and _any_ended(procs):
+                    error = BrokenProcessPool("a worker died while the jobs were being queued")
+                    break
+                futures.append(pool.submit(execute_job, *call))
+        except BrokenProcessPool as err:  # the pool saw it first
+            error = err
+        if error is None:
+            error = _failure(_first_failure(futures))
+        if error is None:
             pool.shutdown(wait=True)
             return [f.result() for f in futures]
-        error = failed.exception()
-        if isinstance(error, BrokenProcessPool):
-            dead = [p for p in procs if _ends(p, 0)]
-            state.value = signals.WORKERS_END
-            _end_workers(procs)
-            pool.shutdown(wait=True)
-            raise WorkerDied(_died(dead)) from error
-        state.value = signals.NO_MORE_JOBS
-        _first_failure(futures, after_all=True)
+        if not isinstance(error, BrokenProcessPool):  # a job's error (its worker set the byte)
+            state.value = signals.NO_MORE_JOBS
+            not_run = sum(f.cancel() for f in futures)  # those the pool has not queued yet
+            _first_failure(futures, after_all=True)
+            broke = next((e for e in map(_failure, futures)
+                          if isinstance(e, BrokenProcessPool)), None)
+            if broke is None:
+                pool.shutdown(wait=True)
+                not_run += sum(1 for f in futures if _failure(f) is None
+                               and not f.cancelled() and f.result() is None)
+                signals.say(f"admitsim: a job failed outside its trial (its error follows): "
+                            f"{not_run} job{'s' * (not_run != 1)} not started were not run")
+                raise error
+            error = broke
+        dead = [p for p in procs if _ends(p, 0)]
+        state.value = signals.WORKERS_END
+        _end_workers(procs)
         pool.shutdown(wait=True)
-        raise error
+        raise WorkerDied(_died(dead, len(procs))) from error
     except KeyboardInterrupt:
         pool.shutdown(wait=False, cancel_futures=True)
         for pid in pids:
@@ -386,13 +395,28 @@ def _first_failure(futures: list, after_all: bool = False):
     handlers meanwhile."""
     from concurrent.futures import ALL_COMPLETED, FIRST_EXCEPTION, wait
 
-    pending = set(futures)
+    pending = {f for f in futures if not f.cancelled()}
     while pending:
         done, pending = wait(pending, timeout=0.1,
                              return_when=ALL_COMPLETED if after_all else FIRST_EXCEPTION)
-        if not after_all and any(f.exception() is not None for f in done):
+        if not after_all and any(_failure(f) is not None for f in done):
             break
-    return next((f for f in futures if f.done() and f.exception() is not None), None)
+    return next((f for f in futures if _failure(f) is not None), None)
+
+
+def _failure(future):
+    """The exception of a ``future`` that is done and failed (None for None, a cancelled one,
+    one not done, or one that returned)."""
+    if future is None or not future.done() or future.cancelled():
+        return None
+    return future.exception()
+
+
+def _any_ended(procs: list) -> bool:
+    """One of ``procs`` has ended (their sentinels, at once)."""
+    from multiprocessing.connection import wait
+
+    return bool(wait([p.sentinel for p in procs], timeout=0))
 
 
 def _ends(process, timeout_s: float) -> bool:
@@ -410,6 +434,8 @@ def _end_workers(procs: list, grace_s: float = 30.0) -> None:
     import time
 
     for p in procs:
+        if _ends(p, 0):  # (its pid may be another process's by now)
+            continue
         try:
             os.kill(p.pid, signal.SIGTERM)
         except OSError:
@@ -425,11 +451,12 @@ def _end_workers(procs: list, grace_s: float = 30.0) -> None:
                 pass
 
 
-def _died(dead: list) -> str:
-    """The line for a broken pool of forked workers, from the dead ones' exit codes."""
+def _died(dead: list, workers: int) -> str:
+    """The line for a broken pool of ``workers`` forked workers, from the dead ones' exit
+    codes."""
     import signal
 
-    how = []
+    how: list[str] = []
     for p in dead:
         code = p.exitcode
         if code is not None and code < 0:
@@ -437,10 +464,18 @@ def _died(dead: list) -> str:
                 name = signal.Signals(-code).name
             except ValueError:
                 name = f"signal {-code}"
-            how.append(f"killed by {name}" + (" (the system's out-of-memory killer, or a kill -9)"
-                                              if -code == signal.SIGKILL else ""))
+            said = f"killed by {name}" + (" (the system's out-of-memory killer, or a kill -9)"
+                                          if -code == signal.SIGKILL else "")
         else:
-            how.append(f"exit code {code}")
-    died = "a worker of the sweep died" + (f", {'; '.join(how)}" if how else "")
-    return (f"{died}: the trials running then ended 'interrupted' and kept their data, and "
-            "no job started after it")
+            said = f"exit code {code}"
+        if said not in how:
+            how.append(said)
+    n = max(len(dead), 1)
+    who = "every worker of the sweep" if n >= workers else \
+        ("a worker of the sweep" if n == 1 else f"{n} workers of the sweep")
+    what = (f"{who} died" + (f", {'; '.join(how)}" if how else "")) + ": "
+    if n >= workers:
+        return what + ("the trials running then kept only their finished chunks "
+                       "(runners.tables reads them as partial), and no job started after it")
+    return what + ("the other workers' trials ended 'interrupted' and kept their data, and "
+                   "no job started after it")

@@ -78,12 +78,16 @@ class AdmitsimSweeper(BasicSweeper):
                 if not stop.interrupted:  # a worker died: the sweep failed, in one line
                     say(f"admitsim: {_broken_pool_line(err)}")
                     raise SystemExit(1) from None
-                # The stop signal ended a loky worker that had no handler yet (still
-                # starting), and the launcher's pool failed with it: that is the interrupt.
-                # loky then killed the other workers: a trial one of them ran may be partial.
-                say("admitsim: a worker died of the stop signal while it was starting: a "
-                    "trial that was running may have lost its metrics (runners.tables reads "
-                    "it as partial)")
+                if getattr(err, "detail", None):  # a forked worker died (not of the signal)
+                    say(f"admitsim: {err.detail}")
+                else:
+                    # The stop signal ended a loky worker that had no handler yet (still
+                    # starting), and the launcher's pool failed with it: that is the
+                    # interrupt. loky then killed the other workers: a trial one of them
+                    # ran may be partial.
+                    say("admitsim: a worker died of the stop signal while it was starting: "
+                        "a trial that was running may have lost its metrics (runners.tables "
+                        "reads it as partial)")
                 returns = None
         if stop.interrupted:
             raise KeyboardInterrupt  # the one line and exit 130 (admitsim.cli.run_hydra_app)
