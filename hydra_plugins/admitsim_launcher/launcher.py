@@ -178,11 +178,13 @@ def _set_state(singletons: dict) -> None:
     Singleton.set_state(singletons)
 
 
-def execute_job(idx: int, overrides: Sequence[str], state: bytes) -> JobReturn:
+def execute_job(idx: int, overrides: Sequence[str], state: bytes) -> "JobReturn | None":
     """One job in a worker: Hydra's ``execute_job`` on the sweep's state, unpickled from the
     bytes that every job of the sweep shares. A stop signal the worker noted before the job
     (while it waited for one) is dropped: the sweep's process took it too, and marks the
-    sweep when it stops it; one noted from here on ends this job's trial at its first tick."""
+    sweep when it stops it; one noted from here on ends this job's trial at its first tick.
+    None, and nothing run, when the sweep's process of forked workers starts no more jobs
+    (:func:`admitsim.signals.sweep_stopping`)."""
     from admitsim.signals import WORKERS_END, stop_starting_jobs, sweep_stopping, take_noted
 
     take_noted()
