@@ -224,6 +224,15 @@ def _two_long_jobs(sweep: Path, start: str,
     return proc, jobs
 
 
+def _all_end(pids: list[int], what: str, timeout: float = 10.0) -> None:
+    """Wait until none of ``pids`` runs; ``what`` is said if one still does after
+    ``timeout``."""
+    t0 = time.monotonic()
+    while any(_alive(pid) for pid in pids):
+        assert time.monotonic() - t0 < timeout, what
+        time.sleep(0.05)
+
+
 def _end_all(proc: subprocess.Popen, workers: list[int]) -> None:
     """Nothing of a sweep left running, whatever a test's assertions found."""
     for pid in [*_workers(proc.pid), *workers]:
@@ -256,10 +265,7 @@ def test_a_sighup_to_a_worker_ends_its_trial_and_an_orphaned_worker_can_be_ended
         for w in workers:
             if _alive(w):
                 os.kill(w, signal.SIGTERM)
-        t0 = time.monotonic()
-        while any(_alive(w) for w in workers):
-            assert time.monotonic() - t0 < 10, "an orphaned worker survived a SIGTERM"
-            time.sleep(0.05)
+        _all_end(workers, "an orphaned worker survived a SIGTERM")
     finally:
         _end_all(proc, workers)
 
@@ -283,10 +289,7 @@ def test_a_forked_workers_trial_ends_with_its_sweep_and_the_workers_with_it(tmp_
         m = json.loads((sweep / jobs[second] / "metrics.json").read_text())
         df, partial = read_timeseries(sweep / jobs[second])
         assert not partial and len(df) == m["ticks"] > 5000
-        t0 = time.monotonic()
-        while any(_alive(w) for w in workers):
-            assert time.monotonic() - t0 < 10, "an orphaned worker is still running"
-            time.sleep(0.05)
+        _all_end(workers, "an orphaned worker is still running")
     finally:
         _end_all(proc, workers)
 
