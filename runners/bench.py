@@ -420,15 +420,24 @@ def bench_startup(smoke: bool) -> dict:
     return res
 
 
+def _first_job_s(sweep: Path, started: float) -> float:
+    """Seconds from a sweep's command until its first job's files (a job's composition
+    written, its trial about to start)."""
+    return min((d / ".hydra" / "config.yaml").stat().st_mtime for d in _jobs(sweep)) - started
+
+
+def _jobs(sweep: Path) -> list[Path]:
+    """A sweep folder's job folders."""
+    return [d for d in sweep.iterdir() if d.is_dir() and d.name.isdigit()]
+
+
 def _serial_s(sweep: Path, started: float, ended: float) -> float:
     """What a sweep on one worker did outside its jobs' trials: from its start until the first
     job's files (Python, Hydra's compositions, the check of every job, the first job's own
     composition) and from the last job's metrics until its end (its exit). Wall-clock times
     of the run folders' files against the command's."""
-    jobs = [d for d in sweep.iterdir() if d.is_dir() and d.name.isdigit()]
-    first = min((d / ".hydra" / "config.yaml").stat().st_mtime for d in jobs)
-    last = max((d / "metrics.json").stat().st_mtime for d in jobs)
-    return max(0.0, first - started) + max(0.0, ended - last)
+    last = max((d / "metrics.json").stat().st_mtime for d in _jobs(sweep))
+    return max(0.0, _first_job_s(sweep, started)) + max(0.0, ended - last)
 
 
 #: The launchers ``--launcher`` may name, those that run ``hydra.launcher.n_jobs`` workers,
@@ -437,13 +446,6 @@ SCALING_LAUNCHERS = {"admitsim": ["hydra/launcher=admitsim"],
                      "admitsim-loky": ["hydra/launcher=admitsim",
                                        "hydra.launcher.start_method=loky"],
                      "joblib": ["hydra/launcher=joblib"]}
-
-
-def _first_job_s(sweep: Path, started: float) -> float:
-    """Seconds from a sweep's command until its first job's files (a job's composition
-    written, its trial about to start)."""
-    jobs = [d for d in sweep.iterdir() if d.is_dir() and d.name.isdigit()]
-    return min((d / ".hydra" / "config.yaml").stat().st_mtime for d in jobs) - started
 
 
 def bench_scaling(smoke: bool, trials: int | None = None, launcher: str | None = None) -> dict:

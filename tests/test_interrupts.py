@@ -224,6 +224,19 @@ def _two_long_jobs(sweep: Path, start: str,
     return proc, jobs
 
 
+def _hang_up_one_then_kill_the_sweep(proc: subprocess.Popen, jobs: dict[int, str],
+                                     sweep: Path) -> int:
+    """A SIGHUP to the first of the two workers of :func:`_two_long_jobs` ends its trial
+    'interrupted' (the trial's handler while it runs); then the sweep's process is killed
+    (kill -9), and the workers are orphans. The other worker's pid."""
+    first, second = jobs
+    os.kill(first, signal.SIGHUP)
+    assert _ended_by(sweep / jobs[first], "the SIGHUP") == "interrupted"
+    proc.kill()
+    proc.wait(timeout=30)  # (not communicate: the workers hold its pipes open)
+    return second
+
+
 def _all_end(pids: list[int], what: str, timeout: float = 10.0) -> None:
     """Wait until none of ``pids`` runs; ``what`` is said if one still does after
     ``timeout``."""
@@ -254,11 +267,7 @@ def test_a_sighup_to_a_worker_ends_its_trial_and_an_orphaned_worker_can_be_ended
     proc, jobs = _two_long_jobs(sweep, "loky")
     workers = list(jobs)
     try:
-        first, second = workers
-        os.kill(first, signal.SIGHUP)
-        assert _ended_by(sweep / jobs[first], "the SIGHUP") == "interrupted"
-        proc.kill()  # the sweep's process is gone; the workers are orphans now
-        proc.wait(timeout=30)  # (not communicate: the workers hold its pipes open)
+        second = _hang_up_one_then_kill_the_sweep(proc, jobs, sweep)
         os.kill(second, signal.SIGINT)  # its trial's own handler: it ends and writes
         assert _ended_by(sweep / jobs[second], "the orphan's SIGINT") == "interrupted"
         time.sleep(0.5)  # both idle in loky's loop, or blocked sending to the dead parent
@@ -280,11 +289,7 @@ def test_a_forked_workers_trial_ends_with_its_sweep_and_the_workers_with_it(tmp_
     proc, jobs = _two_long_jobs(sweep, "fork")
     workers = list(jobs)
     try:
-        first, second = workers
-        os.kill(first, signal.SIGHUP)
-        assert _ended_by(sweep / jobs[first], "the SIGHUP") == "interrupted"
-        proc.kill()
-        proc.wait(timeout=30)
+        second = _hang_up_one_then_kill_the_sweep(proc, jobs, sweep)
         assert _ended_by(sweep / jobs[second], "the sweep's end") == "interrupted"
         m = json.loads((sweep / jobs[second] / "metrics.json").read_text())
         df, partial = read_timeseries(sweep / jobs[second])

@@ -144,10 +144,14 @@ def _job_in_a_forked_worker(idx, overrides, state):
     from admitsim.commands.run import SweepInterrupt
 
     folder, what = Path(overrides[0]), overrides[1]
-    if what == "fail":
+    if what == "fail":  # once job 0 runs (a loaded machine may start the workers late)
+        t0 = time.monotonic()
+        while not (folder / "0.started").exists() and time.monotonic() - t0 < 30:
+            time.sleep(0.01)
         raise RuntimeError(f"job {idx} failed")
     if what == "die":  # as the out-of-memory killer ends a worker
         os.kill(os.getpid(), signal.SIGKILL)
+    (folder / f"{idx}.started").touch()
     time.sleep(float(what))
     (folder / str(idx)).touch()
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
@@ -193,7 +197,7 @@ def test_after_a_jobs_error_the_forked_pool_lets_running_jobs_end_and_starts_no_
     jobs = [[str(tmp_path), "0.3"], [str(tmp_path), "fail"]] + [[str(tmp_path), "0"]] * 6
     with pytest.raises(RuntimeError, match="job 1 failed"):
         launcher._run_forked(workers, [(i, o, b"") for i, o in enumerate(jobs)])
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["0"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0", "0.started"]
 
 
 def test_a_forked_worker_that_dies_while_jobs_are_queued_stops_the_sweep(monkeypatch,
@@ -209,7 +213,8 @@ def test_a_forked_worker_that_dies_while_jobs_are_queued_stops_the_sweep(monkeyp
     with pytest.raises(launcher.WorkerDied, match="a worker of the sweep died, killed by "
                                                   "SIGKILL"):
         launcher._run_forked(2, [(i, o, b"") for i, o in enumerate(jobs)])
-    assert not list(tmp_path.iterdir())  # job 1 was cut short, and none started after it
+    # Job 1 (beside the one that died) was cut short, and none started after it.
+    assert {p.name for p in tmp_path.iterdir()} <= {"1.started"}
 
 
 def test_a_broken_pools_line_says_who_died_and_what_the_others_kept():
